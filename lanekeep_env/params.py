@@ -1,0 +1,184 @@
+"""Parameters of the linear car model, the steering actuator and the sensor geometry.
+
+Symbols follow the paper (Ackermann/Guldner/Sienel/Steinhauser/Utkin style single-track
+model, Table 1, 1986 Pontiac 6000 STE):
+
+- ``M``    total mass [kg]
+- ``I``    yaw inertia about the centre of gravity (CG), the paper's I_psi [kg m^2]
+- ``l_f``  CG to front axle [m]; ``l_r`` CG to rear axle [m]; ``l = l_f + l_r``
+- ``c_f``  front cornering stiffness [N/rad]; ``c_r`` rear cornering stiffness [N/rad]
+- ``mu``   road adhesion factor, scales both stiffnesses [-]; 1 dry, 0.5 wet
+- ``v``    speed [m/s], measured, > 0
+- ``d_s``  distance of the displacement sensor S ahead of the CG [m] ("look-ahead")
+- ``d_t``  distance of the optional tail sensor T behind the CG [m]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = [
+    "ActuatorParams",
+    "OperatingPoint",
+    "SensorGeometry",
+    "VehicleParams",
+    "check_mu",
+    "check_positive",
+    "check_v",
+]
+
+
+def check_positive(name: str, value: float) -> float:
+    """Return ``value`` as float if it is finite and > 0, else raise a ``ValueError`` naming it."""
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    """Return ``value`` as float if it is finite and >= 0, else raise a ``ValueError``."""
+    value = float(value)
+    if not math.isfinite(value) or value < 0.0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return value
+
+
+def check_mu(mu: float) -> float:
+    """Validate the road adhesion factor: ``mu`` must lie in (0, 1]."""
+    mu = float(mu)
+    if not math.isfinite(mu) or not 0.0 < mu <= 1.0:
+        raise ValueError(f"mu (road adhesion) must lie in (0, 1], got {mu!r}")
+    return mu
+
+
+def check_v(v: float) -> float:
+    """Validate the speed: ``v`` [m/s] must be finite and > 0."""
+    v = float(v)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ValueError(f"v (speed) must be a finite number > 0 m/s, got {v!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Single-track model parameters (Table 1 of the paper).
+
+    Attributes
+    ----------
+    M : float
+        Total mass [kg].
+    I : float
+        Yaw inertia about the CG [kg m^2] (the paper's I_psi).
+    l_f : float
+        Distance from the CG to the front axle [m].
+    l_r : float
+        Distance from the CG to the rear axle [m].
+    c_f : float
+        Front cornering stiffness (both wheels) [N/rad].
+    c_r : float
+        Rear cornering stiffness (both wheels) [N/rad].
+    """
+
+    M: float = 1573.0
+    I: float = 2873.0
+    l_f: float = 1.10
+    l_r: float = 1.58
+    c_f: float = 80000.0
+    c_r: float = 80000.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, check_positive(f.name, getattr(self, f.name)))
+
+    @classmethod
+    def table1(cls) -> VehicleParams:
+        """The paper's Table 1 car (1986 Pontiac 6000 STE)."""
+        return cls()
+
+    @property
+    def l(self) -> float:
+        """Wheel base ``l = l_f + l_r`` [m]."""
+        return self.l_f + self.l_r
+
+    @property
+    def steer_balance(self) -> float:
+        """``c_r l_r - c_f l_f`` [N m/rad]: > 0 understeer, 0 neutral steer, < 0 oversteer."""
+        return self.c_r * self.l_r - self.c_f * self.l_f
+
+
+@dataclass(frozen=True)
+class SensorGeometry:
+    """Where the lateral displacement sensors sit along the car's axis.
+
+    Attributes
+    ----------
+    d_s : float
+        Front sensor S ahead of the CG [m]. Default 1.96 m: the Table 1 car's front bumper
+        (look-down sensing). May be negative (behind the CG) for studies of eq. (7).
+    d_t : float
+        Tail sensor T behind the CG [m] (virtual look-ahead method II, eq. 26). Default
+        2.84 m: the rear bumper of a 4.8 m long car whose front bumper is 1.96 m ahead of
+        the CG (the paper gives no value; this is an assumption).
+    """
+
+    d_s: float = 1.96
+    d_t: float = 2.84
+
+    def __post_init__(self) -> None:
+        for name in ("d_s", "d_t"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite distance [m], got {value!r}")
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Position-controlled steering actuator A(s), eq. (8).
+
+    A(s) is a third-order Butterworth low-pass with unit DC gain,
+
+    .. math:: A(s) = \\frac{\\omega_a^3}{(s + \\omega_a)(s^2 + \\omega_a s + \\omega_a^2)},
+              \\qquad \\omega_a = 2 \\pi f_a,
+
+    so its -3 dB point lies exactly at ``bandwidth_hz`` (|A(j omega_a)| = 1/sqrt(2)) and its
+    phase there is -135 deg. The paper asks for third or higher order, at most 10 Hz,
+    worst case 5 Hz.
+
+    Attributes
+    ----------
+    bandwidth_hz : float
+        -3 dB bandwidth f_a [Hz], > 0 (the paper's range is 5-10 Hz).
+    """
+
+    bandwidth_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "bandwidth_hz", check_positive("bandwidth_hz", self.bandwidth_hz))
+
+    @property
+    def omega_a(self) -> float:
+        """Bandwidth as angular frequency ``omega_a = 2 pi f_a`` [rad/s]."""
+        return 2.0 * math.pi * self.bandwidth_hz
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Speed and adhesion at which the linear model is evaluated.
+
+    Attributes
+    ----------
+    v : float
+        Speed [m/s], > 0.
+    mu : float
+        Road adhesion factor in (0, 1].
+    """
+
+    v: float = 40.0
+    mu: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "v", check_v(self.v))
+        object.__setattr__(self, "mu", check_mu(self.mu))

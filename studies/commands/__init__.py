@@ -1,0 +1,1 @@
+"""The subcommands of the ``lanekeep`` CLI (see :mod:`studies.cli`)."""
