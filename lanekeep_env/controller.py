@@ -1,0 +1,156 @@
+"""The controller abstraction shared by classical and learned steering controllers.
+
+A controller maps the env's raw measurements (named signals, see :data:`SIGNALS`) to the
+commanded steering angle ``delta`` [rad]. Every controller has
+
+(a) a linear time-invariant form at an operating point, :meth:`Controller.lti`, a
+    python-control ``StateSpace`` (continuous, dt = 0, or discrete, dt > 0) whose inputs are
+    named after the signals in :attr:`Controller.inputs` and whose one output is ``delta``;
+(b) a stateful policy that runs in the env, :meth:`Controller.reset` and
+    :meth:`Controller.act`, consistent with (a).
+
+Sign convention: the LTI form is the controller as implemented, ``delta = K(s) y``. A
+displacement feedback that stabilises the car has K = -C(s) with C > 0 (see
+:mod:`lanekeep_env.plant`). The loop broken at the steering command is L(s) = -K(s) P(s)
+with P the plant from ``delta`` to the measured signals, so that negative-feedback margin
+formulas apply to L.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
+
+import control as ct
+import numpy as np
+
+__all__ = ["SIGNALS", "Controller", "LTIController", "check_command"]
+
+#: Measured signals a controller may read, with units. ``v`` is a scheduling variable: it
+#: is read by the policy but does not appear as an input of the LTI form at fixed v.
+SIGNALS: dict[str, str] = {
+    "dy_S": "lateral displacement at the front sensor S, d_S ahead of the CG [m]",
+    "dy_T": "lateral displacement at the tail sensor T, d_T behind the CG [m]",
+    "r": "yaw rate from a gyro [rad/s]",
+    "v": "speed [m/s]",
+    "rho_ref": "curvature preview: road curvature at the CG's position [1/m]",
+}
+
+
+def check_command(delta: float, name: str = "delta") -> float:
+    """Return ``delta`` as float, or raise a ``ValueError`` if it is NaN or infinite."""
+    delta = float(delta)
+    if not math.isfinite(delta):
+        raise ValueError(f"{name} (steering command) must be finite, got {delta!r}")
+    return delta
+
+
+class Controller(ABC):
+    """A steering controller: an LTI form for analysis and a policy for the env.
+
+    Attributes
+    ----------
+    name : str
+        Registry name (e.g. ``"case1"``) or run directory.
+    inputs : tuple of str
+        The measured signals it reads, from :data:`SIGNALS`, in the order of the LTI form's
+        inputs (``v`` excluded from the LTI inputs: it is the operating point).
+    """
+
+    name: str = "controller"
+    inputs: tuple[str, ...] = ("dy_S",)
+
+    @property
+    def lti_inputs(self) -> tuple[str, ...]:
+        """Inputs of the LTI form: :attr:`inputs` without the scheduling variable ``v``."""
+        return tuple(s for s in self.inputs if s != "v")
+
+    @abstractmethod
+    def lti(self, v: float) -> ct.StateSpace:
+        """The LTI form at speed ``v`` [m/s]: inputs :attr:`lti_inputs`, output ``delta``."""
+
+    @abstractmethod
+    def reset(self, *, v: float, dt: float) -> None:
+        """Start an episode at speed ``v`` [m/s] with control period ``dt`` [s]."""
+
+    @abstractmethod
+    def act(self, y: Mapping[str, float]) -> float:
+        """One control step: measurements ``y`` (by signal name) -> command ``delta`` [rad]."""
+
+    def describe(self) -> str:
+        """One-line description for listings (first docstring line by default)."""
+        doc = (type(self).__doc__ or "").strip().splitlines()
+        return doc[0] if doc else type(self).__name__
+
+
+class LTIController(Controller):
+    """A controller that *is* its LTI form: the policy runs ``lti(v)`` discretized at ``dt``.
+
+    Parameters
+    ----------
+    name : str
+        Registry name.
+    inputs : sequence of str
+        Signals read (see :data:`SIGNALS`).
+    lti_fn : callable ``v -> StateSpace``
+        The design, scheduled on speed. Continuous forms are discretized at the env's
+        period with ``method`` at :meth:`reset`; discrete forms must have dt equal to it.
+    method : str
+        ``ct.sample_system`` method for continuous designs (default ``"tustin"``).
+    description : str
+        One line for listings.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        inputs: Sequence[str],
+        lti_fn: Callable[[float], ct.StateSpace],
+        *,
+        method: str = "tustin",
+        description: str = "",
+    ) -> None:
+        unknown = [s for s in inputs if s not in SIGNALS]
+        if unknown:
+            raise ValueError(f"inputs: unknown signal(s) {unknown}; allowed: {sorted(SIGNALS)}")
+        self.name = name
+        self.inputs = tuple(inputs)
+        self._lti_fn = lti_fn
+        self.method = method
+        self.description = description
+        self._sys: ct.StateSpace | None = None
+        self._x: np.ndarray | None = None
+
+    def describe(self) -> str:
+        return self.description or super().describe()
+
+    def lti(self, v: float) -> ct.StateSpace:
+        sys = ct.ss(self._lti_fn(float(v)))
+        return ct.ss(
+            sys.A, sys.B, sys.C, sys.D, sys.dt,
+            inputs=list(self.lti_inputs), outputs=["delta"], name=self.name,
+        )  # fmt: skip
+
+    def discrete(self, v: float, dt: float) -> ct.StateSpace:
+        """The LTI form at ``v`` as a discrete system with period ``dt`` [s]."""
+        sys = self.lti(v)
+        if sys.isctime():
+            return ct.sample_system(sys, dt, method=self.method)
+        if not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
+            raise ValueError(
+                f"dt: controller {self.name} is discrete with dt={sys.dt}, env dt={dt}"
+            )
+        return sys
+
+    def reset(self, *, v: float, dt: float) -> None:
+        self._sys = self.discrete(v, dt)
+        self._x = np.zeros(self._sys.nstates)
+
+    def act(self, y: Mapping[str, float]) -> float:
+        if self._sys is None or self._x is None:
+            raise RuntimeError(f"{self.name}: call reset() before act()")
+        u = np.array([float(y[s]) for s in self.lti_inputs])
+        out = self._sys.C @ self._x + self._sys.D @ u
+        self._x = self._sys.A @ self._x + self._sys.B @ u
+        return check_command(out[0])
