@@ -13,7 +13,7 @@ def _p_lookdown() -> LTIController:
     return LTIController(
         "p_lookdown",
         ("dy_S",),
-        lambda v: ct.ss(-0.03),
+        lambda v: ct.tf(-0.03, 1),
         description="placeholder P controller delta = -0.03 dy_S (to be replaced by designs)",
     )
 
