@@ -1,0 +1,237 @@
+"""Training callbacks, one job each: progress bar, episode log, fixed-seed evaluation.
+
+All of them read the env's ``info["dy_S"]`` (true lateral displacement at the sensor [m]) to
+track the per-episode peak |dy_S|, the number the nominal requirement bounds (0.15 m).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+__all__ = [
+    "CheckpointCallback",
+    "EpisodeLogCallback",
+    "FixedSeedEvalCallback",
+    "ProgressCallback",
+    "evaluate_policy",
+]
+
+
+class _EpisodeTracker:
+    """Accumulates per-env episode reward and peak |dy_S| from the rollout locals."""
+
+    def __init__(self) -> None:
+        self.reward: np.ndarray | None = None
+        self.peak: np.ndarray | None = None
+
+    def update(self, rewards, dones, infos) -> list[tuple[float, float]]:
+        rewards = np.asarray(rewards, dtype=float)
+        if self.reward is None:
+            self.reward = np.zeros_like(rewards)
+            self.peak = np.zeros_like(rewards)
+        self.reward += rewards
+        finished = []
+        for i, info in enumerate(infos):
+            dy = info.get("dy_S")
+            if dy is not None:
+                self.peak[i] = max(self.peak[i], abs(float(dy)))
+            if dones[i]:
+                finished.append((float(self.reward[i]), float(self.peak[i])))
+                self.reward[i] = 0.0
+                self.peak[i] = 0.0
+        return finished
+
+
+class ProgressCallback(BaseCallback):
+    """A tqdm progress bar over the total steps with the mean episode reward and peak |dy_S|
+    of the last 20 training episodes."""
+
+    def __init__(self, total_steps: int, window: int = 20) -> None:
+        super().__init__()
+        self.total_steps = int(total_steps)
+        self._tracker = _EpisodeTracker()
+        self._recent: deque[tuple[float, float]] = deque(maxlen=window)
+        self._bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        self._bar = tqdm(
+            total=self.total_steps, initial=int(self.model.num_timesteps), unit="step",
+            desc="train", dynamic_ncols=True,
+        )  # fmt: skip
+
+    def _on_step(self) -> bool:
+        done = self._tracker.update(
+            self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+        )
+        self._recent.extend(done)
+        if self._bar is not None:
+            self._bar.n = min(int(self.model.num_timesteps), self.total_steps)
+            if done and self._recent:
+                r = np.mean([x[0] for x in self._recent])
+                p = np.mean([x[1] for x in self._recent])
+                self._bar.set_postfix_str(f"reward {r:.1f}  peak|dy_S| {p:.3f} m")
+            self._bar.refresh()
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+class EpisodeLogCallback(BaseCallback):
+    """Appends every finished training episode to a CSV: steps, reward, peak |dy_S| [m]."""
+
+    FIELDS = ("steps", "episode_reward", "peak_dy_S_m")
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self.path = Path(path)
+        self._tracker = _EpisodeTracker()
+
+    def _on_training_start(self) -> None:
+        if not self.path.exists():
+            with self.path.open("w", newline="") as fh:
+                csv.writer(fh).writerow(self.FIELDS)
+
+    def _on_step(self) -> bool:
+        done = self._tracker.update(
+            self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+        )
+        if done:
+            with self.path.open("a", newline="") as fh:
+                w = csv.writer(fh)
+                for reward, peak in done:
+                    w.writerow([int(self.model.num_timesteps), f"{reward:.6g}", f"{peak:.6g}"])
+        return True
+
+
+def evaluate_policy(
+    predict: Callable[[np.ndarray], np.ndarray],
+    make_env: Callable[[], object],
+    seeds: list[int],
+) -> dict[str, float]:
+    """Run one deterministic episode per seed; mean reward, mean/max peak |dy_S|, failures.
+
+    ``predict`` maps a raw env observation to an action (normalization included).
+    """
+    rewards, peaks, fails = [], [], 0
+    env = make_env()
+    try:
+        for seed in seeds:
+            obs, info = env.reset(seed=int(seed))
+            total, peak = 0.0, abs(float(info.get("dy_S", 0.0)))
+            while True:
+                obs, r, terminated, truncated, info = env.step(predict(obs))
+                total += float(r)
+                peak = max(peak, abs(float(info["dy_S"])))
+                if terminated or truncated:
+                    fails += int(terminated)
+                    break
+            rewards.append(total)
+            peaks.append(peak)
+    finally:
+        env.close()
+    return {
+        "mean_reward": float(np.mean(rewards)),
+        "mean_peak_dy_S_m": float(np.mean(peaks)),
+        "max_peak_dy_S_m": float(np.max(peaks)),
+        "failures": int(fails),
+        "episodes": len(seeds),
+    }
+
+
+class FixedSeedEvalCallback(BaseCallback):
+    """Every ``eval_freq`` steps, evaluate the deterministic policy on the same seeds and keep
+    the best model (by mean reward) with its normalization statistics in ``best_dir``.
+
+    Results are appended to ``log_path`` (CSV: steps, mean_reward, mean/max peak |dy_S|,
+    failures).
+    """
+
+    FIELDS = ("steps", "mean_reward", "mean_peak_dy_S_m", "max_peak_dy_S_m", "failures")
+
+    def __init__(
+        self,
+        make_env: Callable[[], object],
+        seeds: list[int],
+        eval_freq: int,
+        best_dir: Path,
+        log_path: Path,
+    ) -> None:
+        super().__init__()
+        self.make_env = make_env
+        self.seeds = list(seeds)
+        self.eval_freq = int(eval_freq)
+        self.best_dir = Path(best_dir)
+        self.log_path = Path(log_path)
+        self.best_reward = -np.inf
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        self._next = (int(self.model.num_timesteps) // self.eval_freq + 1) * self.eval_freq
+        if self.log_path.exists():
+            with self.log_path.open() as fh:
+                rows = list(csv.DictReader(fh))
+            if rows:
+                self.best_reward = max(float(r["mean_reward"]) for r in rows)
+        else:
+            with self.log_path.open("w", newline="") as fh:
+                csv.writer(fh).writerow(self.FIELDS)
+
+    def evaluate(self) -> dict[str, float]:
+        vecnorm = self.model.get_vec_normalize_env()
+
+        def predict(obs: np.ndarray) -> np.ndarray:
+            o = vecnorm.normalize_obs(obs) if vecnorm is not None else obs
+            action, _ = self.model.predict(o, deterministic=True)
+            return action
+
+        return evaluate_policy(predict, self.make_env, self.seeds)
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps < self._next:
+            return True
+        self._next += self.eval_freq
+        res = self.evaluate()
+        with self.log_path.open("a", newline="") as fh:
+            csv.writer(fh).writerow(
+                [int(self.model.num_timesteps)] + [res[k] for k in self.FIELDS[1:]]
+            )
+        self.logger.record("eval/mean_reward", res["mean_reward"])
+        self.logger.record("eval/max_peak_dy_S_m", res["max_peak_dy_S_m"])
+        if res["mean_reward"] > self.best_reward:
+            self.best_reward = res["mean_reward"]
+            self.best_dir.mkdir(parents=True, exist_ok=True)
+            self.model.save(self.best_dir / "model.zip")
+            vecnorm = self.model.get_vec_normalize_env()
+            if vecnorm is not None:
+                vecnorm.save(str(self.best_dir / "vecnormalize.pkl"))
+        return True
+
+
+class CheckpointCallback(BaseCallback):
+    """Calls ``save(model)`` every ``freq`` env steps (model, VecNormalize, replay buffer),
+    so that ``--resume`` can continue from the newest checkpoint."""
+
+    def __init__(self, freq: int, save: Callable[[object], object]) -> None:
+        super().__init__()
+        self.freq = int(freq)
+        self.save = save
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        self._next = (int(self.model.num_timesteps) // self.freq + 1) * self.freq
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps >= self._next:
+            self._next += self.freq
+            self.save(self.model)
+        return True

@@ -1,0 +1,190 @@
+"""Training configuration: presets shipped as YAML, command-line overrides, validation.
+
+Preset files live in ``agents/presets/<algo>.yml``, keyed by scenario with a ``default``
+fallback (rl-zoo3 style). Each scenario maps preset names to::
+
+    {n_envs: int, steps: int, hyperparams: {...SB3 kwargs...}, env: {...env kwargs...}}
+
+Overrides come as ``key:value`` strings (``learning_rate:1e-3``, ``policy_kwargs:{net_arch:
+[64, 64]}``); values are parsed as YAML. An unknown hyperparameter (not an argument of the
+SB3 algorithm's constructor) is an error that names it.
+"""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "ALGOS",
+    "TrainConfig",
+    "algo_class",
+    "load_preset",
+    "parse_overrides",
+    "resolve_config",
+]
+
+#: Supported algorithms.
+ALGOS = ("ppo", "sac", "td3")
+
+#: Keys of the SB3 constructors that lanekeep sets itself and a preset may not.
+_RESERVED = {"env", "policy", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model"}
+
+
+def algo_class(algo: str):
+    """The stable-baselines3 class for ``algo`` (``ppo``, ``sac`` or ``td3``)."""
+    if algo not in ALGOS:
+        raise ValueError(f"--algo: unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+
+
+def _preset_file(algo: str) -> dict[str, Any]:
+    text = resources.files("agents").joinpath("presets", f"{algo}.yml").read_text()
+    data = yaml.safe_load(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"preset file for {algo} is not a mapping")
+    return data
+
+
+def load_preset(algo: str, scenario: str, preset: str) -> dict[str, Any]:
+    """The preset ``preset`` of ``algo`` for ``scenario`` (falling back to ``default``)."""
+    algo_class(algo)
+    data = _preset_file(algo)
+    table = data.get(scenario) or {}
+    if preset not in table:
+        table = data.get("default", {})
+    if preset not in table:
+        known = sorted(set(data.get(scenario, {}) or {}) | set(data.get("default", {}) or {}))
+        raise ValueError(
+            f"--preset: unknown preset {preset!r} for {algo}/{scenario}; known: {', '.join(known)}"
+        )
+    return dict(table[preset])
+
+
+def parse_overrides(items: list[str] | None, what: str) -> dict[str, Any]:
+    """Parse ``key:value`` strings (values as YAML) into a dict; ``what`` names the flag."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key.strip():
+            raise ValueError(f"{what}: expected key:value, got {item!r}")
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{what}: cannot parse the value of {key!r}: {exc}") from None
+        if isinstance(parsed, str):  # YAML 1.1 reads "1e-3" as a string; numbers win
+            try:
+                parsed = float(parsed)
+            except ValueError:
+                pass
+        out[key.strip()] = parsed
+    return out
+
+
+def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
+    cls = algo_class(algo)
+    allowed = set(inspect.signature(cls.__init__).parameters) - {"self"} - _RESERVED
+    unknown = sorted(set(hyperparams) - allowed)
+    if unknown:
+        raise ValueError(
+            f"--params: unknown hyperparameter(s) {unknown} for {algo}; "
+            f"allowed: {', '.join(sorted(allowed))}"
+        )
+
+
+@dataclass
+class TrainConfig:
+    """Everything that determines a training run (saved as ``config.yml``).
+
+    Attributes
+    ----------
+    algo : str
+        ``ppo``, ``sac`` or ``td3``.
+    scenario : str
+        Env scenario preset trained on (``train``, ``nominal``, ``extreme``).
+    preset : str
+        Name of the hyperparameter preset.
+    steps : int
+        Total environment steps (over all parallel envs), > 0.
+    seed : int
+        Seed of every random draw (env, network init, exploration, evaluation).
+    n_envs : int
+        Parallel training envs, >= 1.
+    hyperparams : dict
+        Keyword arguments of the SB3 algorithm.
+    env : dict
+        Keyword arguments of ``gymnasium.make("lanekeep/LaneKeep-v0", scenario=..., **env)``.
+    eval_episodes : int
+        Episodes of each periodic evaluation (fixed seeds).
+    eval_freq : int
+        Environment steps between evaluations (and checkpoints).
+    """
+
+    algo: str
+    scenario: str
+    preset: str
+    steps: int
+    seed: int
+    n_envs: int
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 5
+    eval_freq: int = 5000
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"config: unknown key(s) {unknown}; allowed: {sorted(known)}")
+        return cls(**data)
+
+
+def resolve_config(
+    *,
+    algo: str,
+    scenario: str,
+    preset: str,
+    steps: int | None = None,
+    seed: int = 0,
+    n_envs: int | None = None,
+    params: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    eval_episodes: int = 5,
+    eval_freq: int | None = None,
+) -> TrainConfig:
+    """Merge a preset with command-line values and validate the result."""
+    base = load_preset(algo, scenario, preset)
+    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env"})
+    if unknown:
+        raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
+    hyper = {**(base.get("hyperparams") or {}), **(params or {})}
+    _check_hyperparams(algo, hyper)
+    env = {**(base.get("env") or {}), **(env_kwargs or {})}
+    steps = int(steps if steps is not None else base.get("steps", 10000))
+    if steps <= 0:
+        raise ValueError(f"--steps must be > 0, got {steps}")
+    n_envs = int(n_envs if n_envs is not None else base.get("n_envs", 1))
+    if n_envs < 1:
+        raise ValueError(f"--n-envs must be >= 1, got {n_envs}")
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
+    if eval_freq is None:
+        eval_freq = max(1000, min(10000, steps // 5))
+    if eval_freq < 1:
+        raise ValueError(f"eval_freq must be >= 1, got {eval_freq}")
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
+    return TrainConfig(
+        algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
+        hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
+    )  # fmt: skip

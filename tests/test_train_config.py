@@ -1,0 +1,63 @@
+"""Training configuration: presets, overrides and their errors (no training here)."""
+
+from __future__ import annotations
+
+import pytest
+
+from agents.config import TrainConfig, load_preset, parse_overrides, resolve_config
+
+
+def test_presets_ship_for_every_algo() -> None:
+    for algo in ("ppo", "sac", "td3"):
+        for preset in ("small", "reference"):
+            p = load_preset(algo, "train", preset)
+            assert p["steps"] > 0 and isinstance(p["hyperparams"], dict)
+
+
+def test_overrides_are_parsed_as_yaml() -> None:
+    out = parse_overrides(["learning_rate:1e-3", "policy_kwargs:{net_arch: [8, 8]}"], "--params")
+    assert out == {"learning_rate": 1e-3, "policy_kwargs": {"net_arch": [8, 8]}}
+
+
+def test_resolve_merges_preset_and_overrides() -> None:
+    cfg = resolve_config(
+        algo="ppo", scenario="train", preset="small", steps=2048, seed=3,
+        params={"learning_rate": 1e-3}, env_kwargs={"v": 30.0},
+    )  # fmt: skip
+    assert cfg.hyperparams["learning_rate"] == 1e-3
+    assert (
+        cfg.hyperparams["n_steps"] == load_preset("ppo", "train", "small")["hyperparams"]["n_steps"]
+    )
+    assert cfg.env["v"] == 30.0
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"algo": "dqn"}, "--algo"),
+        ({"preset": "huge"}, "--preset"),
+        ({"steps": 0}, "--steps"),
+        ({"n_envs": 0}, "--n-envs"),
+        ({"params": {"learning_rat": 1e-3}}, "learning_rat"),
+        ({"params": {"seed": 1}}, "seed"),
+        ({"seed": -5}, "--seed"),
+    ],
+)
+def test_bad_input_names_the_parameter(kwargs: dict, match: str) -> None:
+    base = {"algo": "ppo", "scenario": "train", "preset": "small"}
+    with pytest.raises(ValueError, match=match):
+        resolve_config(**{**base, **kwargs})
+
+
+@pytest.mark.parametrize("item", ["novalue", ":3", "a:[1,"])
+def test_bad_override_syntax(item: str) -> None:
+    with pytest.raises(ValueError, match="--params"):
+        parse_overrides([item], "--params")
+
+
+def test_unknown_config_key_in_saved_run() -> None:
+    cfg = resolve_config(algo="sac", scenario="train", preset="small")
+    data = cfg.to_dict() | {"colour": "red"}
+    with pytest.raises(ValueError, match="colour"):
+        TrainConfig.from_dict(data)
