@@ -64,7 +64,7 @@ class ProgressCallback(BaseCallback):
 
         self._bar = tqdm(
             total=self.total_steps, initial=int(self.model.num_timesteps), unit="step",
-            desc="train", dynamic_ncols=True,
+            desc="train", dynamic_ncols=True, mininterval=0.5,
         )  # fmt: skip
 
     def _on_step(self) -> bool:
@@ -73,12 +73,12 @@ class ProgressCallback(BaseCallback):
         )
         self._recent.extend(done)
         if self._bar is not None:
-            self._bar.n = min(int(self.model.num_timesteps), self.total_steps)
             if done and self._recent:
                 r = np.mean([x[0] for x in self._recent])
                 p = np.mean([x[1] for x in self._recent])
-                self._bar.set_postfix_str(f"reward {r:.1f}  peak|dy_S| {p:.3f} m")
-            self._bar.refresh()
+                self._bar.set_postfix_str(f"reward {r:.1f}  peak|dy_S| {p:.3f} m", refresh=False)
+            # update() redraws at most every mininterval seconds
+            self._bar.update(min(int(self.model.num_timesteps), self.total_steps) - self._bar.n)
         return True
 
     def _on_training_end(self) -> None:

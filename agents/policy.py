@@ -1,0 +1,193 @@
+"""A trained run directory as a :class:`~lanekeep_env.controller.Controller`.
+
+The deployed path of a learned policy, reproduced from the run directory alone:
+
+1. raw measurements ``y_k`` (by signal name) and the policy's own past commands build the
+   observation ``o_k`` exactly as the env does (:class:`lanekeep_env.observation.ObservationBuilder`
+   with the run's env config);
+2. VecNormalize: ``o_n = clip((o_k - mean) / sqrt(var + eps), -clip_obs, clip_obs)``;
+3. the deterministic actor: PPO's Gaussian mean, SAC's ``tanh(mean)``, TD3's actor;
+4. SB3's action post-processing to the Box [-1, 1] (PPO clips; SAC/TD3 unscale, identity here);
+5. the env: ``delta = delta_max * clip(a, -1, 1)`` [rad].
+
+Its LTI form (:meth:`LearnedController.lti`) is the linearization of that path at the lane
+centre (:mod:`agents.linearize`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import control as ct
+import numpy as np
+import yaml
+
+from lanekeep_env.controller import Controller, check_command
+from lanekeep_env.observation import ObservationBuilder
+
+from .config import TrainConfig, algo_class
+
+__all__ = ["DeployedPolicy", "LearnedController", "load_deployed", "load_run_config"]
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The ``config.yml`` of a run directory (clear errors for missing or corrupt files)."""
+    run_dir = Path(run_dir)
+    path = run_dir / "config.yml"
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"run directory {run_dir} does not exist")
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir} is not a run directory: no config.yml")
+    try:
+        data = yaml.safe_load(path.read_text())
+        return TrainConfig.from_dict(data)
+    except (yaml.YAMLError, TypeError, ValueError) as exc:
+        raise ValueError(f"corrupt run config {path}: {exc}") from None
+
+
+@dataclass
+class DeployedPolicy:
+    """Everything of the deployed map obs -> action, loaded from a run directory.
+
+    Attributes
+    ----------
+    model : stable_baselines3 BaseAlgorithm
+        The trained model (on the CPU).
+    obs_mean, obs_var : ndarray
+        VecNormalize running statistics of the observation.
+    clip_obs, epsilon : float
+        VecNormalize clipping bound and epsilon.
+    builder : ObservationBuilder
+        The env's observation builder for this run's env config (n = 1).
+    delta_max : float
+        The env's steering command scale [rad].
+    dt : float
+        The env's control period [s].
+    config : TrainConfig
+    """
+
+    model: object
+    obs_mean: np.ndarray
+    obs_var: np.ndarray
+    clip_obs: float
+    epsilon: float
+    builder: ObservationBuilder
+    delta_max: float
+    dt: float
+    config: TrainConfig
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """VecNormalize's observation transform (step 2)."""
+        o = (np.asarray(obs, dtype=np.float64) - self.obs_mean) / np.sqrt(
+            self.obs_var + self.epsilon
+        )
+        return np.clip(o, -self.clip_obs, self.clip_obs)
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic action in [-1, 1] for a raw env observation (steps 2-4), via SB3."""
+        o = self.normalize(obs).astype(np.float32)
+        a, _ = self.model.predict(o, deterministic=True)
+        return np.asarray(a, dtype=np.float64)
+
+    def delta(self, obs: np.ndarray) -> float:
+        """Commanded steering angle [rad] for a raw env observation (steps 2-5)."""
+        a = float(np.squeeze(self.action(obs)))
+        return self.delta_max * min(1.0, max(-1.0, a))
+
+
+def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
+    """Load the deployed policy of a run: ``which`` is ``"best"`` or ``"final"``."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from .train import make_env
+
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    if which not in ("best", "final"):
+        raise ValueError(f"which must be 'best' or 'final', got {which!r}")
+    base = run_dir / "best" if which == "best" else run_dir
+    model_path, vn_path = base / "model.zip", base / "vecnormalize.pkl"
+    for p in (model_path, vn_path):
+        if not p.exists():
+            raise FileNotFoundError(f"missing {p} (is the run finished?)")
+    env = make_env(cfg.scenario, cfg.env)
+    u = env.unwrapped
+    b = u.observation_builder
+    builder = ObservationBuilder(b.signals, b.history, b.command_history, b.delta_max, b.dt)
+    delta_max, dt = float(u.delta_max), float(u.dt)
+    try:
+        model = algo_class(cfg.algo).load(model_path, device="cpu")
+    except Exception as exc:
+        raise ValueError(f"corrupt model file {model_path}: {type(exc).__name__}: {exc}") from None
+    try:
+        vn = VecNormalize.load(str(vn_path), DummyVecEnv([lambda: env]))
+    except Exception as exc:
+        raise ValueError(
+            f"corrupt normalization file {vn_path}: {type(exc).__name__}: {exc}"
+        ) from None
+    if vn.obs_rms.mean.shape != (builder.dim,):
+        raise ValueError(
+            f"{vn_path}: observation size {vn.obs_rms.mean.shape} does not match the env's "
+            f"({builder.dim},)"
+        )
+    return DeployedPolicy(
+        model=model,
+        obs_mean=np.asarray(vn.obs_rms.mean, dtype=np.float64),
+        obs_var=np.asarray(vn.obs_rms.var, dtype=np.float64),
+        clip_obs=float(vn.clip_obs),
+        epsilon=float(vn.epsilon),
+        builder=builder,
+        delta_max=delta_max,
+        dt=dt,
+        config=cfg,
+    )
+
+
+class LearnedController(Controller):
+    """A trained RL steering policy (a run directory) as a controller.
+
+    Its inputs are the run's observed signals; it keeps its own observation history (the
+    env's exact construction) and its past commands. Its LTI form is the linearization at
+    the lane centre (Delta y = 0, straight road, zero history) at speed v.
+    """
+
+    def __init__(self, run_dir: Path | str, which: str = "best") -> None:
+        self.run_dir = Path(run_dir)
+        self.policy = load_deployed(self.run_dir, which)
+        self.name = str(run_dir)
+        self.inputs = tuple(self.policy.builder.signals)
+        self._started = False
+        self._last = 0.0
+        self._lti_cache: dict[float, ct.StateSpace] = {}
+
+    def describe(self) -> str:
+        c = self.policy.config
+        return f"learned {c.algo.upper()} policy ({c.preset}, {c.steps} steps, seed {c.seed})"
+
+    def reset(self, *, v: float, dt: float) -> None:
+        if not math.isclose(dt, self.policy.dt, rel_tol=1e-9):
+            raise ValueError(f"dt: policy {self.name} was trained at dt={self.policy.dt}, got {dt}")
+        self._started = False
+        self._last = 0.0
+
+    def act(self, y: Mapping[str, float]) -> float:
+        b = self.policy.builder
+        obs = b.step(y, self._last) if self._started else b.reset(y)
+        self._started = True
+        self._last = check_command(self.policy.delta(obs))
+        return self._last
+
+    def linearization(self, v: float):
+        """The :class:`agents.linearize.Linearization` at speed ``v`` (cached)."""
+        from .linearize import linearize
+
+        return linearize(self.policy, v)
+
+    def lti(self, v: float) -> ct.StateSpace:
+        v = float(v)
+        if v not in self._lti_cache:
+            self._lti_cache[v] = self.linearization(v).controller
+        return self._lti_cache[v]
