@@ -1,21 +1,246 @@
-"""Imports every design module so that each registers its controllers (see registry)."""
+"""The classical designs of section 4 (plus LQG) as registered :class:`Controller` objects.
+
+| name           | sensors                       | geometry       | design                         |
+|----------------|-------------------------------|----------------|--------------------------------|
+| case1          | dy_S                          | d_S = 16.9 m   | P, C = 0.03 (paper, 4.1)       |
+| case1_lookdown | dy_S                          | d_S = 1.96 m   | the same P at the front bumper |
+| case2          | dy_S                          | d_S = 5.8 m    | PIDmTn around 0.03 L(50)       |
+| vla1           | dy_S, r, rho_ref (+ v)        | d_S = 1.96 m   | Method I, d_v = 25 m, k(v)     |
+| vla2           | dy_S, dy_T (+ v)              | 1.96 / 2.84 m  | Method II (eq. 29), k(v)       |
+| vla3           | dy_S, dy_T, r, rho_ref (+ v)  | 1.96 / 2.84 m  | Method III (Kalman), k(v)      |
+| zeromod        | dy_S, dy_T (+ v)              | 1.96 / 2.84 m  | eq. (30), K_T(v), L(50), k(v)  |
+| lqg            | dy_S, dy_T, r, rho_ref (+ v)  | 1.96 / 2.84 m  | LQR + Kalman, re-solved at v   |
+
+Gains left open by the paper, k(v), are scheduled by :mod:`classical.schedule`: the largest
+gain with closed-loop stability, phase margin >= 35 deg and gain margin >= 2 at
+mu in {0.5, 1} and actuator bandwidth in {5, 10} Hz, tuned at v = 10, 15, ..., 40 m/s.
+(35 deg rather than 45 deg: with a 5 Hz actuator and integral action the virtual
+look-ahead structures here cannot reach 45 deg at every v -- measured, see the report.)
+"""
 
 from __future__ import annotations
 
+from functools import cache, lru_cache
+
+import control as ct
+
 from lanekeep_env.controller import LTIController
+from lanekeep_env.params import ActuatorParams, SensorGeometry
+from lanekeep_env.plant import lateral_plant_ss
 
+from . import dual_roles as dr
+from .compensators import lead, pidmtn
+from .lqg import LQGWeights, lqg_lti
 from .registry import register
+from .schedule import GainSchedule
+from .virtual_lookahead import heading_kalman_gain, method1_lti, method2_lti, method3_lti
+from .zero_modification import optimal_K_T, zeromod_lti
+
+__all__ = ["DESIGN_NAMES", "SCHEDULE_CRITERION"]
+
+#: Criterion for scheduled gains (see the module docstring).
+SCHEDULE_CRITERION = {"pm_min_deg": 35.0, "gm_min": 2.0}
+#: Per-design criteria: zeromod cannot reach 35 deg at v >= 25 m/s (measured: no admissible
+#: gain at 30 deg either), so it is scheduled for 25 deg.
+_CRITERIA = {
+    "vla1": SCHEDULE_CRITERION,
+    "vla2": SCHEDULE_CRITERION,
+    "vla3": SCHEDULE_CRITERION,
+    "zeromod": {"pm_min_deg": 25.0, "gm_min": 2.0},
+}
+LOOKDOWN = SensorGeometry()  # d_S = 1.96 m front bumper, d_T = 2.84 m tail
+D_V = 25.0  # virtual look-ahead [m] of vla1-3: chosen so that Method II meets the criterion
+T_I = 10.0  # integral time of C_0 [s]: 1/T_I a decade+ below cross-over (~1.5-4 rad/s)
+T_F = 0.02  # roll-off of C_0 [s]: pole at 50 rad/s, above the 5 Hz actuator (31 rad/s)
+OMEGA_H = 0.2  # Method I heading high-pass corner [rad/s], a decade below cross-over
+GYRO_PSD = 0.002**2  # gyro noise intensity [rad^2/s] (assumption)
+HEADING_PSD = (2**0.5 * 0.01 / (LOOKDOWN.d_s + LOOKDOWN.d_t)) ** 2  # 1 cm sensors [rad^2 s]
+ZM_T_S, ZM_T_T = 0.05, 0.02  # eq. (30) filter time constants [s], T_S > T_T
 
 
-def _p_lookdown() -> LTIController:
-    import control as ct
+def _C0() -> ct.TransferFunction:
+    """C_0 = (1 + 1/(T_I s)) / (T_F s + 1): PIDmTn with m = 0, n = 1, unit K_P."""
+    return pidmtn(1.0, T_I, (), (1.0 / T_F,))
 
+
+def _factory(unit_lti, geometry):
+    def f(v: float, mu: float, fa: float):
+        return unit_lti(v), lateral_plant_ss(v, mu, geometry=geometry, actuator=ActuatorParams(fa))
+
+    return f
+
+
+def _scaled(unit: ct.StateSpace, k: float) -> ct.StateSpace:
+    return ct.ss(unit.A, unit.B, k * unit.C, k * unit.D,
+                 inputs=unit.input_labels, outputs=["delta"])  # fmt: skip
+
+
+def _vla1_unit(v: float) -> ct.StateSpace:
+    return method1_lti(_C0(), D_V, v, OMEGA_H, LOOKDOWN)
+
+
+def _vla2_unit(v: float) -> ct.StateSpace:
+    return method2_lti(_C0(), D_V, LOOKDOWN)
+
+
+def _vla3_unit(v: float) -> ct.StateSpace:
+    return method3_lti(_C0(), D_V, v, heading_kalman_gain(GYRO_PSD, HEADING_PSD), LOOKDOWN)
+
+
+def _zm_lead():
+    return lead(50.0, 1.0, 6.0, 3)
+
+
+@lru_cache(maxsize=256)
+def zeromod_K_T(v: float) -> float:
+    """K_T(v) of eq. (30) by the criterion of :func:`optimal_K_T` (pure, cached)."""
+    return optimal_K_T(v, ZM_T_S, ZM_T_T, geometry=LOOKDOWN)[0]
+
+
+def _zm_unit(v: float) -> ct.StateSpace:
+    K_T = zeromod_K_T(float(v))
+    L = _zm_lead()
+    C = pidmtn(L.gain / (1.0 - K_T), T_I, L.zeros, (*L.poles, 30.0))
+    return zeromod_lti(C, K_T, ZM_T_S, ZM_T_T)
+
+
+_UNITS = {"vla1": _vla1_unit, "vla2": _vla2_unit, "vla3": _vla3_unit, "zeromod": _zm_unit}
+
+
+@cache
+def schedule(name: str) -> GainSchedule:
+    """The tuned gain schedule k(v) of a scheduled design (pure function, cached)."""
+    return GainSchedule.tune(_factory(_UNITS[name], LOOKDOWN), **_CRITERIA[name])
+
+
+def _scheduled(name: str, inputs, description: str, params: dict, sources: dict):
+    unit = _UNITS[name]
     return LTIController(
-        "p_lookdown",
-        ("dy_S",),
-        lambda v: ct.tf(-0.03, 1),
-        description="placeholder P controller delta = -0.03 dy_S (to be replaced by designs)",
+        name,
+        (*inputs, "v"),
+        lambda v: _scaled(unit(v), schedule(name)(v)),
+        description=description,
+        required_geometry=LOOKDOWN,
+        parameters={**params, "k(v) speeds [m/s]": "10..40 step 5"},
+        sources={
+            **sources,
+            "k(v)": f"largest gain meeting {_CRITERIA[name]} at mu 0.5, 1 and 5, 10 Hz",
+        },
     )
 
 
-register("p_lookdown", _p_lookdown)
+def _case1() -> LTIController:
+    return LTIController(
+        "case1",
+        ("dy_S",),
+        lambda v: -ct.ss(dr.case1_tf()),
+        description="Case I (4.1): P control C = 0.03 rad/m with true look-ahead d_S = 16.9 m",
+        required_geometry=SensorGeometry(d_s=dr.CASE1_D_S),
+        parameters={"d_S [m]": dr.CASE1_D_S, "C [rad/m]": dr.CASE1_GAIN},
+        sources={"d_S": "paper 4.1, Fig. 12 left", "C": "paper 4.1 (v = 40; used at all v)"},
+    )
+
+
+def _case1_lookdown() -> LTIController:
+    return LTIController(
+        "case1_lookdown",
+        ("dy_S",),
+        lambda v: -ct.ss(dr.case1_tf()),
+        description="Case I's P control C = 0.03 rad/m at look-down d_S = 1.96 m (fails at speed)",
+        required_geometry=LOOKDOWN,
+        parameters={"d_S [m]": LOOKDOWN.d_s, "C [rad/m]": dr.CASE1_GAIN},
+        sources={"d_S": "front bumper, params.SensorGeometry", "C": "paper 4.1"},
+    )
+
+
+def _case2() -> LTIController:
+    p = dr.Case2Params()
+    L = dr.case2_lead(p)
+    return LTIController(
+        "case2",
+        ("dy_S",),
+        lambda v: -ct.ss(dr.case2_tf(p)),
+        description="Case II (4.1): PIDmTn 0.03 L(50) PI roll-off at d_S = 5.8 m (~d_S0)",
+        required_geometry=SensorGeometry(d_s=dr.CASE2_D_S),
+        parameters={
+            "d_S [m]": dr.CASE2_D_S,
+            "gain [rad/m]": p.gain,
+            "phi [deg]": p.phi_deg,
+            "band [rad/s]": (p.omega_lo, p.omega_hi),
+            "sections m": p.sections,
+            "alpha": L.alpha,
+            "T_I [s]": p.ti,
+            "roll-off pole [rad/s]": p.roll_off,
+        },
+        sources={
+            "d_S, gain, phi": "paper 4.1, Fig. 12 right",
+            "band": "covers measured cross-overs 0.6-2.4 rad/s over v, mu",
+            "T_I, roll-off": "Case2Params docstring criteria",
+        },
+    )
+
+
+def _vla1() -> LTIController:
+    return _scheduled(
+        "vla1", ("dy_S", "r", "rho_ref"),
+        "virtual look-ahead Method I (eq. 25): gyro + curvature preview, d_v = 25 m",
+        {"d_v [m]": D_V, "omega_h [rad/s]": OMEGA_H, "T_I [s]": T_I, "T_f [s]": T_F},
+        {"d_v": "chosen (see designs.py)", "omega_h": "a decade below cross-over"},
+    )  # fmt: skip
+
+
+def _vla2() -> LTIController:
+    return _scheduled(
+        "vla2", ("dy_S", "dy_T"),
+        "virtual look-ahead Method II (eq. 26, 29): front + tail sensors, d_v = 25 m",
+        {"d_v [m]": D_V, "T_I [s]": T_I, "T_f [s]": T_F},
+        {"d_v": "chosen (see designs.py)", "C_S, C_T": "eq. (29)"},
+    )  # fmt: skip
+
+
+def _vla3() -> LTIController:
+    k_f = heading_kalman_gain(GYRO_PSD, HEADING_PSD)
+    return _scheduled(
+        "vla3", ("dy_S", "dy_T", "r", "rho_ref"),
+        "virtual look-ahead Method III: Kalman fusion of gyro and tail-sensor heading",
+        {"d_v [m]": D_V, "K_f [rad/s]": k_f, "T_I [s]": T_I, "T_f [s]": T_F},
+        {"K_f": "ct.lqe, gyro 0.002 rad/s/sqrt(Hz), sensors 1 cm (assumptions)"},
+    )  # fmt: skip
+
+
+def _zeromod() -> LTIController:
+    return _scheduled(
+        "zeromod", ("dy_S", "dy_T"),
+        "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)",
+        {"T_S [s]": ZM_T_S, "T_T [s]": ZM_T_T, "lead": "L(50) on 1-6 rad/s, 3 sections"},
+        {"K_T(v)": "zero_modification.optimal_K_T criterion", "T_S, T_T": "chosen"},
+    )  # fmt: skip
+
+
+def _lqg() -> LTIController:
+    w = LQGWeights(r_u=0.01)
+    return LTIController(
+        "lqg",
+        ("dy_S", "dy_T", "r", "rho_ref", "v"),
+        lambda v: lqg_lti(v, w, LOOKDOWN),
+        description="LQG: LQR with integral of dy_S + Kalman filter on dy_S, dy_T, r",
+        required_geometry=LOOKDOWN,
+        parameters=dict(w.__dict__),
+        sources={"model": "lateral_plant_ss at mu = 0.75, 5 Hz", "weights": "lqg.LQGWeights"},
+    )
+
+
+_DESIGNS = {
+    "case1": _case1,
+    "case1_lookdown": _case1_lookdown,
+    "case2": _case2,
+    "vla1": _vla1,
+    "vla2": _vla2,
+    "vla3": _vla3,
+    "zeromod": _zeromod,
+    "lqg": _lqg,
+}
+DESIGN_NAMES = tuple(_DESIGNS)
+
+for _name, _f in _DESIGNS.items():
+    register(_name, _f)

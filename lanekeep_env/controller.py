@@ -14,6 +14,12 @@ displacement feedback that stabilises the car has K = -C(s) with C > 0 (see
 :mod:`lanekeep_env.plant`). The loop broken at the steering command is L(s) = -K(s) P(s)
 with P the plant from ``delta`` to the measured signals, so that negative-feedback margin
 formulas apply to L.
+
+Sensor geometry: the env places its sensors at the ``SensorGeometry`` of its config. A
+controller designed for a particular geometry (e.g. a true look-ahead sensor at d_S = 16.9 m,
+Case I of section 4.1) says so in :attr:`Controller.required_geometry`; the audit and the
+evaluation must then build the plant / env with that geometry. ``None`` means the
+controller works with whatever geometry the env has (its LTI form does not depend on it).
 """
 
 from __future__ import annotations
@@ -21,9 +27,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
+from types import MappingProxyType
 
 import control as ct
 import numpy as np
+
+from .params import SensorGeometry
 
 __all__ = ["SIGNALS", "Controller", "LTIController", "check_command"]
 
@@ -56,10 +65,21 @@ class Controller(ABC):
     inputs : tuple of str
         The measured signals it reads, from :data:`SIGNALS`, in the order of the LTI form's
         inputs (``v`` excluded from the LTI inputs: it is the operating point).
+    required_geometry : SensorGeometry or None
+        The sensor geometry (d_S ahead of, d_T behind the CG [m]) the design assumes, or
+        None if it works with the env's geometry. Analyses must build the plant with it.
+    parameters : dict
+        Design parameters (name -> value, units in the name or in :attr:`sources`).
+    sources : dict
+        Where each parameter comes from (paper section / equation, or the stated criterion
+        it was chosen by).
     """
 
     name: str = "controller"
     inputs: tuple[str, ...] = ("dy_S",)
+    required_geometry: SensorGeometry | None = None
+    parameters: Mapping[str, object] = MappingProxyType({})  # read-only default
+    sources: Mapping[str, str] = MappingProxyType({})
 
     @property
     def lti_inputs(self) -> tuple[str, ...]:
@@ -100,6 +120,10 @@ class LTIController(Controller):
         ``ct.sample_system`` method for continuous designs (default ``"tustin"``).
     description : str
         One line for listings.
+    required_geometry : SensorGeometry, optional
+        Sensor geometry the design needs (see :class:`Controller`); None: any.
+    parameters, sources : dict, optional
+        Design parameters and where they come from (see :class:`Controller`).
     """
 
     def __init__(
@@ -110,6 +134,9 @@ class LTIController(Controller):
         *,
         method: str = "tustin",
         description: str = "",
+        required_geometry: SensorGeometry | None = None,
+        parameters: Mapping[str, object] | None = None,
+        sources: Mapping[str, str] | None = None,
     ) -> None:
         unknown = [s for s in inputs if s not in SIGNALS]
         if unknown:
@@ -119,6 +146,9 @@ class LTIController(Controller):
         self._lti_fn = lti_fn
         self.method = method
         self.description = description
+        self.required_geometry = required_geometry
+        self.parameters = dict(parameters or {})
+        self.sources = dict(sources or {})
         self._sys: ct.StateSpace | None = None
         self._x: np.ndarray | None = None
 

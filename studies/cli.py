@@ -15,6 +15,8 @@ from collections.abc import Sequence
 #: subcommand name -> module in studies.commands
 COMMANDS: dict[str, str] = {
     "plant": "plant",
+    "audit": "audit",
+    "controllers": "controllers",
     "train": "train",
 }
 

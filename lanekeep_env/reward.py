@@ -1,0 +1,62 @@
+"""Reward of the lane-keeping env.
+
+Per step (after the step, true signals):
+
+.. math::
+    c = w_{dy} \\left(\\frac{\\Delta y_S}{0.15}\\right)^2
+      + w_{acc} \\left(\\frac{\\ddot y_S - v^2 \\rho_{ref}}{0.2 g}\\right)^2
+      + w_{jerk} \\left(\\frac{\\dddot y_S}{2\\ \\mathrm{m/s^3}}\\right)^2
+      + w_{rate} \\left(\\frac{\\dot\\delta}{0.5\\ \\mathrm{rad/s}}\\right)^2,
+    \\qquad r = \\frac{1}{1 + c} \\in (0, 1].
+
+- ``Delta y_S`` [m]: displacement at the sensor, relative to the 0.15 m requirement
+  (section 2.2);
+- ``ddot y_S - v^2 rho_ref`` [m/s^2]: lateral acceleration at S beyond what the road
+  demands (eq. 9), relative to 0.2 g (eq. 10): comfort;
+- ``dddot y_S`` [m/s^3]: lateral jerk, the backward difference of ``ddot y_S`` over the
+  step: comfort;
+- ``dot delta`` [rad/s]: rate of the applied steering command over the step.
+
+The reward is positive at every step, so ending an episode early (termination at
+|dy_S| > lane margin) never pays: it forfeits the positive reward of all remaining steps.
+Weights are the ``reward_w_*`` fields of :class:`~lanekeep_env.scenarios.Scenario`.
+"""
+
+from __future__ import annotations
+
+from .road import A_REF_MAX
+
+__all__ = ["ACC_REF", "DY_REF", "JERK_REF", "RATE_REF", "step_reward"]
+
+#: Displacement requirement [m] (section 2.2).
+DY_REF = 0.15
+#: Acceleration scale [m/s^2] (eq. 10).
+ACC_REF = A_REF_MAX
+#: Jerk scale [m/s^3] (a common ride-comfort limit).
+JERK_REF = 2.0
+#: Steering rate scale [rad/s].
+RATE_REF = 0.5
+
+
+def step_reward(dy_S, acc_err, jerk, rate, w_dy, w_acc, w_jerk, w_rate):
+    """Reward ``1 / (1 + c)`` of one step (module docstring); floats or arrays.
+
+    Parameters
+    ----------
+    dy_S : float or ndarray
+        Displacement at S [m].
+    acc_err : float or ndarray
+        ``ay_S - v^2 rho_ref`` [m/s^2].
+    jerk : float or ndarray
+        Lateral jerk at S [m/s^3].
+    rate : float or ndarray
+        Applied steering rate [rad/s].
+    w_dy, w_acc, w_jerk, w_rate : float
+        Weights >= 0.
+    """
+    a = dy_S * (1.0 / DY_REF)
+    b = acc_err * (1.0 / ACC_REF)
+    c = jerk * (1.0 / JERK_REF)
+    d = rate * (1.0 / RATE_REF)
+    cost = w_dy * a * a + w_acc * b * b + w_jerk * c * c + w_rate * d * d
+    return 1.0 / (1.0 + cost)

@@ -1,0 +1,246 @@
+"""Markdown report of a loop audit (:func:`studies.audit.audit_grid`), with figures.
+
+:func:`write_report` writes ``report.md``, ``audit.json`` and the figures into a new
+directory, atomically (a temporary sibling directory renamed at the end), so that no
+partial report is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+from lanekeep_env.controller import Controller
+from lanekeep_env.params import VehicleParams
+from studies.audit import (
+    VERDICTS,
+    AuditGrid,
+    AuditPoint,
+    AuditSettings,
+    loop_response,
+    representative_points,
+)
+
+__all__ = ["VERDICT_TEXT", "render_markdown", "summary_text", "write_report"]
+
+#: What each verdict checks (thresholds from AuditThresholds).
+VERDICT_TEXT = {
+    "stable": "closed loop stable (eigenvalues)",
+    "H_bound": "||H||inf <= bound (17), 0.15 / (0.2 g / v^2)",
+    "peak_dy": "peak |dy_S| <= {dy_nominal_m} m for the step 0.2 g / v^2",
+    "bandwidth": "bandwidth ddot y_ref -> ddot y_S < {bandwidth_max_hz} Hz",
+    "damping": "least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p",
+    "noise_rolloff": "HF displacement gain of K <= {noise_rolloff_max_ratio} x its gain at crossover",
+    "phase_margin": "phase margin >= {phase_margin_min_deg} deg",
+    "gain_margin": "|gain margin| >= {gain_margin_min_db} dB",
+}
+
+
+def _f(x: float, fmt: str = ".3g") -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return format(x, fmt)
+
+
+def _where(p: AuditPoint) -> str:
+    return f"v = {p.v:g} m/s, mu = {p.mu:g}, actuator {p.actuator_hz:g} Hz"
+
+
+def summary_text(grid: AuditGrid) -> str:
+    """A few lines: fraction of points passing each verdict."""
+    s = grid.summary()
+    lines = [
+        f"Audit of {grid.controller} (d_S = {grid.geometry.d_s:g} m, d_T = "
+        f"{grid.geometry.d_t:g} m): {len(grid.points)} points in {grid.runtime_s:.2f} s"
+    ]
+    for key in (*VERDICTS, "all"):
+        e = s[key]
+        lines.append(f"  {key:14s} {e['passed']:3d}/{e['total']:<3d} ({100 * e['fraction']:.0f}%)")
+    return "\n".join(lines)
+
+
+def _extremes(grid: AuditGrid) -> list[tuple[str, str, str]]:
+    stable = [p for p in grid.points if p.stable]
+    rows: list[tuple[str, str, str]] = []
+    if not stable:
+        return [("stable points", "none", "")]
+
+    def add(name, key, value_fmt, reverse=False):
+        vals = [p for p in stable if math.isfinite(key(p))]
+        if not vals:
+            rows.append((name, "inf / undefined at every stable point", ""))
+            return
+        p = (max if reverse else min)(vals, key=key)
+        rows.append((name, value_fmt(key(p)), _where(p)))
+
+    add("least phase margin [deg]", lambda p: p.phase_margin_deg, lambda x: f"{x:.2f}")
+    add("least |gain margin| [dB]", lambda p: abs(p.gain_margin_db), lambda x: f"{x:.2f}")
+    add("least delay margin [s]", lambda p: p.delay_margin_s, lambda x: f"{x:.4f}")
+    add("least disk margin alpha", lambda p: p.disk_margin_alpha, lambda x: f"{x:.3f}")
+    add("largest H_inf / H_bound", lambda p: p.H_inf / p.H_bound, lambda x: f"{x:.3f}", True)
+    add("largest peak dy_S [m]", lambda p: p.peak_dy_step_m, lambda x: f"{x:.4f}", True)
+    add("largest bandwidth [Hz]", lambda p: p.bandwidth_hz, lambda x: f"{x:.3f}", True)
+    add("least min_damping - car D_p", lambda p: p.min_damping - p.car_D_p, lambda x: f"{x:.3f}")
+    return rows
+
+
+def _checks(grid: AuditGrid) -> list[str]:
+    d = [p.checks["gm_pole_distance"] for p in grid.points]
+    d = [x for x in d if math.isfinite(x)]
+    dgm = [
+        abs(p.gain_margin_db - p.checks["frd_gain_margin_db"])
+        for p in grid.points
+        if math.isfinite(p.checks["frd_gain_margin_db"]) and math.isfinite(p.gain_margin_db)
+    ]
+    dpm = [
+        abs(p.phase_margin_deg - p.checks["frd_phase_margin_deg"])
+        for p in grid.points
+        if math.isfinite(p.checks["frd_phase_margin_deg"]) and math.isfinite(p.phase_margin_deg)
+    ]
+    out = [
+        "- Loop scaled by its gain margin: nearest closed-loop pole to j omega_pc, relative "
+        f"distance at most {_f(max(d) if d else math.nan, '.2e')} over {len(d)} points "
+        "(0 when margins and eigenvalues agree).",
+    ]
+    if dgm or dpm:
+        out.append(
+            "- Polynomial method vs python-control's frd method: |dGM| <= "
+            f"{_f(max(dgm) if dgm else math.nan, '.2e')} dB, |dPM| <= "
+            f"{_f(max(dpm) if dpm else math.nan, '.2e')} deg."
+        )
+    return out
+
+
+def render_markdown(grid: AuditGrid, figures: dict[str, str]) -> str:
+    """The report text; ``figures`` maps a caption to a relative image path."""
+    th = asdict(grid.thresholds)
+    vs = sorted({p.v for p in grid.points})
+    mus = sorted({p.mu for p in grid.points})
+    hzs = sorted({p.actuator_hz for p in grid.points})
+    dts = sorted({p.dt for p in grid.points})
+    L = [
+        f"# Loop audit: `{grid.controller}`",
+        "",
+        f"{grid.description}",
+        "",
+        f"- Sensor geometry: d_S = {grid.geometry.d_s:g} m, d_T = {grid.geometry.d_t:g} m",
+        f"- Controller period: {', '.join('continuous' if not d else f'{d:g} s' for d in dts)}"
+        + (" (plant discretized by ZOH at that period)" if any(dts) else ""),
+        f"- Grid: v = {', '.join(f'{x:g}' for x in vs)} m/s; mu = "
+        f"{', '.join(f'{x:g}' for x in mus)}; actuator = {', '.join(f'{x:g}' for x in hzs)} Hz "
+        f"({len(grid.points)} points, {grid.runtime_s:.2f} s)",
+        "- Loop broken at the steering command, L = -K_y P_y; definitions in "
+        "`studies/audit.py` (module docstring).",
+        "",
+        "## Verdicts",
+        "",
+        "| requirement | check | passed | fraction |",
+        "|---|---|---|---|",
+    ]
+    s = grid.summary()
+    for key in VERDICTS:
+        e = s[key]
+        L.append(
+            f"| {key} | {VERDICT_TEXT[key].format(**th)} | {e['passed']}/{e['total']} "
+            f"| {100 * e['fraction']:.0f}% |"
+        )
+    e = s["all"]
+    L.append(f"| **all** | every requirement | {e['passed']}/{e['total']} "
+             f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
+    L += ["", "## Extremes over the stable points", "", "| quantity | value | where |",
+          "|---|---|---|"]  # fmt: skip
+    L += [f"| {a} | {b} | {c} |" for a, b, c in _extremes(grid)]
+    L += ["", "## Consistency checks", "", *_checks(grid), "", "## Figures", ""]
+    for caption, path in figures.items():
+        L += [f"![{caption}]({path})", "", f"*{caption}*", ""]
+    L += [
+        "## All points",
+        "",
+        "GM gain margin [dB], PM phase margin [deg], DM delay margin [s], alpha disk margin, "
+        "f_c gain crossover [Hz], zeta least closed-loop damping (band), D_p car damping, "
+        "H_inf/bound, bw bandwidth [Hz], noise HF gain of K [rad/m], peak |dy_S| [m]; "
+        "failed verdicts listed.",
+        "",
+        "| v | mu | act. Hz | GM | PM | DM | alpha | f_c | zeta | D_p | H/bound | bw | "
+        "noise | peak | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in grid.points:
+        failed = [k for k in VERDICTS if not p.verdicts[k]]
+        L.append(
+            f"| {p.v:g} | {p.mu:g} | {p.actuator_hz:g} | {_f(p.gain_margin_db, '.2f')} "
+            f"| {_f(p.phase_margin_deg, '.1f')} | {_f(p.delay_margin_s, '.3f')} "
+            f"| {_f(p.disk_margin_alpha, '.3f')} | {_f(p.crossover_hz, '.3f')} "
+            f"| {_f(p.min_damping, '.3f')} | {_f(p.car_D_p, '.3f')} "
+            f"| {_f(p.H_inf / p.H_bound, '.3f')} | {_f(p.bandwidth_hz, '.3f')} "
+            f"| {_f(p.noise_gain_hf, '.3g')} | {_f(p.peak_dy_step_m, '.4f')} "
+            f"| {', '.join(failed) or 'none'} |"
+        )
+    return "\n".join(L) + "\n"
+
+
+def write_report(
+    grid: AuditGrid,
+    controller: Controller,
+    out_dir: str | Path,
+    *,
+    vehicle: VehicleParams | None = None,
+    settings: AuditSettings | None = None,
+) -> Path:
+    """Write ``report.md``, ``audit.json`` and PNG figures into the new directory ``out_dir``.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` exists and is not empty (nothing is overwritten).
+    """
+    import matplotlib.pyplot as plt
+
+    from studies import audit_plots as ap
+
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"--out {out}: exists and is not an empty directory")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        reps = representative_points(grid)
+        resp = [
+            loop_response(
+                controller, p.v, p.mu, p.actuator_hz,
+                vehicle=vehicle, geometry=grid.geometry, thresholds=grid.thresholds,
+                settings=settings,
+            )  # fmt: skip
+            for p in reps
+        ]
+        figs = {
+            "Loop Bode diagram with gain and phase crossovers": ("bode.png", ap.bode_plot(resp, reps)),
+            "Nyquist diagram of the loop": ("nyquist.png", ap.nyquist_plot(resp)),
+            "Closed-loop poles over the grid": ("poles.png", ap.pole_map_plot(grid)),
+            "|H| against bound (17)": ("h_bound.png", ap.h_bound_plot(resp)),
+            "Nominal curvature step responses": (
+                "step.png",
+                ap.step_plot(resp, grid.thresholds.dy_nominal_m),
+            ),
+        }
+        captions = {}
+        for caption, (name, (fig, _ax)) in figs.items():
+            fig.savefig(tmp / name, dpi=110)
+            plt.close(fig)
+            captions[caption] = name
+        (tmp / "report.md").write_text(render_markdown(grid, captions))
+        (tmp / "audit.json").write_text(json.dumps(grid.to_json(), indent=1) + "\n")
+        tmp.chmod(0o755)
+        if out.exists():
+            out.rmdir()
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out

@@ -1,0 +1,89 @@
+"""``lanekeep audit``: the loop audit of one controller over a grid of operating points."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "audit a controller's loop over v x mu x actuator (margins, damping, bound 17, ...)"
+DESCRIPTION = (
+    "Close the controller's LTI form around the car at every grid point and check the "
+    "paper's requirements: stability, gain/phase/delay/disk margins (loop broken at the "
+    "steering command), least closed-loop damping vs the car's D_p, ||H||inf vs bound (17), "
+    "bandwidth ddot y_ref -> ddot y_S, high-frequency noise gain, peak |dy_S| for the "
+    "nominal curvature step. Prints a summary, or one JSON object with --json; --out DIR "
+    "writes a Markdown report with figures and audit.json. Definitions: studies/audit.py."
+)
+
+
+def _floats(name: str):
+    def parse(text: str) -> list[float]:
+        try:
+            values = [float(x) for x in text.split(",") if x.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name}: expected comma-separated numbers, got {text!r}"
+            ) from None
+        return values
+
+    return parse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("controller", metavar="CONTROLLER", help="registered controller name")
+    p.add_argument(
+        "--v", type=_floats("--v"), default=None,
+        help="speeds [m/s], comma-separated, each > 0 (default 10,15,...,40)",
+    )  # fmt: skip
+    p.add_argument(
+        "--mu", type=_floats("--mu"), default=None,
+        help="road adhesion values in (0, 1], comma-separated (default 0.5,0.6,...,1.0)",
+    )  # fmt: skip
+    p.add_argument(
+        "--actuator-hz", dest="actuator_hz", type=_floats("--actuator-hz"), default=None,
+        help="actuator -3 dB bandwidths [Hz], comma-separated, each > 0 (default 5,10)",
+    )  # fmt: skip
+    p.add_argument(
+        "--d-s", dest="d_s", type=float, default=None,
+        help="override the sensor look-ahead d_S [m] (default: what the controller declares, "
+        "else 1.96)",
+    )  # fmt: skip
+    p.add_argument(
+        "--d-t", dest="d_t", type=float, default=None,
+        help="override the tail sensor distance d_T [m] (default: controller's, else 2.84)",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--out", metavar="DIR", default=None, help="write report.md + figures here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from studies.audit import (
+        DEFAULT_ACTUATOR_HZ,
+        DEFAULT_MU,
+        DEFAULT_V,
+        audit_grid,
+        check_grid,
+    )
+    from studies.resolve import controller_geometry, resolve_controller
+
+    grid = check_grid(
+        DEFAULT_V if args.v is None else args.v,
+        DEFAULT_MU if args.mu is None else args.mu,
+        DEFAULT_ACTUATOR_HZ if args.actuator_hz is None else args.actuator_hz,
+    )
+    controller = resolve_controller(args.controller)
+    geometry = controller_geometry(controller, d_s=args.d_s, d_t=args.d_t)
+    result = audit_grid(controller, *grid, geometry=geometry)
+    if args.out:
+        from studies.audit_report import write_report
+
+        write_report(result, controller, args.out)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        from studies.audit_report import summary_text
+
+        print(summary_text(result))
+        if args.out:
+            print(f"report: {args.out}/report.md")
+    return 0
