@@ -15,6 +15,7 @@ from collections.abc import Sequence
 #: subcommand name -> module in studies.commands
 COMMANDS: dict[str, str] = {
     "plant": "plant",
+    "paper": "paper",
     "audit": "audit",
     "controllers": "controllers",
     "train": "train",

@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 from lanekeep_env.analysis import pole_pair, zero_pair
 from lanekeep_env.params import ActuatorParams, VehicleParams, check_mu, check_v
 from lanekeep_env.plant import single_track_ss
-from lanekeep_env.transfer import V_CG, V_S, W, A_tf
+from lanekeep_env.transfer import V_CG, V_S, A_tf, W
 
 __all__ = [
     "G_ACCEL",
@@ -480,7 +480,9 @@ def pole_zero_loci_response(
         poles.append(_sorted_roots(ct.poles(tf)))
         zeros.append(_sorted_roots(ct.zeros(tf)))
     fixed = {"mu": fixed_value} if parameter == "v" else {"v": fixed_value}
-    return PoleZeroLoci(parameter, np.asarray(values, float), fixed, np.array(poles), np.array(zeros))
+    return PoleZeroLoci(
+        parameter, np.asarray(values, float), fixed, np.array(poles), np.array(zeros)
+    )
 
 
 @dataclass(frozen=True)

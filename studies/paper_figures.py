@@ -17,12 +17,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import numpy as np  # noqa: E402
-from matplotlib import colormaps  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.layout_engine import ConstrainedLayoutEngine
 
-from studies import paper_data as pd  # noqa: E402
+from studies import paper_data as pd
 
 __all__ = [
     "FIGURES",
@@ -113,7 +114,7 @@ def bode_pair_plot(
 
 def requirement_plot(data: pd.RequirementData) -> tuple[Figure, np.ndarray]:
     """Fig. 8: performance curves (bound 17), stability line and phase requirement on C."""
-    fig = Figure(figsize=(10, 9.5), layout="constrained")
+    fig = Figure(figsize=(10, 10), layout=ConstrainedLayoutEngine(rect=(0.0, 0.07, 1.0, 0.93)))
     ax_m, ax_p = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     f = data.f_hz
     for color, phi, curve in zip(
@@ -132,7 +133,7 @@ def requirement_plot(data: pd.RequirementData) -> tuple[Figure, np.ndarray]:
         data.perf_curve_pm_exact,
         "k--",
         lw=1.2,
-        label=rf"same, exact kinematics ($v^2 + d_S v s$ numerator)",
+        label=r"same, exact kinematics ($v^2 + d_S v s$ numerator)",
     )
     ax_m.loglog(
         f,
@@ -157,10 +158,20 @@ def requirement_plot(data: pd.RequirementData) -> tuple[Figure, np.ndarray]:
     ax_m.set_ylim(1e-3, ymax)
     top = ax_m.get_ylim()[1]
     ax_m.text(5.2, top / 3, "closed-loop\nbandwidth < 5 Hz;\navoid 5-10 Hz", fontsize=8)
-    ax_m.text(0.105, top / 3, "noise: no amplification\nto $\\ddot y_S$ above\n0.1-0.5 Hz", fontsize=8)
+    ax_m.text(
+        0.105, top / 3, "noise: no amplification\nto $\\ddot y_S$ above\n0.1-0.5 Hz", fontsize=8
+    )
     ax_m.text(data.f_c_min_hz * 1.03, 2e-3, f"min. crossover\n{data.f_c_min_hz:.3f} Hz", fontsize=8)
-    ax_m.text(data.f_p_hz * 1.03, 6e-3, f"poles\n{data.f_p_hz:.2f} Hz", fontsize=8, color="tab:green")
-    ax_m.text(data.f_z_hz * 1.03, 2e-2, f"zeros of $V_S$\n{data.f_z_hz:.2f} Hz", fontsize=8, color="tab:purple")
+    ax_m.text(
+        data.f_p_hz * 1.03, 6e-3, f"poles\n{data.f_p_hz:.2f} Hz", fontsize=8, color="tab:green"
+    )
+    ax_m.text(
+        data.f_z_hz * 1.03,
+        2e-2,
+        f"zeros of $V_S$\n{data.f_z_hz:.2f} Hz",
+        fontsize=8,
+        color="tab:purple",
+    )
     ax_m.set_ylabel(r"controller gain $|C(j\omega)|$ [rad/m]")
     ax_p.set_ylabel(r"required controller phase $\angle C(j\omega)$ [deg]")
     ax_p.set_xlabel("frequency f [Hz]")
@@ -168,12 +179,11 @@ def requirement_plot(data: pd.RequirementData) -> tuple[Figure, np.ndarray]:
     ax_p.legend(fontsize=8, loc="upper left")
     ax_m.set_title(
         f"Fig. 8: requirements for C(s) at v = {data.v:g} m/s, mu = {data.mu:g}, "
-        f"d_S = {data.d_s:g} m; bound (17): |H| <= {data.bound:.1f} m/(1/m)"
+        f"d_S = {data.d_s:g} m; bound (17): |H| <= {data.bound:.1f} m per 1/m"
     )
-    fig.get_layout_engine().set(h_pad=0.1)
     fig.text(
         0.01,
-        0.0,
+        0.005,
         "Performance curves: the smallest |C| meeting bound (17), |v^2/(s^2 + C A V_S)| <= "
         "0.15/(0.2 g/v^2), for a fixed controller phase (thin) or for the phase that gives a "
         f"{pm:g} deg phase margin at every frequency (bold). Stability line: |C| where |C A V_S| "
@@ -238,7 +248,9 @@ def damping_plot(data: pd.DampingData) -> tuple[Figure, np.ndarray]:
         axes[0].plot(data.v, dz, color=color, label=rf"$\mu$ = {mu:g}")
         axes[1].plot(data.v, dp, color=color, label=rf"$\mu$ = {mu:g}")
     axes[0].plot([20, 40], [0.35, 0.2], "rv", label="paper: $D_z$ < 0.35 at 20, < 0.2 at 40 m/s")
-    axes[1].plot([40, 40], [0.6, 0.45], "rv", label=r"paper: $D_p$ < 0.6 ($\mu$=1), < 0.45 ($\mu$=0.5)")
+    axes[1].plot(
+        [40, 40], [0.6, 0.45], "rv", label=r"paper: $D_p$ < 0.6 ($\mu$=1), < 0.45 ($\mu$=0.5)"
+    )
     axes[0].set_title("zeros of $V_{CG}(s)$")
     axes[1].set_title("poles of $V_{CG}(s)$ (D(s), eq. 22)")
     axes[0].set_ylabel("damping D [-]")
@@ -261,8 +273,13 @@ def zero_damping_plot(data: pd.ZeroDampingData) -> tuple[Figure, Axes]:
         ax.axhline(dp, color=color, ls="--", lw=1, label=rf"$D_p$, $\mu$ = {mu:g}")
         if math.isfinite(deq):
             ax.plot([deq], [dp], "o", color=color)
-            ax.annotate(f"$d_S$ = {deq:.2f} m", (deq, dp), xytext=(6, -14),
-                        textcoords="offset points", fontsize=9)
+            ax.annotate(
+                f"$d_S$ = {deq:.2f} m",
+                (deq, dp),
+                xytext=(6, -14),
+                textcoords="offset points",
+                fontsize=9,
+            )
     ax.axvline(1.96, color="0.5", ls=":", label="front bumper, $d_S$ = 1.96 m")
     ax.set_xlabel("look-ahead $d_S$ [m]")
     ax.set_ylabel("damping D [-]")
