@@ -19,6 +19,9 @@ COMMANDS: dict[str, str] = {
     "audit": "audit",
     "controllers": "controllers",
     "train": "train",
+    "report": "report",
+    "linearize": "linearize",
+    "evaluate": "evaluate",
 }
 
 

@@ -1,0 +1,344 @@
+"""The comparison report (``lanekeep report``): learned and classical controllers side by side.
+
+For every controller (a registry name or a training run directory):
+
+- the loop audit over the grid v x mu x actuator (:func:`studies.audit.audit_grid`); a
+  learned policy is audited through its linearization at the lane centre
+  (:meth:`agents.policy.LearnedController.lti`), so one analysis applies to all;
+- the paired evaluation in the env on the same seeded episodes
+  (:func:`studies.evaluate.evaluate`);
+- for learned policies, the trim, the Jacobian check and the validity study of the
+  linearization at the focus point (:mod:`agents.linearize`, :mod:`agents.validity`).
+
+:func:`write_comparison` writes ``report.md`` (with the figures), ``report.json`` and the PNG
+figures: heat maps of phase margin, damping and ‖H‖/bound over v x mu, loop Bode and
+closed-loop poles overlaid at the focus point, and the worst evaluation episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lanekeep_env.controller import Controller
+from studies.audit import (
+    DEFAULT_ACTUATOR_HZ,
+    DEFAULT_MU,
+    DEFAULT_V,
+    VERDICTS,
+    AuditGrid,
+    audit_grid,
+    check_grid,
+    loop_response,
+)
+from studies.evaluate import EvaluationResult, evaluate
+
+__all__ = ["Comparison", "compare", "summary_lines", "write_comparison"]
+
+
+@dataclass
+class Comparison:
+    """Everything the comparison report shows.
+
+    Attributes
+    ----------
+    controllers : list of Controller
+    audits : dict name -> AuditGrid
+    evaluation : EvaluationResult
+    learned : dict name -> dict
+        Trim, Jacobian check, validity study (JSON-ready) and its one-line verdict.
+    focus : (v, mu, actuator_hz)
+        Operating point of the overlaid Bode and pole figures and of the validity study.
+    """
+
+    controllers: list[Controller]
+    audits: dict[str, AuditGrid]
+    evaluation: EvaluationResult
+    learned: dict[str, dict[str, Any]] = field(default_factory=dict)
+    focus: tuple[float, float, float] = (40.0, 0.5, 5.0)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "controllers": [c.name for c in self.controllers],
+            "focus": {"v": self.focus[0], "mu": self.focus[1], "actuator_hz": self.focus[2]},
+            "summary": summary_table(self),
+            "audits": {n: g.to_json() for n, g in self.audits.items()},
+            "evaluation": self.evaluation.to_json(),
+            "learned": self.learned,
+        }
+
+
+def _is_learned(c: Controller) -> bool:
+    return hasattr(c, "linearization") and hasattr(c, "policy")
+
+
+def _learned_section(c: Controller, focus: tuple[float, float, float]) -> dict[str, Any]:
+    from agents.validity import validity_study
+
+    v, mu, hz = focus
+    lin = c.linearization(v)
+    study = validity_study(c.policy, lin, mu=mu, bandwidth_hz=hz)
+    lj = lin.to_json()
+    return {
+        "v": v,
+        "trim_rad": lin.trim,
+        "trim_action": lin.trim_action,
+        "offset": lj.get("offset"),
+        "jacobian_check": lj.get("jacobian_check"),
+        "action_clip_active": lin.action_clip_active,
+        "obs_clip_active": list(lin.obs_clip_active),
+        "v_range": list(lin.v_range),
+        "validity": study.to_json(),
+        "verdict": study.verdict(),
+    }
+
+
+def compare(
+    specs: Sequence[str | Controller],
+    *,
+    scenario: str = "nominal",
+    episodes: int = 20,
+    seed: int = 0,
+    v: Sequence[float] = DEFAULT_V,
+    mu: Sequence[float] = DEFAULT_MU,
+    actuator_hz: Sequence[float] = DEFAULT_ACTUATOR_HZ,
+    focus: tuple[float, float, float] = (40.0, 0.5, 5.0),
+    eval_overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> Comparison:
+    """Audit, evaluate and (for learned policies) linearize every controller in ``specs``."""
+    from studies.resolve import resolve_controller
+
+    check_grid(v, mu, actuator_hz)
+    check_grid([focus[0]], [focus[1]], [focus[2]])
+    if not specs:
+        raise ValueError("CONTROLLER: give at least one controller or run directory")
+    ctrls = [resolve_controller(s) if isinstance(s, str) else s for s in specs]
+
+    def say(msg: str) -> None:
+        if progress:
+            print(f"[report] {msg}", file=sys.stderr, flush=True)
+
+    audits = {}
+    for c in ctrls:
+        say(f"audit {c.name} over {len(v)} x {len(mu)} x {len(actuator_hz)} points")
+        audits[c.name] = audit_grid(c, v, mu, actuator_hz)
+    say(f"evaluate {len(ctrls)} controllers on {episodes} '{scenario}' episodes, seed {seed}")
+    ev = evaluate(ctrls, scenario, episodes, seed, progress=progress, **(eval_overrides or {}))
+    learned = {}
+    for c in ctrls:
+        if _is_learned(c):
+            say(f"linearization validity of {c.name} at v = {focus[0]:g} m/s")
+            learned[c.name] = _learned_section(c, focus)
+    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus))
+
+
+def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
+    """Per controller: fraction of grid points passing each audit verdict, and the
+    evaluation's pass and failure rates and mean/CVaR peak |dy_S|."""
+    out = {}
+    for c in cmp.controllers:
+        s = cmp.audits[c.name].summary()
+        es = cmp.evaluation.summary[c.name]
+        out[c.name] = {
+            "audit": {k: s[k]["fraction"] for k in (*VERDICTS, "all")},
+            "eval_pass_rate": es.pass_rate,
+            "eval_failure_rate": es.failure_rate,
+            "eval_mean_peak_dy_m": es.mean["peak_dy_m"],
+            "eval_cvar_peak_dy_m": es.cvar["peak_dy_m"],
+        }
+    return out
+
+
+def summary_lines(cmp: Comparison) -> list[str]:
+    """Generated sentences: which controller meets which requirement, in numbers."""
+    table = summary_table(cmp)
+    n = len(next(iter(cmp.audits.values())).points)
+    lines = []
+    for name, row in table.items():
+        a = row["audit"]
+        met = [k for k in VERDICTS if a[k] == 1.0]
+        partly = [f"{k} {a[k]:.0%}" for k in VERDICTS if 0.0 < a[k] < 1.0]
+        never = [k for k in VERDICTS if a[k] == 0.0]
+        s = f"**{name}**: all audit requirements at {a['all']:.0%} of the {n} grid points"
+        if met:
+            s += f"; everywhere: {', '.join(met)}"
+        if partly:
+            s += f"; in part: {', '.join(partly)}"
+        if never:
+            s += f"; nowhere: {', '.join(never)}"
+        s += (
+            f". In the env ({cmp.evaluation.episodes} '{cmp.evaluation.scenario.name}' episodes):"
+            f" pass rate {row['eval_pass_rate']:.0%} against {cmp.evaluation.dy_limit_m:g} m,"
+            f" lane departures {row['eval_failure_rate']:.0%}, mean peak |Δy_S| "
+            f"{row['eval_mean_peak_dy_m']:.3f} m (CVaR {row['eval_cvar_peak_dy_m']:.3f} m)."
+        )
+        if name in cmp.learned:
+            s += f" Linearization: {cmp.learned[name]['verdict']}"
+        lines.append(s)
+    return lines
+
+
+def _fmt(x: Any, f: str = ".3g") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    return format(x, f)
+
+
+def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
+    v, mu, hz = cmp.focus
+    L = ["# lanekeep comparison report", ""]
+    L += [
+        "Controllers: " + ", ".join(f"`{c.name}` ({c.describe()})" for c in cmp.controllers),
+        "",
+        "Every controller, classical or learned, is audited through its LTI form (a learned "
+        "policy through its linearization at the lane centre, Δy = 0) over the same grid of "
+        "operating points, and evaluated in the env on the same seeded episodes.",
+        "",
+        "## Summary",
+        "",
+    ]
+    L += [f"- {s}" for s in summary_lines(cmp)]
+    L += ["", "## Audit verdicts (fraction of grid points passing)", ""]
+    head = ["controller", *VERDICTS, "all"]
+    L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, row in summary_table(cmp).items():
+        L.append(
+            "| "
+            + " | ".join([name, *(f"{row['audit'][k]:.0%}" for k in (*VERDICTS, "all"))])
+            + " |"
+        )
+    L += ["", f"## Margins at the focus point v = {v:g} m/s, µ = {mu:g}, actuator {hz:g} Hz", ""]
+    cols = [
+        ("stable", "stable", "s"), ("GM [dB]", "gain_margin_db", ".3g"),
+        ("PM [deg]", "phase_margin_deg", ".3g"), ("delay margin [s]", "delay_margin_s", ".3g"),
+        ("disk α", "disk_margin_alpha", ".3g"), ("crossover [Hz]", "crossover_hz", ".3g"),
+        ("min damping", "min_damping", ".3f"), ("car D_p", "car_D_p", ".3f"),
+        ("‖H‖∞/bound", None, ".3g"), ("bandwidth [Hz]", "bandwidth_hz", ".3g"),
+        ("peak Δy step [m]", "peak_dy_step_m", ".3f"),
+    ]  # fmt: skip
+    L += ["| controller | " + " | ".join(c[0] for c in cols) + " |", "|---|" + "---|" * len(cols)]
+    for name, g in cmp.audits.items():
+        p = min(g.points, key=lambda q: abs(q.v - v) + abs(q.mu - mu) + abs(q.actuator_hz - hz))
+        cells = []
+        for _, key, f in cols:
+            if key is None:
+                cells.append(_fmt(p.H_inf / p.H_bound, f))
+            elif key == "stable":
+                cells.append("yes" if p.stable else "**no**")
+            else:
+                cells.append(_fmt(getattr(p, key), f))
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    L += ["", "## Evaluation in the env (paired episodes)", ""]
+    from studies.evaluate_report import summary_table as eval_table
+
+    L += [eval_table(cmp.evaluation, "md")]
+    if cmp.learned:
+        L += ["## Learned policies: trim and validity of the linearization", ""]
+        for name, d in cmp.learned.items():
+            jc = d.get("jacobian_check") or {}
+            off = d.get("offset") or {}
+            L += [
+                f"### {name}",
+                "",
+                f"- Trim at v = {d['v']:g} m/s: δ* = {_fmt(d['trim_rad'], '.3e')} rad "
+                f"(action {_fmt(d['trim_action'], '.3e')}); steady offset on a straight road: "
+                f"{_fmt(off.get('dy_S_m', off.get('dy_S')), '.3e')} m.",
+                f"- Jacobian (autograd) vs central finite differences: "
+                f"{json.dumps(jc.get('fd_rel_errors', jc.get('relative_errors', jc)))}",
+                f"- Action clip active at the operating point: {d['action_clip_active']}; "
+                f"observation clip active: {d['obs_clip_active'] or 'none'}; trained speed range "
+                f"{d['v_range']} m/s (grid points outside it are extrapolation).",
+                f"- Validity: {d['verdict']}",
+                "",
+            ]
+    L += ["## Figures", ""]
+    for caption, fname in figures.items():
+        L += [f"### {caption}", "", f"![{caption}]({fname})", ""]
+    return "\n".join(L) + "\n"
+
+
+def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
+    """Write ``report.md``, ``report.json`` and the figures into the new directory ``out_dir``.
+
+    Raises
+    ------
+    ValueError
+        ``out_dir`` exists and is not an empty directory (nothing is overwritten).
+    """
+    import matplotlib.pyplot as plt
+
+    from studies import compare_plots as cp
+    from studies.evaluate import replay
+    from studies.evaluate_plots import episode_plot
+
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"--out {out}: exists and is not an empty directory")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        v, mu, hz = cmp.focus
+        resp = {c.name: loop_response(c, v, mu, hz, geometry=cmp.audits[c.name].geometry)
+                for c in cmp.controllers}  # fmt: skip
+        pts = {
+            n: min(g.points, key=lambda q: abs(q.v - v) + abs(q.mu - mu) + abs(q.actuator_hz - hz))
+            for n, g in cmp.audits.items()
+        }
+        ev = cmp.evaluation
+        worst = max(
+            range(ev.episodes),
+            key=lambda i: max(ev.per_episode[n][i].peak_dy_m for n in ev.controllers),
+        )
+        traces = replay(cmp.controllers, ev, worst)
+        heat = cp.grid_heatmap_plot
+        figs = {
+            "Phase margin over v × µ": (
+                "heat_phase_margin.png",
+                heat(cmp.audits, "phase_margin_deg"),
+            ),
+            "Least closed-loop damping over v × µ": (
+                "heat_damping.png",
+                heat(cmp.audits, "min_damping"),
+            ),
+            "‖H‖∞ relative to bound (17) over v × µ": (
+                "heat_H_ratio.png",
+                heat(cmp.audits, "H_ratio", worst="max"),
+            ),
+            "Loop Bode diagrams at the focus point": (
+                "bode_overlay.png",
+                cp.bode_overlay_plot(resp),
+            ),
+            "Closed-loop poles at the focus point": (
+                "poles_overlay.png",
+                cp.pole_overlay_plot(pts),
+            ),
+            f"Worst evaluation episode (seed {ev.seed + worst})": (
+                "worst_episode.png",
+                episode_plot(
+                    traces, title=f"episode seed {ev.seed + worst}", dy_limit_m=ev.dy_limit_m
+                ),
+            ),
+        }
+        captions = {}
+        for caption, (name, (fig, _ax)) in figs.items():
+            fig.savefig(tmp / name, dpi=100)
+            plt.close(fig)
+            captions[caption] = name
+        (tmp / "report.md").write_text(_markdown(cmp, captions))
+        (tmp / "report.json").write_text(json.dumps(cmp.to_json(), indent=1, default=str) + "\n")
+        tmp.chmod(0o755)
+        if out.exists():
+            out.rmdir()
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
