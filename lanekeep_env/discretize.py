@@ -16,7 +16,7 @@ the outputs at the end of a step are ``y_{k+1} = C x_{k+1} = C Phi x_k + C Gamma
 the state and evaluates the outputs.
 
 Matrices are cached in a bounded module-level :func:`functools.lru_cache`, keyed on values
-rounded to 12 significant digits.
+rounded to 12 decimals.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def _step_matrix_cached(
 
 
 def _key(x: float) -> float:
-    return float(f"{float(x):.12g}")
+    return round(float(x), 12)
 
 
 def step_matrix(

@@ -90,7 +90,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -99,7 +99,7 @@ from .discretize import N_STATES, STEP_OUTPUTS, output_matrix, step_matrix
 from .observation import ObservationBuilder
 from .params import check_mu, check_positive, check_v
 from .reward import step_reward
-from .scenarios import Episode, Scenario, get_scenario, sample_episode
+from .scenarios import Episode, EpisodeCursor, Scenario, get_scenario, sample_episode
 from .sensors import MEASURED, NOISE_TABLE, block_rows, draw_noise_indices, noise_std
 
 __all__ = ["OBS_BOUND", "LaneKeepEnv", "apply_episode_options", "initial_state"]
@@ -145,7 +145,7 @@ def initial_state(ep: Episode) -> np.ndarray:
 class LaneKeepEnv(gym.Env):
     """Lane keeping with the paper's linear car model (see the module docstring)."""
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
 
     def __init__(
         self,
@@ -187,19 +187,9 @@ class LaneKeepEnv(gym.Env):
 
     def _apply_events(self) -> None:
         """Events of step ``self._k``: new curvature / mu / speed held from this step on."""
-        k, ep = self._k, self.episode
-        changed = False
-        while self._ir < len(ep.rho_events) and ep.rho_events[self._ir][0] <= k:
-            self._rho = ep.rho_events[self._ir][1]
-            self._ir += 1
-        while self._imu < len(ep.mu_events) and ep.mu_events[self._imu][0] <= k:
-            self._mu = ep.mu_events[self._imu][1]
-            self._imu += 1
-            changed = True
-        if ep.accel != 0.0 and ep.accel_start <= k <= ep.accel_end:
-            v = float(ep.speed(k, self.scenario))
-            if v != self._v:
-                self._v, changed = v, True
+        cur = self._cursor
+        changed = cur.advance(self._k)
+        self._v, self._mu, self._rho = cur.v, cur.mu, cur.rho
         if changed:
             self._update_matrix()
 
@@ -247,8 +237,8 @@ class LaneKeepEnv(gym.Env):
         self.episode = ep = apply_episode_options(ep, options)
         self._draw_noise()
         self._k = 0
+        self._cursor = EpisodeCursor(ep, self.scenario)
         self._v, self._mu, self._rho = ep.v0, ep.mu0, 0.0
-        self._ir = self._imu = 0
         self._delta = self._cmd = 0.0
         self._apply_events()
         self._update_matrix()
@@ -272,7 +262,9 @@ class LaneKeepEnv(gym.Env):
         try:
             a = float(action[0]) if np.ndim(action) else float(action)
         except (TypeError, IndexError):
-            raise ValueError(f"action must be a float array of shape (1,), got {action!r}") from None
+            raise ValueError(
+                f"action must be a float array of shape (1,), got {action!r}"
+            ) from None
         if not math.isfinite(a):
             raise ValueError(f"action must be finite, got {action!r}")
         a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)

@@ -81,7 +81,9 @@ class ObservationBuilder:
         S, H, Hu = len(self.signals), self.history, self.command_history
         self._ny = S * (H + 1)
         self.dim = self._ny + Hu
-        names = [f"{s}[k]" if lag == 0 else f"{s}[k-{lag}]" for lag in range(H + 1) for s in self.signals]
+        names = [
+            f"{s}[k]" if lag == 0 else f"{s}[k-{lag}]" for lag in range(H + 1) for s in self.signals
+        ]
         names += [f"delta[k-{lag}]" for lag in range(1, Hu + 1)]
         #: Entry names, e.g. ``"dy_S[k-1]"``.
         self.names: tuple[str, ...] = tuple(names)
@@ -139,7 +141,8 @@ class ObservationBuilder:
         """Single-env form of :meth:`push` on Python floats (same arithmetic, same result)."""
         old, ny, S = self._list, self._ny, len(self.signals)
         yn = [(a - c) * i for a, c, i in zip(y, self._off_l, self._inv_l, strict=True)]
-        cmd = [delta * self._dinv] + old[ny : ny + self.command_history - 1] if self.command_history else []
+        cmd = [delta * self._dinv, *old[ny : ny + self.command_history - 1]]
+        cmd = cmd if self.command_history else []
         self._list = yn + old[: ny - S] + cmd
         return self._list
 

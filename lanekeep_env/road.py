@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["A_REF_MAX", "G", "ROAD_TYPES", "curvature_events", "rho_max"]
+__all__ = ["A_REF_MAX", "ROAD_TYPES", "G", "curvature_events", "rho_max"]
 
 #: Gravitational acceleration [m/s^2] (eq. 10).
 G = 9.81

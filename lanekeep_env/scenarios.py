@@ -34,7 +34,15 @@ import numpy as np
 from .controller import SIGNALS
 from .road import ROAD_TYPES, curvature_events, rho_max
 
-__all__ = ["SCENARIOS", "Episode", "Scenario", "get_scenario", "sample_episode"]
+__all__ = [
+    "SCENARIOS",
+    "Episode",
+    "EpisodeCursor",
+    "Scenario",
+    "get_scenario",
+    "ramp_speed",
+    "sample_episode",
+]
 
 
 def _num(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> float:
@@ -451,10 +459,14 @@ def sample_episode(scenario: Scenario, rng: np.random.Generator) -> Episode:
     mu_lo, mu_hi = sc.mu_steps
     n_mu = mu_lo + min(int(u[base] * (mu_hi - mu_lo + 1)), mu_hi - mu_lo)
     mu_times = [step_of(ev_lo + x * (ev_hi - ev_lo)) for x in u[base + 1 : base + 1 + n_mu]]
-    mu_vals = [_draw(*sc.mu_range, sc.mu_grid, x) for x in u[base + 1 + k_mu : base + 1 + k_mu + n_mu]]
+    mu_vals = [
+        _draw(*sc.mu_range, sc.mu_grid, x) for x in u[base + 1 + k_mu : base + 1 + k_mu + n_mu]
+    ]
     mu_events = sorted(zip(mu_times, mu_vals, strict=True))
     if sc.mu_step_with_curve and rho_events:
-        mu_events = sorted([*mu_events, (rho_events[-1][0], _draw(*sc.mu_range, sc.mu_grid, u[-1]))])
+        mu_events = sorted(
+            [*mu_events, (rho_events[-1][0], _draw(*sc.mu_range, sc.mu_grid, u[-1]))]
+        )
     return Episode(
         v0=v0,
         accel=accel,
@@ -468,3 +480,56 @@ def sample_episode(scenario: Scenario, rng: np.random.Generator) -> Episode:
         road=road,
     )
 
+
+class EpisodeCursor:
+    """Walks through an episode's events step by step (shared by the single and vector env).
+
+    After :meth:`advance` to step ``k`` the attributes hold the values over the hold
+    interval ``[k dt, (k + 1) dt)``: ``v`` [m/s], ``mu``, ``rho`` [1/m].
+
+    Parameters
+    ----------
+    episode : Episode
+    scenario : Scenario
+    """
+
+    __slots__ = ("_imu", "_ir", "ep", "mu", "next_step", "rho", "sc", "v")
+
+    def __init__(self, episode: Episode, scenario: Scenario) -> None:
+        self.ep, self.sc = episode, scenario
+        self.v, self.mu, self.rho = episode.v0, episode.mu0, 0.0
+        self._ir = self._imu = 0
+        self.next_step = 0
+        self._schedule()
+
+    def _schedule(self) -> None:
+        ep, nxt = self.ep, 1 << 62
+        if self._ir < len(ep.rho_events):
+            nxt = ep.rho_events[self._ir][0]
+        if self._imu < len(ep.mu_events):
+            nxt = min(nxt, ep.mu_events[self._imu][0])
+        self.next_step = nxt
+
+    def advance(self, k: int) -> bool:
+        """Apply the events of step ``k``; True if the plant matrices change (mu or v)."""
+        ep = self.ep
+        changed = False
+        if k >= self.next_step:
+            while self._ir < len(ep.rho_events) and ep.rho_events[self._ir][0] <= k:
+                self.rho = ep.rho_events[self._ir][1]
+                self._ir += 1
+            while self._imu < len(ep.mu_events) and ep.mu_events[self._imu][0] <= k:
+                self.mu = ep.mu_events[self._imu][1]
+                self._imu += 1
+                changed = True
+            self._schedule()
+        if ep.accel != 0.0 and ep.accel_start <= k <= ep.accel_end:
+            v = float(ep.speed(k, self.sc))
+            if v != self.v:
+                self.v, changed = v, True
+        return changed
+
+    @property
+    def busy(self) -> bool:
+        """True while the speed ramps (then :meth:`advance` must run every step)."""
+        return self.ep.accel != 0.0

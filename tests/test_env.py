@@ -121,7 +121,9 @@ def _rollout(env: gym.Env, seed: int, n: int = 300):
 
 
 def _equal(a, b) -> bool:
-    return json.dumps(a, default=lambda x: x.tolist()) == json.dumps(b, default=lambda x: x.tolist())
+    return json.dumps(a, default=lambda x: x.tolist()) == json.dumps(
+        b, default=lambda x: x.tolist()
+    )
 
 
 def test_seed_determinism() -> None:

@@ -1,0 +1,135 @@
+"""Steps per second of LaneKeep-v0 (single and batched) against CartPole-v1 and highway-env.
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/env_throughput.py [--seconds 3] [--batch-sizes 1 16 256 4096]
+
+Everything runs in one process on the same machine, one after the other. Random actions
+are drawn beforehand from a seeded generator (uniform in the action space) for every env,
+so that the timing measures the env and not ``action_space.sample()`` (about 20 us for a
+Box). Episodes are reset when they end (single envs) or autoreset (vector env). Each
+measurement starts after a warm-up of the same length (the LRU cache of exact
+discretizations fills during the warm-up; a cold-cache miss costs about 0.3 ms).
+
+OpenBLAS is limited to one thread (set before numpy is imported): on a shared 2-core
+machine its threading of tiny matrix products costs milliseconds per call.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+
+import lanekeep_env  # noqa: F401  (registers lanekeep/LaneKeep-v0)
+
+
+def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float) -> float:
+    """Steps/s of a single env over about ``seconds`` (after an equal warm-up)."""
+    env.reset(seed=0)
+    n_act = len(actions)
+    rate = 0.0
+    for _phase in range(2):  # warm-up, then measurement
+        steps, t0 = 0, time.perf_counter()
+        while True:
+            for _ in range(1000):
+                _, _, term, trunc, _ = env.step(actions[steps % n_act])
+                steps += 1
+                if term or trunc:
+                    env.reset()
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                break
+        rate = steps / dt
+    return rate
+
+
+def _vector_rate(num_envs: int, seconds: float, scenario: str) -> float:
+    venv = gym.make_vec(
+        "lanekeep/LaneKeep-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
+        scenario=scenario,
+    )  # fmt: skip
+    venv.reset(seed=0)
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1, 1, (16, num_envs, 1)).astype(np.float32)
+    rate = 0.0
+    for _phase in range(2):
+        steps, t0 = 0, time.perf_counter()
+        while True:
+            for _ in range(20):
+                venv.step(actions[steps % 16])
+                steps += 1
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                break
+        rate = steps * num_envs / dt
+    return rate
+
+
+def _report(label: str, rate: float) -> None:
+    print(f"{label:<38s}{rate:>14,.0f} steps/s", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=3.0, help="time per measurement [s]")
+    p.add_argument("--scenario", default="nominal", help="LaneKeep scenario preset")
+    sizes = [1, 4, 16, 64, 256, 1024, 4096]
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=sizes, help="vector batch sizes")
+    p.add_argument("--skip-highway", action="store_true", help="do not time highway-env")
+    args = p.parse_args(argv)
+    rng = np.random.default_rng(0)
+    results: dict[str, float] = {}
+
+    env = gym.make("lanekeep/LaneKeep-v0", scenario=args.scenario)
+    acts = rng.uniform(-1, 1, (4096, 1)).astype(np.float32)
+    results["LaneKeep-v0 (gymnasium.make)"] = _single_rate(env, acts, args.seconds)
+    _report("LaneKeep-v0 (gymnasium.make)", results["LaneKeep-v0 (gymnasium.make)"])
+
+    cart = gym.make("CartPole-v1")
+    results["CartPole-v1"] = _single_rate(cart, rng.integers(0, 2, 4096), args.seconds)
+    _report("CartPole-v1 (gymnasium.make)", results["CartPole-v1"])
+
+    if not args.skip_highway:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import highway_env  # noqa: F401
+
+            hw = gym.make("lane-keeping-v0")
+            hw.action_space.seed(0)
+            hw_acts = np.array([hw.action_space.sample() for _ in range(256)])
+            results["highway-env lane-keeping-v0"] = _single_rate(hw, hw_acts, args.seconds)
+        _report("highway-env lane-keeping-v0", results["highway-env lane-keeping-v0"])
+
+    best_n, best = 0, 0.0
+    for n in args.batch_sizes:
+        r = _vector_rate(n, args.seconds, args.scenario)
+        results[f"LaneKeepVectorEnv N={n}"] = r
+        print(f"LaneKeepVectorEnv N={n:<5d}               {r:>14,.0f} steps/s", flush=True)
+        if r > best:
+            best_n, best = n, r
+
+    single, cp = results["LaneKeep-v0 (gymnasium.make)"], results["CartPole-v1"]
+    print("\nratios")
+    print(f"  LaneKeep-v0 / CartPole-v1                  {single / cp:8.2f}")
+    print(f"  LaneKeepVectorEnv (best, N={best_n}) / CartPole-v1  {best / cp:8.1f}")
+    print(f"  LaneKeepVectorEnv (best) / LaneKeep-v0       {best / single:8.1f}")
+    if "highway-env lane-keeping-v0" in results:
+        hw_rate = results["highway-env lane-keeping-v0"]
+        print(f"  LaneKeep-v0 / highway-env lane-keeping-v0  {single / hw_rate:8.1f}")
+    met_single = "met" if single >= cp else "NOT met"
+    met_vec = "met" if best >= 1e7 else "NOT met"
+    print(f"\ntargets: single >= CartPole: {met_single}; vector >= 1e7 steps/s: {met_vec}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

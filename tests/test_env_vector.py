@@ -1,0 +1,92 @@
+"""The batched vector env: same trajectories as N single envs, gymnasium and SB3 interfaces."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import lanekeep_env  # noqa: F401
+from lanekeep_env.env import LaneKeepEnv
+from lanekeep_env.vector_env import LaneKeepVectorEnv
+
+SHORT = dict(episode_steps=120, event_time_range=(0.2, 2.0))
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "extreme", "train"])
+def test_vector_equals_single_envs_step_for_step(scenario: str) -> None:
+    """Includes autoresets (NEXT_STEP), exhausted noise blocks, mu steps and speed ramps."""
+    n = 5
+    venv = gym.make_vec("lanekeep/LaneKeep-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                        scenario=scenario, **SHORT)  # fmt: skip
+    assert isinstance(venv, LaneKeepVectorEnv)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    singles = [LaneKeepEnv(scenario, **SHORT) for _ in range(n)]
+    obs_v, info_v = venv.reset(seed=7)
+    for i, e in enumerate(singles):
+        o, info = e.reset(seed=7 + i)
+        np.testing.assert_array_equal(o, obs_v[i])
+        assert info["measured"]["dy_S"] == info_v["measured"]["dy_S"][i]
+    rng = np.random.default_rng(0)
+    auto, resets = [False] * n, 0
+    for _ in range(300):
+        a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        obs_v, rew_v, term_v, trunc_v, info_v = venv.step(a)
+        assert venv.observation_space.contains(obs_v)
+        for i, e in enumerate(singles):
+            if auto[i]:
+                o, info = e.reset()
+                r, te, tr = 0.0, False, False
+                resets += 1
+            else:
+                o, r, te, tr, info = e.step(a[i])
+            auto[i] = te or tr
+            np.testing.assert_array_equal(o, obs_v[i])
+            assert (r, te, tr) == (rew_v[i], term_v[i], trunc_v[i])
+            for key in ("dy_S", "ay_S", "delta", "mu", "v", "rho_ref"):
+                assert info[key] == info_v[key][i], key
+            for key, val in info["measured"].items():
+                assert val == info_v["measured"][key][i], key
+    assert resets >= 2 * n  # autoresets happened (terminations and truncations)
+
+
+def test_vector_nan_action_and_bad_num_envs() -> None:
+    venv = LaneKeepVectorEnv(3)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        venv.step(np.array([[0.0], [np.nan], [0.0]], np.float32))
+    with pytest.raises(ValueError, match="num_envs"):
+        LaneKeepVectorEnv(0)
+
+
+def test_sb3_adapter_resets_in_the_same_step() -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from lanekeep_env.sb3_vec_env import SB3VecEnv
+
+    n = 3
+    venv = SB3VecEnv(n, "nominal", seed=4, **SHORT)
+    singles = [LaneKeepEnv("nominal", **SHORT) for _ in range(n)]
+    obs = venv.reset()
+    for i, e in enumerate(singles):
+        np.testing.assert_array_equal(obs[i], e.reset(seed=4 + i)[0])
+    rng = np.random.default_rng(1)
+    n_done = 0
+    for _ in range(250):
+        a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        obs, rew, done, infos = venv.step(a)
+        for i, e in enumerate(singles):
+            o, r, te, tr, _ = e.step(a[i])
+            assert rew[i] == np.float32(r) and done[i] == (te or tr)
+            if te or tr:
+                n_done += 1
+                np.testing.assert_array_equal(infos[i]["terminal_observation"], o)
+                assert infos[i]["TimeLimit.truncated"] == (tr and not te)
+                o, _ = e.reset()
+            np.testing.assert_array_equal(obs[i], o)
+    assert n_done >= n
+    model = PPO("MlpPolicy", VecMonitor(SB3VecEnv(4, "train", seed=0)), n_steps=16, batch_size=32,
+                n_epochs=1, seed=0, device="cpu")  # fmt: skip
+    model.learn(64)
