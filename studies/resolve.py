@@ -1,9 +1,8 @@
-"""Resolve a controller specification (a registry name, later a run directory) to a
+"""Resolve a controller specification (a registry name or a run directory) to a
 :class:`~lanekeep_env.controller.Controller`, and read the sensor geometry it needs.
 
 This is the one place where ``lanekeep audit CONTROLLER`` (and any other study) turns
-``CONTROLLER`` into an object; learned policies stored in run directories will be added
-here.
+``CONTROLLER`` into an object, for classical designs and learned policies alike.
 """
 
 from __future__ import annotations
@@ -26,23 +25,29 @@ def resolve_controller(spec: str) -> Controller:
     Parameters
     ----------
     spec : str
-        A name in the classical registry (``classical.registry.list_controllers()``).
-        Run directories of learned policies are not supported yet.
+        A name in the classical registry (``classical.registry.list_controllers()``), or
+        a training run directory (containing ``config.yml``): its learned policy,
+        :class:`agents.policy.LearnedController`.
 
     Raises
     ------
     ValueError
-        If ``spec`` is empty, a directory (not supported yet), or an unknown name (the
-        message lists the known names).
+        If ``spec`` is empty, a directory without ``config.yml``, or an unknown name (the
+        message lists the known names); errors of loading a run directory propagate
+        (``FileNotFoundError`` for missing model files, ``ValueError`` for corrupt ones).
     """
     spec = str(spec).strip()
     if not spec:
         raise ValueError("CONTROLLER must be a registered controller name, got ''")
     if os.path.isdir(spec):
-        raise ValueError(
-            f"CONTROLLER {spec!r} is a directory: learned-policy run directories are not "
-            "supported by this version; give a registered controller name"
-        )
+        if not os.path.isfile(os.path.join(spec, "config.yml")):
+            raise ValueError(
+                f"CONTROLLER {spec!r} is a directory without config.yml: not a training run "
+                "directory; give a registered controller name or a run directory"
+            )
+        from agents.policy import LearnedController
+
+        return LearnedController(spec)
     from classical.registry import get_controller
 
     return get_controller(spec)

@@ -1,0 +1,80 @@
+"""``lanekeep evaluate``: paired evaluation of controllers on the same seeded episodes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "run controllers on the same seeded env episodes and tabulate peak |dy_S|, comfort, ..."
+DESCRIPTION = (
+    "Run every CONTROLLER (registered name or learned-policy run directory) on the same "
+    "episodes of the env (episode i: reset(seed = SEED + i) for each controller, each with "
+    "its own declared sensor geometry; road, speed, adhesion, actuator and noise identical). "
+    "Prints a table: pass rate (peak |dy_S| <= 0.15 m nominal/train, 0.3 m extreme, and no "
+    "lane departure), failure rate, mean and CVaR of peak |dy_S|, RMS dy_S, peak |dy_CG|, "
+    "RMS/peak lateral acceleration ay_S, peak jerk, RMS steering rate, 5-10 Hz content of "
+    "ay_S, saturation. --out DIR writes report.md, evaluation.json and worst-episode plots. "
+    "Definitions: studies/evaluate.py."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "controllers", metavar="CONTROLLER", nargs="+",
+        help="registered controller name (see `lanekeep controllers`) or a run directory",
+    )  # fmt: skip
+    p.add_argument(
+        "--scenario", default="nominal",
+        help="env scenario preset: nominal, extreme or train (default nominal)",
+    )  # fmt: skip
+    p.add_argument("--episodes", type=int, default=20, help="number of episodes, >= 1 (default 20)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of episode 0, >= 0; episode i uses SEED + i"
+    )
+    p.add_argument(
+        "--cvar-alpha", dest="cvar_alpha", type=float, default=0.1,
+        help="tail fraction of the CVaR, in (0, 1] (default 0.1: mean of the worst 10 %%)",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.add_argument("--out", metavar="DIR", default=None, help="write the report into DIR (new)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from studies.evaluate import evaluate
+    from studies.evaluate_report import summary_table
+    from studies.resolve import resolve_controller
+
+    if args.out is not None:
+        out = Path(args.out)
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise ValueError(f"--out {out}: exists and is not an empty directory")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    controllers = [resolve_controller(spec) for spec in args.controllers]
+    result = evaluate(
+        controllers, args.scenario, args.episodes, args.seed,
+        cvar_alpha=args.cvar_alpha, progress=args.progress,
+    )  # fmt: skip
+    if args.out:
+        from studies.evaluate_report import write_report
+
+        write_report(result, controllers, args.out)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        sc = result.scenario
+        print(
+            f"scenario {sc.name}: {result.episodes} episodes, seeds {result.seed}.."
+            f"{result.seed + result.episodes - 1}; pass: peak |dy_S| <= {result.dy_limit_m} m "
+            f"and |dy_S| never > {sc.lane_margin} m; means over episodes, "
+            f"CVaR alpha {result.cvar_alpha}"
+        )
+        print(summary_table(result, "text"), end="")
+        if args.out:
+            print(f"report: {args.out}/report.md")
+    return 0
