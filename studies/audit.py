@@ -25,10 +25,11 @@ Gain margin
     ``ct.stability_margins`` of L (continuous: polynomial method, crossings verified by
     evaluation; discrete: frd method on the frequency grid), with phase crossovers below
     ``AuditSettings.epsw`` (the double integrator's crossing at omega -> 0) and above the
-    grid (``AuditSettings.omega_max``, or pi/dt) discarded; when
-    several remain, python-control's choice (the one nearest 0 dB) is reported, in dB:
-    > 0 dB is an upper margin, < 0 dB a lower one. ``None`` (JSON null): no phase
-    crossover, infinite margin.
+    grid (``AuditSettings.omega_max``, or pi/dt) discarded. ``gain_margin_db``
+    is the upper margin (the smallest factor > 1 at a phase crossover, > 0 dB; JSON null:
+    none, infinite), ``gain_margin_lower_db`` the lower one (the largest factor < 1, < 0
+    dB; null: none). A conditionally stable loop (integral action on the double
+    integrator) has both. For an unstable closed loop these are still the crossings of L.
 Phase margin, gain crossover
     Likewise from ``ct.stability_margins``: the phase margin of smallest magnitude and its
     gain crossover frequency. ``None``: no gain crossover, infinite margin.
@@ -101,20 +102,20 @@ __all__ = [
     "DISPLACEMENT_INPUTS",
     "FEEDBACK_INPUTS",
     "FEEDFORWARD_INPUTS",
-    "G",
     "VERDICTS",
     "AuditGrid",
     "AuditPoint",
     "AuditSettings",
     "AuditThresholds",
     "ClosedLoop",
+    "G",
+    "H_bound",
     "LoopMargins",
+    "LoopResponse",
     "audit_grid",
     "audit_point",
     "build_closed_loop",
     "check_grid",
-    "H_bound",
-    "LoopResponse",
     "loop_margins",
     "loop_response",
     "representative_points",
@@ -161,7 +162,8 @@ class AuditThresholds:
         Minimum phase margin [deg] (a usual design value; the paper asks 50-60 deg of lead
         at crossover for good damping).
     gain_margin_min_db : float
-        Minimum |gain margin| [dB].
+        Minimum upper gain margin [dB]; a lower gain margin, if any, must be at most minus
+        this.
     noise_rolloff_max_ratio : float
         Maximum ratio of the controller's high-frequency displacement gain to its gain at
         the gain crossover (0.5 = 6 dB of roll-off).
@@ -204,13 +206,17 @@ class AuditSettings:
     noise_band_lo_hz, noise_band_hi_hz : float
         Band of the high-frequency noise gain [Hz].
     step_dt_s : float
-        Time step of continuous step simulations [s].
+        Smallest time step of the coarse continuous step simulation [s]; peaks are refined
+        at a tenth of it.
+    step_max_samples : int
+        Most samples of the coarse continuous step simulation.
     step_settle_factor : float
         Simulated time = this / (slowest closed-loop decay rate) [s], clipped to
         ``[step_t_min_s, step_t_max_s]``.
     frd_check : bool
         For continuous loops, also compute margins by python-control's frd method on the
-        grid (a cross-check; discrete loops use that method as the primary one).
+        grid (a cross-check costing about 0.1 s a point, off by default; discrete loops use
+        that method as the primary one). The eigenvalue check is always done.
     """
 
     omega_min: float = 1e-3
@@ -223,7 +229,8 @@ class AuditSettings:
     step_settle_factor: float = 10.0
     step_t_min_s: float = 10.0
     step_t_max_s: float = 120.0
-    frd_check: bool = True
+    step_max_samples: int = 2000
+    frd_check: bool = False
 
     def omega(self, dt: float = 0.0) -> np.ndarray:
         """The frequency grid [rad/s]; for a discrete loop only omega < pi/dt."""
@@ -403,11 +410,16 @@ class LoopMargins:
     Attributes
     ----------
     gain_margin : float
-        Gain factor (inf if no phase crossover).
+        Upper gain margin: the smallest gain factor > 1 at a phase crossover (inf if none).
+    gain_margin_lower : float
+        Lower gain margin: the largest factor < 1 at a phase crossover (0 if none); a
+        conditionally stable loop (e.g. PI on the double integrator) has one.
     phase_margin_deg : float
         [deg] (inf if no gain crossover).
     phase_crossover : float
-        Frequency of the reported gain margin [rad/s] (nan if none).
+        Frequency of the upper gain margin [rad/s] (nan if none).
+    phase_crossover_lower : float
+        Frequency of the lower gain margin [rad/s] (nan if none).
     gain_crossover : float
         Frequency of the reported phase margin [rad/s] (nan if none).
     delay_margin_s : float
@@ -421,8 +433,10 @@ class LoopMargins:
     """
 
     gain_margin: float
+    gain_margin_lower: float
     phase_margin_deg: float
     phase_crossover: float
+    phase_crossover_lower: float
     gain_crossover: float
     delay_margin_s: float
     disk_alpha: float
@@ -435,8 +449,15 @@ class LoopMargins:
 
     @property
     def gain_margin_db(self) -> float:
-        """Gain margin [dB]."""
-        return 20.0 * math.log10(self.gain_margin) if self.gain_margin > 0 else -math.inf
+        """Upper gain margin [dB] (> 0, inf if none)."""
+        return 20.0 * math.log10(self.gain_margin)
+
+    @property
+    def gain_margin_lower_db(self) -> float:
+        """Lower gain margin [dB] (< 0, -inf if none)."""
+        return (
+            20.0 * math.log10(self.gain_margin_lower) if self.gain_margin_lower > 0 else -math.inf
+        )
 
 
 def _pick_closest(values: np.ndarray, log: bool) -> int:
@@ -445,16 +466,19 @@ def _pick_closest(values: np.ndarray, log: bool) -> int:
 
 
 def _disk_margin(L: ct.StateSpace, omega: np.ndarray) -> tuple[float, float, float]:
-    DM, DGM, DPM = ct.disk_margins(L, omega, returnall=True)
+    """Balanced disk margin by ``ct.disk_margins``: on every third grid point, then on 61
+    points between the neighbours of the coarse minimum."""
+    coarse = omega[::3] if len(omega) > 60 else omega
+    DM, DGM, DPM = ct.disk_margins(L, coarse, returnall=True)
     i = int(np.argmin(DM))
-    lo, hi = omega[max(i - 1, 0)], omega[min(i + 1, len(omega) - 1)]
+    best = (float(DM[i]), float(DGM[i]), float(DPM[i]))
+    lo, hi = coarse[max(i - 1, 0)], coarse[min(i + 1, len(coarse) - 1)]
     if hi > lo:
-        w_fine = np.linspace(lo, hi, 41)
-        DMf, DGMf, DPMf = ct.disk_margins(L, w_fine, returnall=True)
+        DMf, DGMf, DPMf = ct.disk_margins(L, np.geomspace(max(lo, 1e-12), hi, 61), returnall=True)
         j = int(np.argmin(DMf))
-        if DMf[j] < DM[i]:
-            return float(DMf[j]), float(DGMf[j]), float(DPMf[j])
-    return float(DM[i]), float(DGM[i]), float(DPM[i])
+        if DMf[j] < best[0]:
+            best = (float(DMf[j]), float(DGMf[j]), float(DPMf[j]))
+    return best
 
 
 def _crossings(
@@ -524,11 +548,17 @@ def loop_margins(
     dt = float(L.dt or 0.0)
     w = s.omega(dt) if omega is None else np.asarray(omega, dtype=float)
     gm, wpc, pm, wgc = _crossings(L, w, "frd" if dt else "poly", s)
-    if len(gm):
-        i = _pick_closest(gm, log=True)
+    up, lo = gm > 1.0, gm < 1.0
+    if np.any(up):
+        i = int(np.argmin(np.where(up, gm, np.inf)))
         gain_margin, phase_crossover = float(gm[i]), float(wpc[i])
     else:
         gain_margin, phase_crossover = math.inf, math.nan
+    if np.any(lo):
+        i = int(np.argmax(np.where(lo, gm, -np.inf)))
+        gain_margin_lower, phase_crossover_lower = float(gm[i]), float(wpc[i])
+    else:
+        gain_margin_lower, phase_crossover_lower = 0.0, math.nan
     if len(pm):
         i = _pick_closest(pm, log=False)
         phase_margin, gain_crossover = float(pm[i]), float(wgc[i])
@@ -542,12 +572,14 @@ def loop_margins(
     frd_gm = frd_pm = math.nan
     if s.frd_check and not dt:
         fgm, _, fpm, _ = _crossings(L, w, "frd", s)
-        frd_gm = float(fgm[_pick_closest(fgm, log=True)]) if len(fgm) else math.inf
+        frd_gm = float(np.min(fgm[fgm > 1.0])) if np.any(fgm > 1.0) else math.inf
         frd_pm = float(fpm[_pick_closest(fpm, log=False)]) if len(fpm) else math.inf
     return LoopMargins(
         gain_margin=gain_margin,
+        gain_margin_lower=gain_margin_lower,
         phase_margin_deg=phase_margin,
         phase_crossover=phase_crossover,
+        phase_crossover_lower=phase_crossover_lower,
         gain_crossover=gain_crossover,
         delay_margin_s=delay,
         disk_alpha=alpha,
@@ -561,17 +593,22 @@ def loop_margins(
 
 
 def _gm_pole_distance(cl: ClosedLoop, m: LoopMargins) -> float:
-    """Distance [rad/s] of the nearest closed-loop pole of the loop scaled by the gain
-    margin from j omega_pc (continuous; discrete poles mapped by s = ln(z)/dt), relative
-    to max(1, omega_pc). Near 0 when margins and eigenvalues agree; NaN if no margin."""
-    if not math.isfinite(m.gain_margin) or not math.isfinite(m.phase_crossover):
-        return math.nan
+    """For the loop scaled by each finite gain margin (upper, lower): the distance of the
+    nearest closed-loop pole from j omega_pc (discrete poles mapped by s = ln(z)/dt),
+    relative to max(1, omega_pc); the largest of these. Near 0 when margins and
+    eigenvalues agree; NaN if there is no finite margin."""
     L = cl.L
-    p = np.linalg.eigvals(L.A - m.gain_margin * L.B @ L.C)
-    if cl.dt:
-        p = np.log(p[np.abs(p) > 1e-300].astype(complex)) / cl.dt
-    d = np.min(np.abs(p - 1j * m.phase_crossover))
-    return float(d / max(1.0, m.phase_crossover))
+    out = math.nan
+    for gm, wpc in ((m.gain_margin, m.phase_crossover),
+                    (m.gain_margin_lower, m.phase_crossover_lower)):  # fmt: skip
+        if not (math.isfinite(gm) and gm > 0 and math.isfinite(wpc)):
+            continue
+        p = np.linalg.eigvals(L.A - gm * L.B @ L.C)
+        if cl.dt:
+            p = np.log(p[np.abs(p) > 1e-300].astype(complex)) / cl.dt
+        d = float(np.min(np.abs(p - 1j * wpc)) / max(1.0, wpc))
+        out = d if math.isnan(out) else max(out, d)
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -593,6 +630,7 @@ class AuditPoint:
     dt: float
     stable: bool
     gain_margin_db: float
+    gain_margin_lower_db: float
     phase_margin_deg: float
     delay_margin_s: float
     disk_margin_alpha: float
@@ -600,6 +638,7 @@ class AuditPoint:
     disk_phase_margin_deg: float
     crossover_hz: float
     phase_crossover_hz: float
+    phase_crossover_lower_hz: float
     min_damping: float
     min_damping_all: float
     car_D_p: float
@@ -670,10 +709,14 @@ def _bandwidth(sys: ct.StateSpace, omega: np.ndarray, out: int, scale: float) ->
     return float(10.0 ** brentq(f, np.log10(omega[j - 1]), np.log10(omega[j]), xtol=1e-10))
 
 
-def _step_peak(
-    sys: ct.StateSpace, poles: np.ndarray, amplitude: float, s: AuditSettings
-) -> float:
-    """max_t |dy_S(t)| for a step of ``amplitude`` in rho_ref (output 0 of ``sys``)."""
+def _step_peak(sys: ct.StateSpace, poles: np.ndarray, amplitude: float, s: AuditSettings) -> float:
+    """max_t |dy_S(t)| for a step of ``amplitude`` in rho_ref (output 0 of ``sys``).
+
+    Continuous loops: a coarse ``ct.forced_response`` over the settling horizon (at most
+    ``s.step_max_samples`` samples, step >= ``s.step_dt_s``), then each of the two
+    largest local maxima re-simulated finely (``s.step_dt_s / 10``) from the state one
+    coarse sample before it. Discrete loops: every sample.
+    """
     if sys.dt:
         pp = poles[np.abs(poles) > 1e-300].astype(complex)
         rates = -np.log(pp).real / sys.dt
@@ -681,10 +724,23 @@ def _step_peak(
         rates = -poles.real
     sigma = float(np.min(rates)) if len(rates) else 1.0
     t_end = min(max(s.step_settle_factor / max(sigma, 1e-12), s.step_t_min_s), s.step_t_max_s)
-    step = float(sys.dt) if sys.dt else s.step_dt_s
+    siso = sys[0, 0]
+    if sys.dt:
+        T = np.arange(0.0, t_end + sys.dt / 2, float(sys.dt))
+        resp = ct.forced_response(siso, T, amplitude * np.ones_like(T))
+        return float(np.max(np.abs(resp.outputs)))
+    step = max(s.step_dt_s, t_end / s.step_max_samples)
     T = np.arange(0.0, t_end + step / 2, step)
-    resp = ct.forced_response(sys[0, 0], T, amplitude * np.ones_like(T))
-    return float(np.max(np.abs(resp.outputs)))
+    resp = ct.forced_response(siso, T, amplitude * np.ones_like(T), return_x=True)
+    y = np.abs(np.asarray(resp.outputs))
+    X = np.asarray(resp.states)
+    peak = float(np.max(y))
+    inner = np.nonzero((y[1:-1] >= y[:-2]) & (y[1:-1] >= y[2:]))[0] + 1
+    for i in inner[np.argsort(y[inner])[::-1][:2]]:
+        Tf = np.linspace(T[i - 1], T[i + 1], 2 * round(10 * step / s.step_dt_s) + 1)
+        fine = ct.forced_response(siso, Tf, amplitude * np.ones_like(Tf), X0=X[:, i - 1])
+        peak = max(peak, float(np.max(np.abs(np.asarray(fine.outputs)))))
+    return peak
 
 
 def audit_point(
@@ -798,7 +854,9 @@ def audit_point(
         "damping": stable and math.isfinite(min_damping) and min_damping >= car_D_p,
         "noise_rolloff": stable and ratio_ok,
         "phase_margin": stable and pm >= th.phase_margin_min_deg,
-        "gain_margin": stable and abs(gm_db) >= th.gain_margin_min_db,
+        "gain_margin": stable
+        and gm_db >= th.gain_margin_min_db
+        and m.gain_margin_lower_db <= -th.gain_margin_min_db,
     }
     checks = {
         "gm_pole_distance": _gm_pole_distance(cl, m),
@@ -816,6 +874,7 @@ def audit_point(
         dt=dt,
         stable=stable,
         gain_margin_db=gm_db,
+        gain_margin_lower_db=m.gain_margin_lower_db,
         phase_margin_deg=pm,
         delay_margin_s=delay,
         disk_margin_alpha=alpha,
@@ -823,6 +882,7 @@ def audit_point(
         disk_phase_margin_deg=m.disk_phase_margin_deg if stable else 0.0,
         crossover_hz=wc / (2 * math.pi),
         phase_crossover_hz=m.phase_crossover / (2 * math.pi),
+        phase_crossover_lower_hz=m.phase_crossover_lower / (2 * math.pi),
         min_damping=min_damping,
         min_damping_all=min_damping_all,
         car_D_p=car_D_p,
@@ -940,9 +1000,16 @@ def audit_grid(
             for hi in hzs:
                 points.append(
                     audit_point(
-                        controller, vi, mi, hi,
-                        K=K, vehicle=vehicle, geometry=geom, thresholds=th, settings=settings,
-                    )  # fmt: skip
+                        controller,
+                        vi,
+                        mi,
+                        hi,
+                        K=K,
+                        vehicle=vehicle,
+                        geometry=geom,
+                        thresholds=th,
+                        settings=settings,
+                    )
                 )
     return AuditGrid(
         controller=controller.name,

@@ -11,10 +11,10 @@ from collections.abc import Sequence
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from studies.audit import AuditGrid, AuditPoint, LoopResponse  # noqa: E402
+from studies.audit import AuditGrid, AuditPoint, LoopResponse
 
 __all__ = ["bode_plot", "h_bound_plot", "nyquist_plot", "pole_map_plot", "step_plot"]
 
@@ -82,7 +82,8 @@ def pole_map_plot(grid: AuditGrid, max_abs_rad_s: float | None = None):
     vs = np.array([p.v for p in grid.points])
     norm = matplotlib.colors.Normalize(vmin=vs.min(), vmax=max(vs.max(), vs.min() + 1e-9))
     cmap = matplotlib.colormaps["viridis"]
-    markers = {hz: m for hz, m in zip(sorted({p.actuator_hz for p in grid.points}), "ox^sdv")}
+    hzs = sorted({p.actuator_hz for p in grid.points})
+    markers = {hz: "ox^sdv"[i % 6] for i, hz in enumerate(hzs)}
     top = 0.0
     for p in grid.points:
         poles = np.asarray(p.poles, dtype=complex)

@@ -33,10 +33,14 @@ VERDICT_TEXT = {
     "H_bound": "||H||inf <= bound (17), 0.15 / (0.2 g / v^2)",
     "peak_dy": "peak |dy_S| <= {dy_nominal_m} m for the step 0.2 g / v^2",
     "bandwidth": "bandwidth ddot y_ref -> ddot y_S < {bandwidth_max_hz} Hz",
-    "damping": "least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p",
-    "noise_rolloff": "HF displacement gain of K <= {noise_rolloff_max_ratio} x its gain at crossover",
+    "damping": ("least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p"),
+    "noise_rolloff": (
+        "HF displacement gain of K <= {noise_rolloff_max_ratio} x its gain at crossover"
+    ),
     "phase_margin": "phase margin >= {phase_margin_min_deg} deg",
-    "gain_margin": "|gain margin| >= {gain_margin_min_db} dB",
+    "gain_margin": (
+        "upper GM >= {gain_margin_min_db} dB, lower GM (if any) <= -{gain_margin_min_db} dB"
+    ),
 }
 
 
@@ -46,6 +50,11 @@ def _f(x: float, fmt: str = ".3g") -> str:
     if isinstance(x, float) and math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return format(x, fmt)
+
+
+def _cell(text: str) -> str:
+    """Escape pipes for a Markdown table cell."""
+    return text.replace("|", "\\|")
 
 
 def _where(p: AuditPoint) -> str:
@@ -74,13 +83,15 @@ def _extremes(grid: AuditGrid) -> list[tuple[str, str, str]]:
     def add(name, key, value_fmt, reverse=False):
         vals = [p for p in stable if math.isfinite(key(p))]
         if not vals:
-            rows.append((name, "inf / undefined at every stable point", ""))
+            rows.append((name, "none (infinite or no crossing) at every stable point", ""))
             return
         p = (max if reverse else min)(vals, key=key)
         rows.append((name, value_fmt(key(p)), _where(p)))
 
     add("least phase margin [deg]", lambda p: p.phase_margin_deg, lambda x: f"{x:.2f}")
-    add("least |gain margin| [dB]", lambda p: abs(p.gain_margin_db), lambda x: f"{x:.2f}")
+    add("least upper gain margin [dB]", lambda p: p.gain_margin_db, lambda x: f"{x:.2f}")
+    add("largest lower gain margin [dB]", lambda p: p.gain_margin_lower_db, lambda x: f"{x:.2f}",
+        True)  # fmt: skip
     add("least delay margin [s]", lambda p: p.delay_margin_s, lambda x: f"{x:.4f}")
     add("least disk margin alpha", lambda p: p.disk_margin_alpha, lambda x: f"{x:.3f}")
     add("largest H_inf / H_bound", lambda p: p.H_inf / p.H_bound, lambda x: f"{x:.3f}", True)
@@ -147,7 +158,7 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str]) -> str:
     for key in VERDICTS:
         e = s[key]
         L.append(
-            f"| {key} | {VERDICT_TEXT[key].format(**th)} | {e['passed']}/{e['total']} "
+            f"| {key} | {_cell(VERDICT_TEXT[key].format(**th))} | {e['passed']}/{e['total']} "
             f"| {100 * e['fraction']:.0f}% |"
         )
     e = s["all"]
@@ -162,19 +173,21 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str]) -> str:
     L += [
         "## All points",
         "",
-        "GM gain margin [dB], PM phase margin [deg], DM delay margin [s], alpha disk margin, "
+        "GM upper gain margin [dB], GMl lower gain margin [dB], PM phase margin [deg], "
+        "DM delay margin [s], alpha disk margin, "
         "f_c gain crossover [Hz], zeta least closed-loop damping (band), D_p car damping, "
         "H_inf/bound, bw bandwidth [Hz], noise HF gain of K [rad/m], peak |dy_S| [m]; "
         "failed verdicts listed.",
         "",
-        "| v | mu | act. Hz | GM | PM | DM | alpha | f_c | zeta | D_p | H/bound | bw | "
+        "| v | mu | act. Hz | GM | GMl | PM | DM | alpha | f_c | zeta | D_p | H/bound | bw | "
         "noise | peak | failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for p in grid.points:
         failed = [k for k in VERDICTS if not p.verdicts[k]]
         L.append(
             f"| {p.v:g} | {p.mu:g} | {p.actuator_hz:g} | {_f(p.gain_margin_db, '.2f')} "
+            f"| {_f(p.gain_margin_lower_db, '.2f')} "
             f"| {_f(p.phase_margin_deg, '.1f')} | {_f(p.delay_margin_s, '.3f')} "
             f"| {_f(p.disk_margin_alpha, '.3f')} | {_f(p.crossover_hz, '.3f')} "
             f"| {_f(p.min_damping, '.3f')} | {_f(p.car_D_p, '.3f')} "
@@ -213,14 +226,22 @@ def write_report(
         reps = representative_points(grid)
         resp = [
             loop_response(
-                controller, p.v, p.mu, p.actuator_hz,
-                vehicle=vehicle, geometry=grid.geometry, thresholds=grid.thresholds,
+                controller,
+                p.v,
+                p.mu,
+                p.actuator_hz,
+                vehicle=vehicle,
+                geometry=grid.geometry,
+                thresholds=grid.thresholds,
                 settings=settings,
-            )  # fmt: skip
+            )
             for p in reps
         ]
         figs = {
-            "Loop Bode diagram with gain and phase crossovers": ("bode.png", ap.bode_plot(resp, reps)),
+            "Loop Bode diagram with gain and phase crossovers": (
+                "bode.png",
+                ap.bode_plot(resp, reps),
+            ),
             "Nyquist diagram of the loop": ("nyquist.png", ap.nyquist_plot(resp)),
             "Closed-loop poles over the grid": ("poles.png", ap.pole_map_plot(grid)),
             "|H| against bound (17)": ("h_bound.png", ap.h_bound_plot(resp)),

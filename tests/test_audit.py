@@ -16,8 +16,8 @@ from lanekeep_env.params import ActuatorParams, SensorGeometry
 from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.transfer import V_S, A_tf, H_tf
 from studies.audit import (
-    G,
     AuditSettings,
+    G,
     H_bound,
     audit_grid,
     audit_point,
@@ -52,7 +52,7 @@ def lead_controller(dt: float = 0.0) -> LTIController:
 def test_toy_loop_margins_closed_form(k):
     """L = k/(s(s+1)(s+2)): GM = 6/k at omega = sqrt(2); PM, delay, disk from formulas."""
     L = ct.ss(ct.tf([k], [1, 3, 2, 0]))
-    m = loop_margins(L)
+    m = loop_margins(L, settings=AuditSettings(frd_check=True))
     assert m.gain_margin == pytest.approx(6.0 / k, rel=1e-8)
     assert m.phase_crossover == pytest.approx(math.sqrt(2.0), rel=1e-8)
     # gain crossover: omega sqrt(omega^2+1) sqrt(omega^2+4) = k
@@ -71,8 +71,9 @@ def test_toy_loop_margins_closed_form(k):
 
 def test_toy_loop_unstable_has_gm_below_one():
     m = loop_margins(ct.ss(ct.tf([12.0], [1, 3, 2, 0])))
-    assert m.gain_margin == pytest.approx(0.5, rel=1e-8)
-    assert m.gain_margin_db < 0 and m.phase_margin_deg < 0
+    assert m.gain_margin_lower == pytest.approx(0.5, rel=1e-8)
+    assert m.gain_margin == math.inf and m.phase_margin_deg < 0
+    assert m.gain_margin_lower_db == pytest.approx(20 * math.log10(0.5))
 
 
 # --- the lanekeep loop ------------------------------------------------------------------
@@ -83,6 +84,7 @@ def test_gain_margin_puts_pole_on_axis(v, mu, hz):
     """Scaling the controller by the GM (independent loop via ct.feedback) is marginal."""
     p = audit_point(p_controller(), v, mu, hz, geometry=CASE1)
     gm = 10 ** (p.gain_margin_db / 20)
+    assert p.gain_margin_lower_db == -math.inf  # P control: no lower margin
     P = lateral_plant_ss(v, mu, geometry=CASE1, actuator=ActuatorParams(hz))[0, 0]
 
     def max_real(scale):
@@ -135,11 +137,13 @@ def test_discrete_unstable_controller_detected():
     )
     p = audit_point(c, 40, 1.0, 5, geometry=CASE1)
     K = ct.ss([], [], [], [[-1.0]], 0.02)
-    P = ct.sample_system(lateral_plant_ss(40, 1.0, geometry=CASE1, actuator=ActuatorParams(5)), 0.02)
+    P = ct.sample_system(
+        lateral_plant_ss(40, 1.0, geometry=CASE1, actuator=ActuatorParams(5)), 0.02
+    )
     cl = ct.feedback(-K * P[0, 0], 1)
     assert np.max(np.abs(ct.poles(cl))) > 1.0
     assert p.stable is False and not any(p.verdicts.values())
-    assert p.gain_margin_db < 0  # gain must be reduced
+    assert p.gain_margin_lower_db < 0  # gain must be reduced
     assert p.to_json()["H_inf"] is None and p.to_json()["peak_dy_step_m"] is None
 
 
@@ -265,3 +269,21 @@ def test_default_grid_runtime(capsys):
     assert len(res.points) == 84
     with capsys.disabled():
         print(f"\n[audit] default 84-point grid, P controller: {res.runtime_s:.2f} s")
+
+
+def test_lower_gain_margin_of_pi_loop_puts_pole_on_axis():
+    """PI on the double integrator is conditionally stable: both margins vs eigenvalues."""
+    C = 0.03 * ct.tf([1, 0.3], [1, 0])  # C(s) = 0.03 (1 + 0.3/s)
+    c = LTIController("pi", ("dy_S",), lambda v: -C)
+    v, mu, hz = 40.0, 1.0, 10.0
+    p = audit_point(c, v, mu, hz, geometry=CASE1)
+    assert p.stable and p.gain_margin_lower_db < 0 < p.gain_margin_db
+    P = lateral_plant_ss(v, mu, geometry=CASE1, actuator=ActuatorParams(hz))[0, 0]
+
+    def max_real(scale):
+        return np.max(ct.poles(ct.feedback(scale * C * ct.tf(P), 1)).real)
+
+    lo = 10 ** (p.gain_margin_lower_db / 20)
+    assert abs(max_real(lo)) < 1e-5
+    assert max_real(0.97 * lo) > 0 > max_real(1.03 * lo)
+    assert p.checks["gm_pole_distance"] < 1e-6
