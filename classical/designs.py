@@ -26,14 +26,26 @@ import control as ct
 
 from lanekeep_env.controller import LTIController
 from lanekeep_env.params import ActuatorParams, SensorGeometry
-from lanekeep_env.plant import lateral_plant_ss
+from lanekeep_env.plant import PLANT_STATES, lateral_plant_ss
 
 from . import dual_roles as dr
 from .compensators import lead, pidmtn
-from .lqg import LQGWeights, lqg_lti
+from .lqg import (
+    LQG_SCHEDULE,
+    LQGWeights,
+    lqg_lti,
+    scheduled_weights,
+    steady_state_feedforward,
+)
 from .registry import register
 from .schedule import GainSchedule
-from .virtual_lookahead import heading_kalman_gain, method1_lti, method2_lti, method3_lti
+from .virtual_lookahead import (
+    add_feedforward,
+    heading_kalman_gain,
+    method1_lti,
+    method2_lti,
+    method3_lti,
+)
 from .zero_modification import optimal_K_T, zeromod_lti
 
 __all__ = ["DESIGN_NAMES", "SCHEDULE_CRITERION"]
@@ -56,6 +68,11 @@ OMEGA_H = 0.2  # Method I heading high-pass corner [rad/s], a decade below cross
 GYRO_PSD = 0.002**2  # gyro noise intensity [rad^2/s] (assumption)
 HEADING_PSD = (2**0.5 * 0.01 / (LOOKDOWN.d_s + LOOKDOWN.d_t)) ** 2  # 1 cm sensors [rad^2 s]
 ZM_T_S, ZM_T_T = 0.05, 0.02  # eq. (30) filter time constants [s], T_S > T_T
+#: Adhesion of the curvature feedforward's car model (vla1, vla3): 0.6, the LQG schedule's
+#: design mu (a steady-state steering between the dry and the wet car's, nearer the wet).
+MU_FF = 0.6
+_FF = ("vla1", "vla3")  # designs with a curvature feedforward (they read rho_ref)
+_STATE = {s: PLANT_STATES.index(s) for s in ("dpsi", "dy_CG")}
 
 
 def _C0() -> ct.TransferFunction:
@@ -84,7 +101,8 @@ def _vla2_unit(v: float) -> ct.StateSpace:
 
 
 def _vla3_unit(v: float) -> ct.StateSpace:
-    return method3_lti(_C0(), D_V, v, heading_kalman_gain(GYRO_PSD, HEADING_PSD), LOOKDOWN)
+    k_f = heading_kalman_gain(GYRO_PSD, HEADING_PSD)
+    return method3_lti(_C0(), D_V, v, k_f, LOOKDOWN, y_v_reference(v))
 
 
 def _zm_lead():
@@ -113,12 +131,40 @@ def schedule(name: str) -> GainSchedule:
     return GainSchedule.tune(_factory(_UNITS[name], LOOKDOWN), **_CRITERIA[name])
 
 
+def curvature_feedforward(v: float) -> ct.TransferFunction:
+    """rho_ref -> delta [rad m] feedforward of vla1 / vla3 at speed ``v`` [m/s].
+
+    delta_ff = N_u rho_ref, N_u the steady-state steering per unit curvature of the car at
+    mu = MU_FF (:func:`classical.lqg.steady_state_feedforward`). vla3 regulates the virtual
+    displacement Delta y_v = Delta y_CG + d_v Delta psi, which in steady cornering with
+    dy_S = 0 is y_v,ss = (N_x[dy_CG] + d_v N_x[dpsi]) rho (the heading error is -beta_ss):
+    it is given as the reference, delta = -k C_0 (Delta y_v - y_v,ss) (:func:`y_v_reference`,
+    ``method3_lti(y_v_ref=...)``). vla1's heading is high-passed, so its y_v,ss = dy_S = 0.
+    """
+    return ct.tf([steady_state_feedforward(v, MU_FF, 5.0, LOOKDOWN)[1]], [1.0])
+
+
+def y_v_reference(v: float) -> float:
+    """y_v,ss per unit curvature [m per 1/m] of vla3 (see :func:`curvature_feedforward`)."""
+    Nx, _ = steady_state_feedforward(v, MU_FF, 5.0, LOOKDOWN)
+    return float(Nx[_STATE["dy_CG"], 0] + D_V * Nx[_STATE["dpsi"], 0])
+
+
 def _scheduled(name: str, inputs, description: str, params: dict, sources: dict):
     unit = _UNITS[name]
+
+    def lti(v: float) -> ct.StateSpace:
+        k = schedule(name)(v)
+        K = _scaled(unit(v), k)
+        return add_feedforward(K, curvature_feedforward(v)) if name in _FF else K
+
+    if name in _FF:
+        params = {**params, "mu_ff": MU_FF}
+        sources = {**sources, "feedforward": "curvature_feedforward: steady cornering at mu_ff"}
     return LTIController(
         name,
         (*inputs, "v"),
-        lambda v: _scaled(unit(v), schedule(name)(v)),
+        lti,
         description=description,
         required_geometry=LOOKDOWN,
         parameters={**params, "k(v) speeds [m/s]": "10..40 step 5"},
@@ -218,15 +264,22 @@ def _zeromod() -> LTIController:
 
 
 def _lqg() -> LTIController:
-    w = LQGWeights(r_u=0.01)
+    base = LQGWeights()
     return LTIController(
         "lqg",
         ("dy_S", "dy_T", "r", "rho_ref", "v"),
-        lambda v: lqg_lti(v, w, LOOKDOWN),
-        description="LQG: LQR with integral of dy_S + Kalman filter on dy_S, dy_T, r",
+        lambda v: lqg_lti(v, scheduled_weights(v, base), LOOKDOWN),
+        description="LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward",
         required_geometry=LOOKDOWN,
-        parameters=dict(w.__dict__),
-        sources={"model": "lateral_plant_ss at mu = 0.75, 5 Hz", "weights": "lqg.LQGWeights"},
+        parameters={
+            **base.__dict__,
+            "schedule (r_u, q_i, q_psi, q_y, actuator_hz, mu_design)": dict(LQG_SCHEDULE),
+        },
+        sources={
+            "model": "lateral_plant_ss at the scheduled mu_design, actuator_hz",
+            "weights": "lqg.LQG_SCHEDULE criterion (min worst ||H||/bound, PM >= 35, GM 6.5 dB)",
+            "feedforward": "lqg.steady_state_feedforward (N_x, N_u)",
+        },
     )
 
 

@@ -116,12 +116,20 @@ def heading_kalman_gain(gyro_psd: float, heading_psd: float) -> float:
 
 
 def method3_lti(
-    C0: ct.LTI, d_v: float, v: float, k_f: float, geometry: SensorGeometry
+    C0: ct.LTI,
+    d_v: float,
+    v: float,
+    k_f: float,
+    geometry: SensorGeometry,
+    y_v_ref: float = 0.0,
 ) -> ct.StateSpace:
     """Method III: Delta y_v = Delta y_CG + d_v Delta psi_hat with the Kalman estimate
-    Delta psi_hat = (r - v rho_ref + K_f (dy_S - dy_T)/(d_S + d_T)) / (s + K_f).
+    Delta psi_hat = (r - v rho_ref + K_f (dy_S - dy_T)/(d_S + d_T)) / (s + K_f);
+    delta = -C0 (Delta y_v - y_v_ref rho_ref).
 
-    Inputs ``dy_S``, ``dy_T``, ``r``, ``rho_ref``.
+    Inputs ``dy_S``, ``dy_T``, ``r``, ``rho_ref``. ``y_v_ref`` [m per 1/m] is the reference
+    virtual displacement per unit curvature (the steady cornering's, see
+    :func:`classical.designs.curvature_feedforward`; 0: regulate Delta y_v to 0).
     """
     g = _check_geometry(geometry)
     v = check_positive("v", v)
@@ -131,6 +139,22 @@ def method3_lti(
     # estimator: x_dot = -K_f x + [K_f/base, -K_f/base, 1, -v] y ; dpsi_hat = x
     est = ct.ss([[-k_f]], [[k_f / base, -k_f / base, 1.0, -v]], [[1.0]], np.zeros((1, 4)))
     cg = ct.ss(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((1, 0)),
-               [[dt / base, ds / base, 0.0, 0.0]])  # fmt: skip
+               [[dt / base, ds / base, 0.0, -float(y_v_ref)]])  # fmt: skip
     yv = cg + d_v * est
     return _named(-ct.ss(C0) * yv, ["dy_S", "dy_T", "r", "rho_ref"])
+
+
+def add_feedforward(K: ct.StateSpace, F: ct.LTI) -> ct.StateSpace:
+    """``K`` with the transfer ``F`` (rho_ref -> delta [rad m]) added on its ``rho_ref``
+    input: delta = K y + F rho_ref (parallel connection; the loop is unchanged)."""
+    inputs = list(K.input_labels)
+    if "rho_ref" not in inputs:
+        raise ValueError(f"K: needs a 'rho_ref' input for a curvature feedforward, has {inputs}")
+    j = inputs.index("rho_ref")
+    Fs = ct.ss(F)
+    B = np.zeros((Fs.nstates, len(inputs)))
+    B[:, [j]] = Fs.B
+    D = np.zeros((1, len(inputs)))
+    D[:, [j]] = Fs.D
+    Kt = ct.ss(K) + ct.ss(Fs.A, B, Fs.C, D)
+    return ct.ss(Kt.A, Kt.B, Kt.C, Kt.D, inputs=inputs, outputs=["delta"])

@@ -3,6 +3,7 @@ algebraic identities, LTI form vs policy, and input checks."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -214,3 +215,93 @@ def test_design_summary_matches_H_tf_and_bound17() -> None:
     assert r.h_inf == pytest.approx(float(ct.linfnorm(H)[0]), rel=1e-6)
     assert r.stable and s.met()["stable"] and not s.met()["bound17"]
     json.dumps(s.to_json())
+
+
+@pytest.mark.parametrize("v, mu", [(10.0, 0.5), (25.0, 0.75), (40.0, 1.0)])
+def test_steady_state_feedforward_is_inverse_dc_gain(v: float, mu: float) -> None:
+    """N_u = v D(0) / r_num(0), the steering for r = v rho from eqs. (3), (4) at s = 0;
+    and N_x has r = v rho, dy_S = 0, and the actuator holding delta_f = N_u."""
+    from classical.lqg import steady_state_feedforward
+    from lanekeep_env.closed_form import D_poly, r_num
+    from lanekeep_env.params import VehicleParams
+
+    p = VehicleParams()
+    Nx, Nu = steady_state_feedforward(v, mu, 5.0, SensorGeometry())
+    assert Nu == pytest.approx(v * D_poly(v, mu, p)[-1] / r_num(v, mu, p)[-1], rel=1e-9)
+    # textbook form: l + M v^2 (c_r l_r - c_f l_f) / (mu c_f c_r l)
+    us = p.M * v**2 * (p.c_r * p.l_r - p.c_f * p.l_f) / (mu * p.c_f * p.c_r * p.l)
+    assert Nu == pytest.approx(p.l + us, rel=1e-9)
+    x = Nx[:, 0]
+    assert x[1] == pytest.approx(v)  # r per unit curvature
+    assert x[3] + SensorGeometry().d_s * x[2] == pytest.approx(0.0, abs=1e-9)  # dy_S = 0
+    assert x[4] == pytest.approx(Nu)
+
+
+@pytest.mark.parametrize("mu", [0.5, 1.0])
+def test_lqg_closed_loop_dc_steering_equals_true_car_inverse(mu: float) -> None:
+    """Integral action: in steady cornering the closed loop steers the *true* car's
+    N_u(mu) (not the design model's) and leaves dy_S = 0 (closed-loop DC gains)."""
+    from classical.loop import closed_loop
+    from classical.lqg import steady_state_feedforward
+
+    c = get_controller("lqg")
+    v = 30.0
+    P = lateral_plant_ss(v, mu, geometry=SensorGeometry(), actuator=ActuatorParams(10.0))
+    cl = closed_loop(c.lti(v), P, outputs=("dy_S", "delta_f"))
+    dc = np.real(np.squeeze(ct.dcgain(cl)))
+    assert dc[0] == pytest.approx(0.0, abs=1e-6)
+    assert dc[1] == pytest.approx(steady_state_feedforward(v, mu, 10.0)[1], rel=1e-6)
+
+
+def test_lqg_feedforward_cancels_on_design_model() -> None:
+    """On its own design model the servo's H is the feedback-only H reduced > 5x
+    (measured 0.11 at v = 25: the feedforward leaves only the transient)."""
+    from classical.loop import closed_loop
+    from classical.lqg import lqg_lti, scheduled_weights
+
+    v = 25.0
+    w = scheduled_weights(v)
+    P = lateral_plant_ss(v, w.mu_design, geometry=SensorGeometry(),
+                         actuator=ActuatorParams(w.actuator_hz))  # fmt: skip
+    om = np.geomspace(0.01, 100.0, 400)
+    h = {}
+    for ff in (True, False):
+        K = lqg_lti(v, dataclasses.replace(w, feedforward=ff), SensorGeometry())
+        h[ff] = np.abs(np.squeeze(ct.frequency_response(closed_loop(K, P), om).complex)).max()
+    assert h[True] < 0.2 * h[False]
+
+
+@pytest.mark.parametrize("v, mu, fa", [(10.0, 0.5, 5.0), (20.0, 1.0, 10.0), (25.0, 0.5, 10.0)])
+def test_lqg_meets_bound17_and_margins(v: float, mu: float, fa: float) -> None:
+    from studies.audit import audit_point
+
+    p = audit_point(get_controller("lqg"), v, mu, fa, geometry=SensorGeometry())
+    assert p.stable and p.H_inf <= p.H_bound, p.H_inf / p.H_bound
+    assert p.peak_dy_step_m <= 0.15
+    assert p.phase_margin_deg >= 35.0 and abs(p.gain_margin_db) >= 6.0
+
+
+@pytest.mark.parametrize("name", ["vla1", "vla3"])
+def test_vla_feedforward_reduces_H(name: str) -> None:
+    """The curvature feedforward (steady cornering at MU_FF) lowers ||H|| at v = 40, and the
+    feedforward is N_u rho_ref exactly (the rho_ref column minus the feedback-only one)."""
+    from classical.designs import MU_FF, curvature_feedforward
+    from classical.lqg import steady_state_feedforward
+
+    assert float(np.real(ct.dcgain(curvature_feedforward(40.0)))) == pytest.approx(
+        steady_state_feedforward(40.0, MU_FF)[1]
+    )
+    c = get_controller(name)
+    P = lateral_plant_ss(40.0, 1.0, geometry=SensorGeometry(), actuator=ActuatorParams(5.0))
+    from classical.loop import closed_loop
+
+    K = c.lti(40.0)
+    j = list(K.input_labels).index("rho_ref")
+    B0, D0 = K.B.copy(), K.D.copy()
+    B0[:, j] = 0.0
+    D0[:, j] = 0.0
+    K0 = ct.ss(K.A, B0, K.C, D0, inputs=K.input_labels, outputs=["delta"])
+    om = np.geomspace(0.01, 100.0, 400)
+    hn = [np.abs(np.squeeze(ct.frequency_response(closed_loop(k, P), om).complex)).max()
+          for k in (K, K0)]  # fmt: skip
+    assert hn[0] < 0.8 * hn[1]
