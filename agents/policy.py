@@ -27,6 +27,7 @@ import yaml
 
 from lanekeep_env.controller import Controller, check_command
 from lanekeep_env.observation import ObservationBuilder
+from lanekeep_env.params import SensorGeometry
 
 from .config import TrainConfig, algo_class
 
@@ -67,6 +68,8 @@ class DeployedPolicy:
     dt : float
         The env's control period [s].
     config : TrainConfig
+    d_s, d_t : float
+        The env's sensor positions ahead of / behind the CG [m].
     """
 
     model: object
@@ -78,6 +81,8 @@ class DeployedPolicy:
     delta_max: float
     dt: float
     config: TrainConfig
+    d_s: float = 1.96
+    d_t: float = 2.84
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """VecNormalize's observation transform (step 2)."""
@@ -88,7 +93,8 @@ class DeployedPolicy:
 
     def action(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action in [-1, 1] for a raw env observation (steps 2-4), via SB3."""
-        o = self.normalize(obs).astype(np.float32)
+        # the env hands the policy float32 observations: round alike, then normalize
+        o = self.normalize(np.asarray(obs, dtype=np.float32)).astype(np.float32)
         a, _ = self.model.predict(o, deterministic=True)
         return np.asarray(a, dtype=np.float64)
 
@@ -143,6 +149,8 @@ def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
         delta_max=delta_max,
         dt=dt,
         config=cfg,
+        d_s=float(u.scenario.d_s),
+        d_t=float(u.scenario.d_t),
     )
 
 
@@ -159,6 +167,8 @@ class LearnedController(Controller):
         self.policy = load_deployed(self.run_dir, which)
         self.name = str(run_dir)
         self.inputs = tuple(self.policy.builder.signals)
+        #: The sensor positions the policy was trained with (analyses place S and T there).
+        self.required_geometry = SensorGeometry(d_s=self.policy.d_s, d_t=self.policy.d_t)
         self._started = False
         self._last = 0.0
         self._lti_cache: dict[float, ct.StateSpace] = {}

@@ -80,18 +80,19 @@ def _is_learned(c: Controller) -> bool:
 
 
 def _learned_section(c: Controller, focus: tuple[float, float, float]) -> dict[str, Any]:
+    from dataclasses import asdict
+
     from agents.validity import validity_study
 
     v, mu, hz = focus
     lin = c.linearization(v)
     study = validity_study(c.policy, lin, mu=mu, bandwidth_hz=hz)
-    lj = lin.to_json()
     return {
         "v": v,
         "trim_rad": lin.trim,
         "trim_action": lin.trim_action,
-        "offset": lj.get("offset"),
-        "jacobian_check": lj.get("jacobian_check"),
+        "offset": asdict(lin.offset),
+        "jacobian_check": asdict(lin.jacobian_check),
         "action_clip_active": lin.action_clip_active,
         "obs_clip_active": list(lin.obs_clip_active),
         "v_range": list(lin.v_range),
@@ -243,19 +244,28 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
     if cmp.learned:
         L += ["## Learned policies: trim and validity of the linearization", ""]
         for name, d in cmp.learned.items():
-            jc = d.get("jacobian_check") or {}
-            off = d.get("offset") or {}
+            jc, off = d["jacobian_check"], d["offset"]
+            fd = ", ".join(
+                f"h = {h:g}: {e:.1e}" for h, e in zip(jc["steps"], jc["rel_error"], strict=True)
+            )
+            if off["integral_action"]:
+                offset = "0 (the linear controller has integral action)"
+            elif off["stable"]:
+                offset = f"{_fmt(off['offset_dy_S'], '.3e')} m"
+            else:
+                offset = "undefined (the linear closed loop is unstable)"
             L += [
                 f"### {name}",
                 "",
                 f"- Trim at v = {d['v']:g} m/s: δ* = {_fmt(d['trim_rad'], '.3e')} rad "
-                f"(action {_fmt(d['trim_action'], '.3e')}); steady offset on a straight road: "
-                f"{_fmt(off.get('dy_S_m', off.get('dy_S')), '.3e')} m.",
-                f"- Jacobian (autograd) vs central finite differences: "
-                f"{json.dumps(jc.get('fd_rel_errors', jc.get('relative_errors', jc)))}",
+                f"(action {_fmt(d['trim_action'], '.3e')}); steady Δy_S offset on a straight "
+                f"road: {offset}; the policy's own equilibrium: "
+                f"{_fmt(off['offset_policy'], '.3e')} m.",
+                f"- Jacobian (autograd) vs central finite differences, ‖J_fd − J‖/‖J‖: {fd}.",
                 f"- Action clip active at the operating point: {d['action_clip_active']}; "
-                f"observation clip active: {d['obs_clip_active'] or 'none'}; trained speed range "
-                f"{d['v_range']} m/s (grid points outside it are extrapolation).",
+                f"observation clip active: {', '.join(d['obs_clip_active']) or 'none'}; "
+                f"trained speed range {d['v_range']} m/s (audit points outside it are "
+                "extrapolation).",
                 f"- Validity: {d['verdict']}",
                 "",
             ]
