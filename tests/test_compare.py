@@ -1,0 +1,90 @@
+"""``lanekeep report``: learned (run directory) and classical controllers side by side."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import control as ct
+import numpy as np
+import pytest
+
+from agents.policy import LearnedController
+from agents.validity import reference_policy, save_run
+from classical.registry import get_controller
+from lanekeep_env.controller import LTIController
+from studies.audit import audit_grid
+from studies.cli import main
+from studies.compare import compare, summary_lines, summary_table, write_comparison
+
+GRID = {"v": (10.0, 40.0), "mu": (0.5, 1.0), "actuator_hz": (5.0,)}
+K_P = 0.03  # delta = -K_P dy_S [rad/m]
+
+
+@pytest.fixture(scope="module")
+def linear_run(tmp_path_factory) -> Path:
+    """A run directory whose policy is exactly delta = -K_P dy_S (obs = dy_S / 0.15)."""
+    env = {"observe": ["dy_S"], "history": 0, "command_history": 0}
+    pol = reference_policy({"dy_S[k]": -K_P}, env=env)  # a = w o, delta = 0.15 w dy / 0.15
+    return save_run(pol, tmp_path_factory.mktemp("runs") / "linear")
+
+
+def test_linear_policy_audits_like_the_same_discrete_P_controller(linear_run: Path) -> None:
+    learned = LearnedController(linear_run)
+    dt = learned.policy.dt
+    K = learned.lti(40.0)
+    assert K.dt == pytest.approx(dt)
+    np.testing.assert_allclose(ct.dcgain(K), -K_P, rtol=1e-6)
+    same = LTIController("p_discrete", ("dy_S",), lambda v: ct.ss([], [], [], [[-K_P]], dt))
+    a = audit_grid(learned, **GRID)
+    b = audit_grid(same, **GRID)
+    assert any(q.stable for q in b.points) and not all(q.stable for q in b.points)
+    for p, q in zip(a.points, b.points, strict=True):
+        assert p.stable == q.stable
+        assert p.H_inf == pytest.approx(q.H_inf, rel=1e-5, nan_ok=True)
+        if q.stable:
+            assert p.phase_margin_deg == pytest.approx(q.phase_margin_deg, rel=1e-5, abs=1e-6)
+
+
+def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
+    cmp = compare(
+        [str(linear_run), "lqg"], episodes=2, seed=3, focus=(40.0, 1.0, 5.0),
+        eval_overrides={"v_range": (40.0, 40.0)}, progress=False, **GRID,
+    )  # fmt: skip
+    # the summary fractions are the audits' own
+    table = summary_table(cmp)
+    for name, grid in cmp.audits.items():
+        s = grid.summary()
+        assert table[name]["audit"]["stable"] == s["stable"]["fraction"]
+        assert table[name]["eval_pass_rate"] == cmp.evaluation.summary[name].pass_rate
+    # the learned section: an exactly linear, unbiased policy has no trim
+    sec = cmp.learned[str(linear_run)]
+    assert sec["trim_rad"] == pytest.approx(0.0, abs=1e-9)
+    assert "verdict" in sec and sec["validity"]["threshold"] == pytest.approx(0.1)
+    assert len(summary_lines(cmp)) == 2
+    out = write_comparison(cmp, tmp_path / "report")
+    names = {p.name for p in out.iterdir()}
+    assert {"report.md", "report.json", "heat_phase_margin.png", "heat_damping.png",
+            "bode_overlay.png", "poles_overlay.png", "worst_episode.png"} <= names  # fmt: skip
+    data = json.loads((out / "report.json").read_text())
+    assert set(data["audits"]) == {str(linear_run), "lqg"}
+    assert data["evaluation"]["episodes"] == 2
+    md = (out / "report.md").read_text()
+    assert "![" in md and "lqg" in md and "Trim at v = 40" in md
+    # nothing is overwritten
+    with pytest.raises(ValueError, match="--out"):
+        write_comparison(cmp, out)
+
+
+def test_report_cli_bad_input_exits_2(tmp_path: Path, capsys) -> None:
+    assert main(["report", "nosuchcontroller", "--out", str(tmp_path / "r")]) == 2
+    assert "nosuchcontroller" in capsys.readouterr().err
+    assert main(["report", "case1", "--mu", "1.5", "--out", str(tmp_path / "r")]) == 2
+    assert "mu" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_registered_design_in_report_grid_matches_audit() -> None:
+    c = get_controller("case2")
+    cmp_grid = audit_grid(c, **GRID)
+    assert len(cmp_grid.points) == 4
