@@ -24,26 +24,28 @@ __all__ = [
 
 
 class _EpisodeTracker:
-    """Accumulates per-env episode reward and peak |dy_S| from the rollout locals."""
+    """Per-env episode return, length and peak |dy_S| from the rollout locals.
+
+    The return and length are the raw ones of SB3's ``Monitor`` (``info["episode"]`` at the
+    end of an episode): the ``rewards`` of the rollout are VecNormalize-scaled.
+    """
 
     def __init__(self) -> None:
-        self.reward: np.ndarray | None = None
         self.peak: np.ndarray | None = None
 
-    def update(self, rewards, dones, infos) -> list[tuple[float, float]]:
-        rewards = np.asarray(rewards, dtype=float)
-        if self.reward is None:
-            self.reward = np.zeros_like(rewards)
-            self.peak = np.zeros_like(rewards)
-        self.reward += rewards
+    def update(self, dones, infos) -> list[tuple[float, int, float]]:
+        if self.peak is None:
+            self.peak = np.zeros(len(infos))
         finished = []
         for i, info in enumerate(infos):
             dy = info.get("dy_S")
             if dy is not None:
                 self.peak[i] = max(self.peak[i], abs(float(dy)))
             if dones[i]:
-                finished.append((float(self.reward[i]), float(self.peak[i])))
-                self.reward[i] = 0.0
+                ep = info.get("episode")
+                if ep is None:
+                    raise RuntimeError("training envs must be wrapped in a Monitor")
+                finished.append((float(ep["r"]), int(ep["l"]), float(self.peak[i])))
                 self.peak[i] = 0.0
         return finished
 
@@ -68,28 +70,32 @@ class ProgressCallback(BaseCallback):
         )  # fmt: skip
 
     def _on_step(self) -> bool:
-        done = self._tracker.update(
-            self.locals["rewards"], self.locals["dones"], self.locals["infos"]
-        )
+        done = self._tracker.update(self.locals["dones"], self.locals["infos"])
         self._recent.extend(done)
         if self._bar is not None:
             if done and self._recent:
                 r = np.mean([x[0] for x in self._recent])
-                p = np.mean([x[1] for x in self._recent])
+                p = np.mean([x[2] for x in self._recent])
                 self._bar.set_postfix_str(f"reward {r:.1f}  peak|dy_S| {p:.3f} m", refresh=False)
             # update() redraws at most every mininterval seconds
             self._bar.update(min(int(self.model.num_timesteps), self.total_steps) - self._bar.n)
         return True
 
     def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the bar (also after an interrupt, when SB3 skips ``_on_training_end``)."""
         if self._bar is not None:
             self._bar.close()
+            self._bar = None
 
 
 class EpisodeLogCallback(BaseCallback):
-    """Appends every finished training episode to a CSV: steps, reward, peak |dy_S| [m]."""
+    """Appends every finished training episode to a CSV: steps, raw return, length [steps],
+    peak |dy_S| [m]."""
 
-    FIELDS = ("steps", "episode_reward", "peak_dy_S_m")
+    FIELDS = ("steps", "episode_reward", "episode_steps", "peak_dy_S_m")
 
     def __init__(self, path: Path) -> None:
         super().__init__()
@@ -102,14 +108,14 @@ class EpisodeLogCallback(BaseCallback):
                 csv.writer(fh).writerow(self.FIELDS)
 
     def _on_step(self) -> bool:
-        done = self._tracker.update(
-            self.locals["rewards"], self.locals["dones"], self.locals["infos"]
-        )
+        done = self._tracker.update(self.locals["dones"], self.locals["infos"])
         if done:
             with self.path.open("a", newline="") as fh:
                 w = csv.writer(fh)
-                for reward, peak in done:
-                    w.writerow([int(self.model.num_timesteps), f"{reward:.6g}", f"{peak:.6g}"])
+                for reward, length, peak in done:
+                    w.writerow(
+                        [int(self.model.num_timesteps), f"{reward:.6g}", length, f"{peak:.6g}"]
+                    )
         return True
 
 
@@ -173,6 +179,8 @@ class FixedSeedEvalCallback(BaseCallback):
         self.best_dir = Path(best_dir)
         self.log_path = Path(log_path)
         self.best_reward = -np.inf
+        #: The log row (dict) of the best evaluation so far, or None.
+        self.best_row: dict[str, float] | None = None
         self._next = 0
 
     def _on_training_start(self) -> None:
@@ -181,7 +189,9 @@ class FixedSeedEvalCallback(BaseCallback):
             with self.log_path.open() as fh:
                 rows = list(csv.DictReader(fh))
             if rows:
-                self.best_reward = max(float(r["mean_reward"]) for r in rows)
+                best = max(rows, key=lambda r: float(r["mean_reward"]))
+                self.best_reward = float(best["mean_reward"])
+                self.best_row = {k: float(v) for k, v in best.items()}
         else:
             with self.log_path.open("w", newline="") as fh:
                 csv.writer(fh).writerow(self.FIELDS)
@@ -209,17 +219,27 @@ class FixedSeedEvalCallback(BaseCallback):
         self.logger.record("eval/max_peak_dy_S_m", res["max_peak_dy_S_m"])
         if res["mean_reward"] > self.best_reward:
             self.best_reward = res["mean_reward"]
+            self.best_row = {"steps": float(self.model.num_timesteps)} | {
+                k: float(res[k]) for k in self.FIELDS[1:]
+            }
             self.best_dir.mkdir(parents=True, exist_ok=True)
-            self.model.save(self.best_dir / "model.zip")
+            self.model.save(self.best_dir / ".model.zip")
             vecnorm = self.model.get_vec_normalize_env()
             if vecnorm is not None:
-                vecnorm.save(str(self.best_dir / "vecnormalize.pkl"))
+                vecnorm.save(str(self.best_dir / ".vecnormalize.pkl"))
+                (self.best_dir / ".vecnormalize.pkl").replace(self.best_dir / "vecnormalize.pkl")
+            (self.best_dir / ".model.zip").replace(self.best_dir / "model.zip")
         return True
 
 
 class CheckpointCallback(BaseCallback):
-    """Calls ``save(model)`` every ``freq`` env steps (model, VecNormalize, replay buffer),
-    so that ``--resume`` can continue from the newest checkpoint."""
+    """Calls ``save(model)`` (model, VecNormalize, replay buffer) once ``freq`` more env steps
+    are done, so that ``--resume`` can continue from the newest checkpoint.
+
+    It saves at the start of a rollout (and at the end of training), never in the middle of
+    one: there every collected transition is in the replay buffer (off-policy) and no
+    partial on-policy rollout is lost, so the checkpoint's step count is exact.
+    """
 
     def __init__(self, freq: int, save: Callable[[object], object]) -> None:
         super().__init__()
@@ -230,8 +250,16 @@ class CheckpointCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self._next = (int(self.model.num_timesteps) // self.freq + 1) * self.freq
 
-    def _on_step(self) -> bool:
+    def _maybe_save(self) -> None:
         if self.model.num_timesteps >= self._next:
-            self._next += self.freq
+            self._next = (int(self.model.num_timesteps) // self.freq + 1) * self.freq
             self.save(self.model)
+
+    def _on_rollout_start(self) -> None:
+        self._maybe_save()
+
+    def _on_training_end(self) -> None:
+        self._maybe_save()
+
+    def _on_step(self) -> bool:
         return True

@@ -3,7 +3,8 @@
 Preset files live in ``agents/presets/<algo>.yml``, keyed by scenario with a ``default``
 fallback (rl-zoo3 style). Each scenario maps preset names to::
 
-    {n_envs: int, steps: int, hyperparams: {...SB3 kwargs...}, env: {...env kwargs...}}
+    {n_envs: int, steps: int, hyperparams: {...SB3 kwargs...}, env: {...env kwargs...},
+     eval: {scenario: str, env: {...}}}   # optional: where the periodic evaluation runs
 
 Overrides come as ``key:value`` strings (``learning_rate:1e-3``, ``policy_kwargs:{net_arch:
 [64, 64]}``); values are parsed as YAML. An unknown hyperparameter (not an argument of the
@@ -124,6 +125,10 @@ class TrainConfig:
         Episodes of each periodic evaluation (fixed seeds).
     eval_freq : int
         Environment steps between evaluations (and checkpoints).
+    eval_scenario : str or None
+        Scenario of the periodic evaluation (None: the training scenario).
+    eval_env : dict
+        Env kwargs of the evaluation, applied over ``env`` (which fixes the observation).
     """
 
     algo: str
@@ -136,6 +141,8 @@ class TrainConfig:
     env: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 5
     eval_freq: int = 5000
+    eval_scenario: str | None = None
+    eval_env: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -161,15 +168,22 @@ def resolve_config(
     env_kwargs: dict[str, Any] | None = None,
     eval_episodes: int = 5,
     eval_freq: int | None = None,
+    eval_scenario: str | None = None,
+    eval_env_kwargs: dict[str, Any] | None = None,
 ) -> TrainConfig:
     """Merge a preset with command-line values and validate the result."""
     base = load_preset(algo, scenario, preset)
-    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env"})
+    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env", "eval"})
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
     hyper = {**(base.get("hyperparams") or {}), **(params or {})}
     _check_hyperparams(algo, hyper)
     env = {**(base.get("env") or {}), **(env_kwargs or {})}
+    ev = base.get("eval") or {}
+    if set(ev) - {"scenario", "env"}:
+        raise ValueError(f"preset {algo}/{preset}: eval allows the keys scenario, env; got {ev}")
+    eval_scenario = eval_scenario if eval_scenario is not None else ev.get("scenario")
+    eval_env = {**(ev.get("env") or {}), **(eval_env_kwargs or {})}
     steps = int(steps if steps is not None else base.get("steps", 10000))
     if steps <= 0:
         raise ValueError(f"--steps must be > 0, got {steps}")
@@ -187,4 +201,5 @@ def resolve_config(
     return TrainConfig(
         algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
         hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
+        eval_scenario=eval_scenario, eval_env=eval_env,
     )  # fmt: skip

@@ -20,12 +20,15 @@ The deployed policy is: VecNormalize (obs_rms, clip_obs) -> deterministic actor 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from importlib import metadata
@@ -67,14 +70,20 @@ def _versions() -> dict[str, Any]:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             out[p] = None
+    root = Path(__file__).resolve().parents[1]
     try:
-        root = Path(__file__).resolve().parents[1]
+        git = ["git", "-C", str(root)]
         out["git_commit"] = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-            check=True, timeout=10,
-        ).stdout.strip()  # fmt: skip
+            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        status = subprocess.run(
+            [*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+            text=True, check=True, timeout=10,
+        ).stdout  # fmt: skip
+        out["git_dirty"] = bool(status.strip())
     except (OSError, subprocess.SubprocessError):
         out["git_commit"] = None
+        out["git_dirty"] = None
     return out
 
 
@@ -88,8 +97,12 @@ def latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
-def _save_checkpoint(model, run_dir: Path) -> Path:
-    """Model, VecNormalize and (off-policy) replay buffer at the current step count."""
+def _save_checkpoint(model, run_dir: Path, wall_time_s: float) -> Path:
+    """Model, VecNormalize, (off-policy) replay buffer and wall time at the current step count.
+
+    Every file is written under a temporary name and renamed; the model file is renamed last,
+    so its presence marks a complete checkpoint.
+    """
     ck = run_dir / "checkpoints"
     ck.mkdir(exist_ok=True)
     n = int(model.num_timesteps)
@@ -97,12 +110,77 @@ def _save_checkpoint(model, run_dir: Path) -> Path:
     model.save(tmp)
     vn = model.get_vec_normalize_env()
     if vn is not None:
-        vn.save(str(ck / f"vecnormalize_{n}_steps.pkl"))
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        model.save_replay_buffer(ck / f"replay_buffer_{n}_steps.pkl")
+        vn.save(str(ck / f".vecnormalize_{n}_steps.pkl"))
+        (ck / f".vecnormalize_{n}_steps.pkl").replace(ck / f"vecnormalize_{n}_steps.pkl")
+    if getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(ck / f".replay_buffer_{n}_steps.pkl")
+        (ck / f".replay_buffer_{n}_steps.pkl").replace(ck / f"replay_buffer_{n}_steps.pkl")
+    (ck / f"state_{n}_steps.json").write_text(json.dumps({"wall_time_s": wall_time_s}) + "\n")
     final = ck / f"model_{n}_steps.zip"
-    tmp.replace(final)  # the model file appears last: its presence marks a complete checkpoint
+    tmp.replace(final)
     return final
+
+
+def _truncate_log(path: Path, steps: int) -> None:
+    """Drop the rows of a CSV log written after ``steps`` (they belong to lost progress)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    if not lines:
+        path.unlink()
+        return
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and int(ln.split(",")[0]) <= steps]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(keep))
+    tmp.replace(path)
+
+
+class _StopRequested(Exception):
+    """Raised at a rollout boundary after a first Ctrl-C / SIGTERM."""
+
+
+def _stop_callback():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAtRolloutStart(BaseCallback):
+        """Ends training at the start of the next rollout once ``requested`` is set: there
+        every collected transition is stored (replay buffer) and the step count is exact."""
+
+        requested = False
+
+        def _on_rollout_start(self) -> None:
+            if self.requested:
+                raise _StopRequested
+
+        def _on_step(self) -> bool:
+            return True
+
+    return StopAtRolloutStart()
+
+
+@contextlib.contextmanager
+def _graceful_signals(stopper):
+    """First SIGINT/SIGTERM: stop at the next rollout boundary; second SIGINT: at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if stopper.requested:
+            raise KeyboardInterrupt
+        stopper.requested = True
+        print(
+            "\nstopping at the end of the current rollout to write a checkpoint "
+            "(Ctrl-C again to stop now)",
+            file=sys.stderr,
+        )
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 @dataclass(frozen=True)
@@ -150,6 +228,46 @@ def _write_yaml(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
+def _first_missing(path: Path) -> Path | None:
+    """The outermost ancestor of ``path`` (or itself) that does not exist yet, or None."""
+    missing = None
+    for p in [path, *path.parents]:
+        if p.exists():
+            break
+        missing = p
+    return missing
+
+
+def _eval_env_factory(cfg: TrainConfig):
+    scenario = cfg.eval_scenario or cfg.scenario
+    kwargs = {**cfg.env, **cfg.eval_env}
+    return lambda: make_env(scenario, kwargs)
+
+
+def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Path, venv_raw):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    ck = out / "checkpoints"
+    try:
+        venv = VecNormalize.load(str(ck / f"vecnormalize_{steps_done}_steps.pkl"), venv_raw)
+        model = cls.load(path, env=venv, device="cpu")
+        if cfg.algo in _OFF_POLICY:
+            model.load_replay_buffer(ck / f"replay_buffer_{steps_done}_steps.pkl")
+        state = json.loads((ck / f"state_{steps_done}_steps.json").read_text())
+        wall = float(state["wall_time_s"])
+    except Exception as exc:  # a truncated, missing or foreign file
+        raise ValueError(
+            f"--resume: corrupt checkpoint {path} ({type(exc).__name__}: {exc}); "
+            "delete it to resume from an earlier one"
+        ) from None
+    if int(model.num_timesteps) != steps_done:
+        raise ValueError(
+            f"--resume: corrupt checkpoint {path}: it holds {model.num_timesteps} steps, "
+            f"its name says {steps_done}"
+        )
+    return model, wall
+
+
 def train(
     cfg: TrainConfig,
     out: Path,
@@ -158,14 +276,40 @@ def train(
     progress: bool = True,
     args: dict[str, Any] | None = None,
     command: str | None = None,
+    extra_callbacks: list | None = None,
 ) -> TrainResult:
     """Train (or resume) a run in ``out``; see the module docstring for what it writes.
+
+    Parameters
+    ----------
+    cfg : TrainConfig
+        The resolved configuration (``config.yml`` of the run).
+    out : Path
+        Run directory: must not exist, unless ``resume``.
+    resume : bool
+        Continue the run in ``out`` from its newest checkpoint (step count, VecNormalize
+        statistics and, off-policy, the replay buffer); only ``cfg.steps`` may differ from
+        the saved config.
+    progress : bool
+        Show the progress bar.
+    args, command : dict, str
+        Recorded as ``args.yml`` and ``command.txt``.
+    extra_callbacks : list of BaseCallback
+        Appended to lanekeep's callbacks (tests use one to interrupt a run).
 
     Raises
     ------
     ValueError
-        ``out`` exists and ``resume`` is False; ``resume`` without a run in ``out``; a bad
-        config (checked before anything is written).
+        ``out`` exists and ``resume`` is False; ``resume`` without a run in ``out``; a
+        config differing from the saved one; a corrupt checkpoint; a bad env kwarg or
+        hyperparameter value (all checked before anything is written; a new run directory
+        is removed again if building the model fails).
+    KeyboardInterrupt
+        After writing a checkpoint when training is interrupted. A first Ctrl-C (SIGINT) or
+        SIGTERM stops at the next rollout boundary (every collected transition in the replay
+        buffer, the step count exact); a second Ctrl-C stops at once (an off-policy
+        checkpoint may then miss the last transition). After SIGKILL, ``--resume`` continues
+        from the last periodic checkpoint and drops the log rows written after it.
     """
     import torch
     from stable_baselines3.common.callbacks import CallbackList
@@ -182,10 +326,12 @@ def train(
 
     out = Path(out)
     cls = algo_class(cfg.algo)
+    if cfg.steps <= 0:
+        raise ValueError(f"--steps must be > 0, got {cfg.steps}")
     if resume:
-        if not (out / "config.yml").exists():
-            raise ValueError(f"--resume: {out} holds no run (no config.yml)")
-        saved = TrainConfig.from_dict(yaml.safe_load((out / "config.yml").read_text()))
+        from .policy import load_run_config
+
+        saved = load_run_config(out)
         if saved.to_dict() | {"steps": cfg.steps} != cfg.to_dict():
             raise ValueError(
                 f"--resume: the config differs from the one saved in {out / 'config.yml'} "
@@ -197,95 +343,114 @@ def train(
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     make_env(cfg.scenario, cfg.env).close()  # validates the env kwargs before writing anything
+    _eval_env_factory(cfg)().close()
 
-    created = not out.exists()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        venv_raw = _vec_env(cfg)
-        ck = latest_checkpoint(out) if resume else None
-        if ck is not None:
-            steps_done, path = ck
-            vn_path = out / "checkpoints" / f"vecnormalize_{steps_done}_steps.pkl"
-            try:
-                venv = VecNormalize.load(str(vn_path), venv_raw)
-                model = cls.load(path, env=venv, device="cpu")
-                if cfg.algo in _OFF_POLICY:
-                    model.load_replay_buffer(
-                        out / "checkpoints" / f"replay_buffer_{steps_done}_steps.pkl"
-                    )
-            except Exception as exc:  # a truncated or foreign file
-                raise ValueError(f"corrupt checkpoint {path}: {type(exc).__name__}: {exc}") from exc
-            model.num_timesteps = steps_done
-        else:
-            if not resume:
-                _write_yaml(out / "config.yml", cfg.to_dict())
-                _write_yaml(out / "args.yml", args or {})
-                (out / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
-                (out / "versions.json").write_text(json.dumps(_versions(), indent=2) + "\n")
-            venv = VecNormalize(
-                venv_raw, norm_obs=True, norm_reward=True, gamma=cfg.hyperparams.get("gamma", 0.99)
-            )
-            policy = "MlpPolicy"
+    ck = latest_checkpoint(out) if resume else None
+    wall_before = 0.0
+    venv_raw = _vec_env(cfg)
+    if ck is not None:
+        model, wall_before = _load_checkpoint(cls, cfg, out, *ck, venv_raw)
+        steps_done = ck[0]
+    else:
+        steps_done = 0
+        venv = VecNormalize(
+            venv_raw, norm_obs=True, norm_reward=True, gamma=cfg.hyperparams.get("gamma", 0.99)
+        )
+        try:
             model = cls(
-                policy, venv, seed=cfg.seed, device="cpu", verbose=0,
-                tensorboard_log=str(out / "tb"), **cfg.hyperparams,
-            )  # fmt: skip
-    except BaseException:
-        if created and not resume:
-            shutil.rmtree(out, ignore_errors=True)
-        raise
+                "MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0, **cfg.hyperparams
+            )
+        except (AssertionError, TypeError, ValueError) as exc:
+            raise ValueError(f"--params: {cfg.algo} rejects the hyperparameters: {exc}") from None
 
-    model.set_logger(configure(str(out / "tb"), ["csv", "tensorboard"]))
+    if resume:
+        for name in ("episodes.csv", "eval.csv"):
+            _truncate_log(out / name, steps_done)
+        for name in ("summary.json", "model.zip", "vecnormalize.pkl"):
+            (out / name).unlink(missing_ok=True)
+        if steps_done == 0:
+            shutil.rmtree(out / "best", ignore_errors=True)
+    else:
+        created = _first_missing(out)
+        tmp = out.with_name(f".{out.name}.partial")
+        try:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+            _write_yaml(tmp / "config.yml", cfg.to_dict())
+            _write_yaml(tmp / "args.yml", args or {})
+            (tmp / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
+            (tmp / "versions.json").write_text(json.dumps(_versions(), indent=2) + "\n")
+            tmp.rename(out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if created is not None and created != out:
+                shutil.rmtree(created, ignore_errors=True)
+            raise
+
+    model.set_logger(
+        configure(str(out / "tb" / f"from_{steps_done}_steps"), ["csv", "tensorboard"])
+    )
     eval_seeds = [cfg.seed * 1000 + 100_000 + i for i in range(cfg.eval_episodes)]
+    t0 = time.perf_counter()
+
+    def elapsed() -> float:
+        return wall_before + time.perf_counter() - t0
+
+    evaluator = FixedSeedEvalCallback(
+        _eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv"
+    )
     callbacks = [
         EpisodeLogCallback(out / "episodes.csv"),
-        FixedSeedEvalCallback(
-            lambda: make_env(cfg.scenario, cfg.env),
-            eval_seeds,
-            cfg.eval_freq,
-            out / "best",
-            out / "eval.csv",
-        ),
-        CheckpointCallback(cfg.eval_freq, lambda m: _save_checkpoint(m, out)),
+        evaluator,
+        CheckpointCallback(cfg.eval_freq, lambda m: _save_checkpoint(m, out, elapsed())),
     ]
-    if progress:
-        callbacks.append(ProgressCallback(cfg.steps))
+    bar = ProgressCallback(cfg.steps) if progress else None
+    if bar is not None:
+        callbacks.append(bar)
+    callbacks.extend(extra_callbacks or [])
+    stopper = _stop_callback()
+    callbacks.insert(0, stopper)
 
     remaining = cfg.steps - int(model.num_timesteps)
-    t0 = time.perf_counter()
-    interrupted = False
     if remaining > 0:
         try:
-            model.learn(
-                total_timesteps=remaining, callback=CallbackList(callbacks),
-                reset_num_timesteps=False, progress_bar=False,
-            )  # fmt: skip
-        except KeyboardInterrupt:
-            interrupted = True
-            path = _save_checkpoint(model, out)
+            with _graceful_signals(stopper):
+                model.learn(
+                    total_timesteps=remaining, callback=CallbackList(callbacks),
+                    reset_num_timesteps=False, progress_bar=False,
+                )  # fmt: skip
+        except (KeyboardInterrupt, _StopRequested):
+            if bar is not None:
+                bar.close()
+            path = _save_checkpoint(model, out, elapsed())
             print(
-                f"\ninterrupted: checkpoint {path} written; continue with --resume", file=sys.stderr
+                f"\ninterrupted at {model.num_timesteps} steps: checkpoint {path} written; "
+                "continue with --resume",
+                file=sys.stderr,
             )
-    wall = time.perf_counter() - t0
+            raise KeyboardInterrupt from None
+    wall = elapsed()
 
-    if interrupted:
-        raise KeyboardInterrupt
-    model.save(out / "model.zip")
-    model.get_vec_normalize_env().save(str(out / "vecnormalize.pkl"))
-    final_eval = callbacks[1].evaluate()
+    vn = model.get_vec_normalize_env()
+    model.save(out / ".model.zip")
+    vn.save(str(out / ".vecnormalize.pkl"))
+    (out / ".model.zip").replace(out / "model.zip")
+    (out / ".vecnormalize.pkl").replace(out / "vecnormalize.pkl")
+    final_eval = evaluator.evaluate()
     if not (out / "best" / "model.zip").exists():
         (out / "best").mkdir(exist_ok=True)
-        model.save(out / "best" / "model.zip")
-        model.get_vec_normalize_env().save(str(out / "best" / "vecnormalize.pkl"))
+        shutil.copy2(out / "model.zip", out / "best" / "model.zip")
+        shutil.copy2(out / "vecnormalize.pkl", out / "best" / "vecnormalize.pkl")
     _plot_curve(out)
-    prev = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     summary = {
         "algo": cfg.algo, "scenario": cfg.scenario, "preset": cfg.preset, "seed": cfg.seed,
-        "steps": int(model.num_timesteps),
-        "wall_time_s": float(prev.get("wall_time_s", 0.0)) + wall,
+        "steps": int(model.num_timesteps), "n_envs": cfg.n_envs,
+        "wall_time_s": round(wall, 3),
+        "eval_scenario": cfg.eval_scenario or cfg.scenario, "eval_seeds": eval_seeds,
         "final_eval": final_eval,
-        "best_eval_mean_reward": float(callbacks[1].best_reward),
-        "eval_seeds": eval_seeds,
+        "best_eval": evaluator.best_row,
     }  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    tmp_summary = out / ".summary.json"
+    tmp_summary.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp_summary.replace(out / "summary.json")
     return TrainResult(out, summary)

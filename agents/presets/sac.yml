@@ -14,7 +14,9 @@ default:
       gradient_steps: 1
       policy_kwargs: {net_arch: [32, 32]}
     env: {}
-  reference:   # Tuned: v = 40 m/s, look-down d_S = 1.96 m, mu steps 0.5-1, actuator 5-10 Hz
+  reference:   # v = 40 m/s, look-down d_S = 1.96 m, mu 0.5-1 with steps, actuator 5-10 Hz (see ppo.yml)
+    # Small state-dependent exploration (gSDE, log_std -4) also during warm-up: uniform
+    # random actions leave the lane within ~0.3 s at 40 m/s.
     n_envs: 1
     steps: !!float 6e4
     hyperparams:
@@ -22,10 +24,20 @@ default:
       buffer_size: 200000
       learning_starts: 1000
       batch_size: 256
-      gamma: 0.98
+      gamma: 0.99
       tau: 0.02
       train_freq: 1
       gradient_steps: 1
-      policy_kwargs: {net_arch: [64, 64]}
+      ent_coef: auto_0.001
+      use_sde: true
+      use_sde_at_warmup: true
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0}
     env:
-      v: 40.0
+      v_range: [40.0, 40.0]
+      accel_prob: 0.0
+      observe: [dy_S, r, rho_ref]
+      delta_max: 0.05
+      mu_steps: [0, 2]
+    eval:
+      scenario: nominal
+      env: {mu_steps: [0, 2]}

@@ -28,4 +28,11 @@ default:
       gradient_steps: 1
       policy_kwargs: {net_arch: [64, 64]}
     env:
-      v: 40.0
+      v_range: [40.0, 40.0]
+      accel_prob: 0.0
+      observe: [dy_S, r, rho_ref]
+      delta_max: 0.05
+      mu_steps: [0, 2]
+    eval:
+      scenario: nominal
+      env: {mu_steps: [0, 2]}

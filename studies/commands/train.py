@@ -39,22 +39,53 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
     p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations")
+    p.add_argument(
+        "--eval-scenario", dest="eval_scenario", default=None,
+        help="scenario of the periodic evaluation (default: the preset's, else --scenario)",
+    )  # fmt: skip
+    p.add_argument(
+        "--eval-env-kwargs", dest="eval_env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        help="env kwargs of the evaluation, applied over the training env kwargs",
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``lanekeep train`` command line equivalent to the parsed ``args`` (all flags)."""
+    parts = ["lanekeep", "train"]
+    for action_dest, flag in [
+        ("algo", "--algo"), ("scenario", "--scenario"), ("preset", "--preset"),
+        ("steps", "--steps"), ("seed", "--seed"), ("n_envs", "--n-envs"), ("out", "--out"),
+        ("eval_episodes", "--eval-episodes"), ("eval_freq", "--eval-freq"),
+        ("eval_scenario", "--eval-scenario"),
+    ]:  # fmt: skip
+        value = getattr(args, action_dest)
+        if value is not None:
+            parts += [flag, str(value)]
+    for action_dest, flag in [
+        ("params", "--params"), ("env_kwargs", "--env-kwargs"),
+        ("eval_env_kwargs", "--eval-env-kwargs"),
+    ]:  # fmt: skip
+        if getattr(args, action_dest):
+            parts += [flag, *getattr(args, action_dest)]
+    if args.resume:
+        parts.append("--resume")
+    if args.no_progress:
+        parts.append("--no-progress")
+    return shlex.join(parts)
 
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    import yaml
-
-    from agents.config import TrainConfig, parse_overrides, resolve_config
+    from agents.config import parse_overrides, resolve_config
+    from agents.policy import load_run_config
     from agents.train import train
 
     if args.resume:
-        cfg_path = args.out / "config.yml"
-        if not cfg_path.exists():
+        if not (args.out / "config.yml").exists():
             raise ValueError(f"--resume: {args.out} holds no run (no config.yml)")
-        cfg = TrainConfig.from_dict(yaml.safe_load(cfg_path.read_text()))
+        cfg = load_run_config(args.out)
         if args.steps is not None:
             if args.steps <= 0:
                 raise ValueError(f"--steps must be > 0, got {args.steps}")
@@ -69,21 +100,23 @@ def run(args: argparse.Namespace) -> int:
             seed=seed, n_envs=args.n_envs, params=parse_overrides(args.params, "--params"),
             env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
             eval_episodes=args.eval_episodes, eval_freq=args.eval_freq,
+            eval_scenario=args.eval_scenario,
+            eval_env_kwargs=parse_overrides(args.eval_env_kwargs, "--eval-env-kwargs"),
         )  # fmt: skip
     arg_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     arg_dict.pop("_module", None)
     try:
         res = train(
             cfg, args.out, resume=args.resume, progress=not args.no_progress, args=arg_dict,
-            command=shlex.join(["lanekeep", *sys.argv[1:]]),
+            command=command_line(args),
         )  # fmt: skip
     except KeyboardInterrupt:
         return 130
     ev = res.summary["final_eval"]
     print(
         f"trained {cfg.algo} for {res.summary['steps']} steps in "
-        f"{res.summary['wall_time_s']:.0f} s; eval over {ev['episodes']} episodes: mean reward "
-        f"{ev['mean_reward']:.2f}, max peak |dy_S| {ev['max_peak_dy_S_m']:.3f} m, "
-        f"failures {ev['failures']}; run: {res.run_dir}"
+        f"{res.summary['wall_time_s']:.0f} s; final model on {res.summary['eval_scenario']}, "
+        f"{ev['episodes']} episodes: mean reward {ev['mean_reward']:.2f}, max peak |dy_S| "
+        f"{ev['max_peak_dy_S_m']:.3f} m, failures {ev['failures']}; run: {res.run_dir}"
     )
     return 0

@@ -1,0 +1,265 @@
+"""``lanekeep train`` end to end: short trainings (a few thousand steps), resume, determinism,
+the deployed policy rebuilt from the run directory, and every bad input.
+
+Episodes are shortened to 200 steps (4 s) so that evaluations stay cheap.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+
+from agents.config import resolve_config
+from agents.train import latest_checkpoint, make_env, train
+from studies.cli import main
+
+SHORT_ENV = ["episode_steps:200", "event_time_range:[0.5, 3.0]"]
+PPO_ARGS = [
+    "train", "--algo", "ppo", "--scenario", "nominal", "--preset", "small", "--steps", "2048",
+    "--seed", "3", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "2",
+    "--no-progress", "--env-kwargs", *SHORT_ENV,
+]  # fmt: skip
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    """Relative path -> sha256 of every file below ``root``."""
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ppo") / "run"
+    assert main([*PPO_ARGS, "--out", str(out)]) == 0
+    return out
+
+
+def test_cli_writes_complete_run_directory(ppo_run: Path) -> None:
+    for name in [
+        "config.yml", "args.yml", "command.txt", "versions.json", "model.zip",
+        "vecnormalize.pkl", "best/model.zip", "best/vecnormalize.pkl", "episodes.csv",
+        "eval.csv", "training_curve.png", "summary.json",
+    ]:  # fmt: skip
+        assert (ppo_run / name).is_file(), name
+    assert list((ppo_run / "tb").rglob("events.out.tfevents.*"))
+    steps, _ = latest_checkpoint(ppo_run)
+    assert steps == 2048 and (ppo_run / "checkpoints" / "vecnormalize_2048_steps.pkl").exists()
+    # the saved config is the resolved one, seed included
+    cfg = yaml.safe_load((ppo_run / "config.yml").read_text())
+    expected = resolve_config(
+        algo="ppo", scenario="nominal", preset="small", steps=2048, seed=3, n_envs=2,
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        eval_episodes=2, eval_freq=1024,
+    )  # fmt: skip
+    assert cfg == expected.to_dict()
+    versions = json.loads((ppo_run / "versions.json").read_text())
+    assert versions["stable_baselines3"] and versions["torch"] and "git_commit" in versions
+    summary = json.loads((ppo_run / "summary.json").read_text())
+    assert summary["steps"] == 2048 and summary["seed"] == 3 and summary["algo"] == "ppo"
+    assert summary["final_eval"]["episodes"] == 2 and summary["wall_time_s"] > 0
+    # the curve: one row per finished training episode, one per evaluation (1024, 2048)
+    ev = np.genfromtxt(ppo_run / "eval.csv", delimiter=",", names=True)
+    assert list(ev["steps"]) == [1024, 2048]
+    ep = np.genfromtxt(ppo_run / "episodes.csv", delimiter=",", names=True)
+    assert ep.size >= 2 and np.all(np.diff(ep["steps"]) >= 0) and ep["steps"][-1] <= 2048
+    # raw returns (reward in (0, 1] per step); an episode lasts 200 steps unless it left
+    # the lane (peak |dy_S| > 0.6 m)
+    assert np.all((ep["episode_reward"] > 0) & (ep["episode_reward"] <= ep["episode_steps"]))
+    assert np.all((ep["episode_steps"] == 200) | (ep["peak_dy_S_m"] > 0.6))
+    assert np.all((ep["episode_steps"] < 200) | (ep["peak_dy_S_m"] <= 0.6))
+    assert (ppo_run / "command.txt").read_text().startswith("lanekeep train")
+
+
+def test_learned_controller_reproduces_sb3_actions(ppo_run: Path) -> None:
+    """The deployed path rebuilt from the run directory (measurements -> own history ->
+    normalization -> network -> scaling) gives exactly the SB3 model's actions."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.policy import LearnedController
+
+    cfg = yaml.safe_load((ppo_run / "config.yml").read_text())
+    env = make_env(cfg["scenario"], cfg["env"])
+    model = PPO.load(ppo_run / "best" / "model.zip", device="cpu")
+    vn = VecNormalize.load(str(ppo_run / "best" / "vecnormalize.pkl"), DummyVecEnv([lambda: env]))
+    vn.training = False
+    ctrl = LearnedController(ppo_run)
+    u = env.unwrapped
+    for seed in (11, 12):
+        obs, info = env.reset(seed=seed)
+        ctrl.reset(v=float(info["v"]), dt=u.dt)
+        n = 0
+        while True:
+            a, _ = model.predict(vn.normalize_obs(obs), deterministic=True)
+            delta = ctrl.act(info["measured"])
+            assert delta == u.delta_max * float(np.clip(a[0], -1.0, 1.0)), n
+            obs, _, terminated, truncated, info = env.step(a)
+            assert info["delta_cmd"] == delta
+            n += 1
+            if terminated or truncated:
+                break
+        assert n > 10
+
+
+def test_same_seed_same_curve(ppo_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "again"
+    assert main([*PPO_ARGS, "--out", str(out)]) == 0
+    for name in ("episodes.csv", "eval.csv"):
+        assert (out / name).read_text() == (ppo_run / name).read_text(), name
+    other = tmp_path / "seed4"
+    args = [*PPO_ARGS, "--out", str(other), "--steps", "1024"]
+    args[args.index("--seed") + 1] = "4"
+    assert main(args) == 0
+    first = (ppo_run / "episodes.csv").read_text().splitlines()[1:4]
+    assert (other / "episodes.csv").read_text().splitlines()[1:4] != first
+
+
+class _InterruptAt(BaseCallback):
+    """Sends this process SIGINT (what Ctrl-C does) once ``steps`` env steps are done."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.sent = False
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps and not self.sent:
+            self.sent = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return True
+
+
+class _RecordStart(BaseCallback):
+    """Records the step count and replay-buffer size when (re)training starts."""
+
+    def _on_training_start(self) -> None:
+        self.start_steps = int(self.model.num_timesteps)
+        self.start_buffer = int(self.model.replay_buffer.size())
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _sac_config(steps: int):
+    return resolve_config(
+        algo="sac", scenario="nominal", preset="small", steps=steps, seed=1,
+        params={"learning_starts": 200, "policy_kwargs": {"net_arch": [16, 16]}},
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        eval_episodes=1, eval_freq=500,
+    )  # fmt: skip
+
+
+def test_resume_after_interrupt_keeps_steps_and_replay_buffer(tmp_path: Path) -> None:
+    out = tmp_path / "sac"
+    cfg = _sac_config(1200)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, out, progress=False, extra_callbacks=[_InterruptAt(700)])
+    steps, _ = latest_checkpoint(out)
+    assert steps == 700  # the interrupt wrote its own checkpoint
+    assert (out / "checkpoints" / "replay_buffer_700_steps.pkl").exists()
+    assert not (out / "summary.json").exists() and not (out / "model.zip").exists()
+    rows_before = (out / "episodes.csv").read_text().splitlines()
+    # a kill after the periodic checkpoint at 500: resume from it, later log rows dropped
+    killed = tmp_path / "killed"
+    shutil.copytree(out, killed)
+    for p in (killed / "checkpoints").glob("*_700_steps.*"):
+        p.unlink()
+    rec = _RecordStart()
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, killed, resume=True, progress=False, extra_callbacks=[rec, _InterruptAt(600)])
+    assert rec.start_steps == 500 and rec.start_buffer == 500
+    assert latest_checkpoint(killed)[0] == 600
+
+    def step_of(row: str) -> int:
+        return int(row.split(",")[0])
+
+    kept = [r for r in rows_before[1:] if step_of(r) <= 500]
+    rows_killed = (killed / "episodes.csv").read_text().splitlines()[1:]
+    assert rows_killed[: len(kept)] == kept
+    assert all(500 < step_of(r) <= 600 for r in rows_killed[len(kept) :])
+    # resuming without --resume is refused; with it, training continues from step 700
+    with pytest.raises(ValueError, match="--resume"):
+        train(cfg, out, progress=False)
+    rec = _RecordStart()
+    res = train(cfg, out, resume=True, progress=False, extra_callbacks=[rec])
+    assert rec.start_steps == 700 and rec.start_buffer == 700
+    assert res.summary["steps"] == 1200
+    rows = (out / "episodes.csv").read_text().splitlines()
+    assert rows[: len(rows_before)] == rows_before and len(rows) > len(rows_before)
+    eval_steps = [int(r.split(",")[0]) for r in (out / "eval.csv").read_text().splitlines()[1:]]
+    assert eval_steps == [500, 1000]
+    # --resume through the CLI with more steps continues again
+    assert main(["train", "--resume", "--out", str(out), "--steps", "1400", "--no-progress"]) == 0
+    assert json.loads((out / "summary.json").read_text())["steps"] == 1400
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (["--algo", "dqn"], "--algo"),
+        (["--preset", "huge"], "--preset"),
+        (["--steps", "0"], "--steps"),
+        (["--steps", "-5"], "--steps"),
+        (["--params", "learning_rat:1e-3"], "learning_rat"),
+        (["--params", "n_steps:0"], "--params"),
+        (["--env-kwargs", "v_range:[40, 100]"], "v_range"),
+        (["--env-kwargs", "colour:red"], "colour"),
+    ],
+)
+def test_bad_input_clear_error_and_no_directory(
+    extra: list[str], match: str, tmp_path: Path, capsys
+) -> None:
+    out = tmp_path / "deep" / "run"
+    args = [*PPO_ARGS, *extra, "--out", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lanekeep train: error:") and match in err
+    assert not (tmp_path / "deep").exists()
+
+
+def test_existing_out_without_resume(ppo_run: Path, tmp_path: Path, capsys) -> None:
+    before = _snapshot(ppo_run)
+    assert main([*PPO_ARGS, "--out", str(ppo_run)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert _snapshot(ppo_run) == before
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main([*PPO_ARGS, "--out", str(empty)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_resume_of_no_run(tmp_path: Path, capsys) -> None:
+    assert main(["train", "--resume", "--out", str(tmp_path / "nothing")]) == 2
+    assert "holds no run" in capsys.readouterr().err
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "config.yml").write_text("algo: [unclosed\n")
+    assert main(["train", "--resume", "--out", str(tmp_path / "bad")]) == 2
+    assert "corrupt run config" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("victim", ["model", "vecnormalize"])
+def test_corrupt_checkpoint_clear_error_nothing_changed(
+    victim: str, ppo_run: Path, tmp_path: Path, capsys
+) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(ppo_run, run)
+    suffix = "zip" if victim == "model" else "pkl"
+    path = run / "checkpoints" / f"{victim}_2048_steps.{suffix}"
+    path.write_bytes(path.read_bytes()[:100])  # truncated, as by a crash mid-write
+    before = _snapshot(run)
+    assert main(["train", "--resume", "--out", str(run), "--steps", "4096", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "corrupt checkpoint" in err and "model_2048_steps.zip" in err
+    assert _snapshot(run) == before
