@@ -102,6 +102,7 @@ class ObservationBuilder:
         self._off_l = self._off.tolist()
         self.n = int(n)
         self.buffer = np.zeros((self.n, self.dim))
+        self._spare = np.zeros((self.n, self.dim))  # push writes here, then swaps
 
     # ------------------------------------------------------------------ batched API
     def reset_rows(self, rows, y: np.ndarray) -> None:
@@ -115,13 +116,14 @@ class ObservationBuilder:
 
         Returns the internal buffer (n, dim) (a view, overwritten by the next call).
         """
-        b, S, ny = self.buffer, len(self.signals), self._ny
+        old, b, S, ny = self.buffer, self._spare, len(self.signals), self._ny
         if self.history:
-            b[:, S:ny] = b[:, : ny - S]
+            b[:, S:ny] = old[:, : ny - S]
         np.multiply(np.subtract(y, self._off, out=b[:, :S]), self._inv, out=b[:, :S])
         if self.command_history:
-            b[:, ny + 1 :] = b[:, ny:-1]
+            b[:, ny + 1 :] = old[:, ny:-1]
             np.multiply(delta, self._dinv, out=b[:, ny])
+        self.buffer, self._spare = b, old
         return b
 
     # ------------------------------------------------------------------ standalone API

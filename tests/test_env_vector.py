@@ -90,3 +90,29 @@ def test_sb3_adapter_resets_in_the_same_step() -> None:
     model = PPO("MlpPolicy", VecMonitor(SB3VecEnv(4, "train", seed=0)), n_steps=16, batch_size=32,
                 n_epochs=1, seed=0, device="cpu")  # fmt: skip
     model.learn(64)
+
+
+def test_batched_reset_with_options_equals_single_envs() -> None:
+    """Batched episode tables: options, mu/rho events, a ramp from step 0, table growth."""
+    n = 4
+    opts = dict(rho_events=((3, 0.002), (5, -0.001), (9, 0.0), (12, 0.001)),
+                mu_events=((10, 0.6), (10, 0.7), (13, 0.9)), accel=-4.0, accel_start=0,
+                accel_end=6)  # fmt: skip
+    venv = LaneKeepVectorEnv(n, "train", **SHORT)
+    singles = [LaneKeepEnv("train", **SHORT) for _ in range(n)]
+    obs_v, info_v = venv.reset(seed=11, options=opts)
+    for i, e in enumerate(singles):
+        o, info = e.reset(seed=11 + i, options=opts)
+        np.testing.assert_array_equal(o, obs_v[i])
+        assert venv.episodes[i] == e.episode
+        assert info["v"] == info_v["v"][i] and info["mu"] == info_v["mu"][i]
+    rng = np.random.default_rng(2)
+    for _ in range(15):
+        a = rng.uniform(-0.3, 0.3, (n, 1)).astype(np.float32)
+        obs_v, rew_v, _, _, info_v = venv.step(a)
+        for i, e in enumerate(singles):
+            o, r, _, _, info = e.step(a[i])
+            np.testing.assert_array_equal(o, obs_v[i])
+            assert r == rew_v[i]
+            for key in ("v", "mu", "rho_ref", "dy_S", "ay_S"):
+                assert info[key] == info_v[key][i], key
