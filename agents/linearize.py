@@ -69,6 +69,7 @@ import numpy as np
 
 from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive, check_v
 from lanekeep_env.plant import lateral_plant_ss
+from lanekeep_env.serialize import jsonify as _jsonify
 
 __all__ = [
     "FD_STEPS",
@@ -514,21 +515,6 @@ def _num(x):
     if isinstance(x, bool):
         return x
     return float(x)
-
-
-def _jsonify(x):
-    if isinstance(x, dict):
-        return {k: _jsonify(val) for k, val in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonify(y) for y in x]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, float | np.floating):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 # ---------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import control as ct
 import numpy as np
 
 from .params import SensorGeometry, VehicleParams, check_mu, check_v
+from .serialize import jsonify
 from .transfer import V_CG, V_S, D_poly
 
 __all__ = [
@@ -117,17 +118,7 @@ class PlantAnalysis:
 
     def to_json(self) -> dict:
         """JSON-ready dict; complex numbers become ``[re, im]``, NaN becomes ``None``."""
-
-        def conv(x):
-            if isinstance(x, list):
-                return [conv(y) for y in x]
-            if isinstance(x, complex):
-                return [float(x.real), float(x.imag)]
-            if isinstance(x, float) and not math.isfinite(x):
-                return None
-            return x
-
-        return {k: conv(val) for k, val in asdict(self).items()}
+        return jsonify(asdict(self))
 
 
 def analyse_plant(

@@ -94,6 +94,7 @@ from lanekeep_env.params import (
     check_v,
 )
 from lanekeep_env.plant import PLANT_OUTPUTS, lateral_plant_ss
+from lanekeep_env.serialize import jsonify as _jsonify
 
 __all__ = [
     "DEFAULT_ACTUATOR_HZ",
@@ -658,19 +659,6 @@ class AuditPoint:
         d = asdict(self)
         d.pop("poles")
         return _jsonify(d)
-
-
-def _jsonify(x):
-    if isinstance(x, dict):
-        return {k: _jsonify(val) for k, val in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonify(y) for y in x]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, float | np.floating):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
 
 
 def _peak_abs(sys: ct.StateSpace, omega: np.ndarray, out: int = 0) -> float:

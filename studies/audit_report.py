@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from studies.audit import (
     loop_response,
     representative_points,
 )
+from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["VERDICT_TEXT", "render_markdown", "summary_text", "write_report"]
 
@@ -217,12 +216,8 @@ def write_report(
 
     from studies import audit_plots as ap
 
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"--out {out}: exists and is not an empty directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    out = check_new_output_dir(out_dir)
+    with new_output_dir(out) as tmp:
         reps = representative_points(grid)
         resp = [
             loop_response(
@@ -257,11 +252,4 @@ def write_report(
             captions[caption] = name
         (tmp / "report.md").write_text(render_markdown(grid, captions))
         (tmp / "audit.json").write_text(json.dumps(grid.to_json(), indent=1) + "\n")
-        tmp.chmod(0o755)
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

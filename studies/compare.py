@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +37,7 @@ from studies.audit import (
     loop_response,
 )
 from studies.evaluate import EvaluationResult, evaluate
+from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["Comparison", "compare", "summary_lines", "write_comparison"]
 
@@ -289,12 +288,8 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
     from studies.evaluate import replay
     from studies.evaluate_plots import episode_plot
 
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"--out {out}: exists and is not an empty directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    out = check_new_output_dir(out_dir)
+    with new_output_dir(out) as tmp:
         v, mu, hz = cmp.focus
         resp = {c.name: loop_response(c, v, mu, hz, geometry=cmp.audits[c.name].geometry)
                 for c in cmp.controllers}  # fmt: skip
@@ -344,11 +339,4 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
             captions[caption] = name
         (tmp / "report.md").write_text(_markdown(cmp, captions))
         (tmp / "report.json").write_text(json.dumps(cmp.to_json(), indent=1, default=str) + "\n")
-        tmp.chmod(0o755)
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

@@ -85,6 +85,7 @@ import scipy.signal
 from lanekeep_env.controller import SIGNALS, Controller
 from lanekeep_env.params import SensorGeometry
 from lanekeep_env.scenarios import Episode, Scenario, get_scenario
+from lanekeep_env.serialize import jsonify as _jsonify
 
 __all__ = [
     "BAND_HZ",
@@ -380,21 +381,6 @@ class EvaluationResult:
                 "draws": self.draws,
             }
         )
-
-
-def _jsonify(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonify(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonify(v) for v in x]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, int | np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
 
 
 def _check_int(name: str, value: Any, lo: int) -> int:

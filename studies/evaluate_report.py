@@ -9,13 +9,12 @@ the end), so that no partial report is left behind.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 from lanekeep_env.controller import Controller
 from studies.evaluate import EPISODE_METRICS, EvaluationResult, replay
+from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["render_markdown", "summary_table", "write_report"]
 
@@ -151,12 +150,8 @@ def write_report(
             f"controllers {[c.name for c in controllers]} do not match the result's "
             f"{result.controllers}"
         )
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"--out {out}: exists and is not an empty directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    out = check_new_output_dir(out_dir)
+    with new_output_dir(out) as tmp:
         worst: dict[int, list[str]] = {}
         for name in result.controllers:
             worst.setdefault(result.summary[name].worst_episode, []).append(name)
@@ -178,11 +173,4 @@ def write_report(
             figures[f"Episode {i}: worst for {', '.join(names)}"] = fname
         (tmp / "report.md").write_text(render_markdown(result, figures))
         (tmp / "evaluation.json").write_text(json.dumps(result.to_json(), indent=1) + "\n")
-        tmp.chmod(0o755)
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
