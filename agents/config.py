@@ -173,7 +173,7 @@ def resolve_config(
 ) -> TrainConfig:
     """Merge a preset with command-line values and validate the result."""
     base = load_preset(algo, scenario, preset)
-    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env", "eval"})
+    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env", "eval", "eval_freq"})
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
     hyper = {**(base.get("hyperparams") or {}), **(params or {})}
@@ -193,7 +193,7 @@ def resolve_config(
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     if eval_freq is None:
-        eval_freq = max(1000, min(10000, steps // 5))
+        eval_freq = base.get("eval_freq") or max(1000, min(10000, steps // 5))
     if eval_freq < 1:
         raise ValueError(f"eval_freq must be >= 1, got {eval_freq}")
     if not isinstance(seed, int) or seed < 0:

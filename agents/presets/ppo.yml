@@ -17,14 +17,18 @@ default:
       clip_range: 0.2
       policy_kwargs: {net_arch: [32, 32], log_std_init: -1.0}
     env: {}
-  reference:   # v = 40 m/s, look-down d_S = 1.96 m, mu 0.5-1 with steps, actuator 5-10 Hz
-    # At 40 m/s a white steering noise of a few mrad drives the car out of the lane in
-    # under a second, so the exploration noise is tiny (log_std -4.5: 0.011 x delta_max
-    # = 0.55 mrad) and delta_max is 0.05 rad (the largest steady-state need at v = 40 on
-    # mu = 0.5 is about 0.014 rad). Observed: look-down dy_S, yaw-rate gyro r, curvature
-    # preview rho_ref (v is constant), 4 past samples each and 4 past commands.
+  reference:   # Tuned: v = 40 m/s, look-down d_S = 1.96 m, mu 0.5-1 with steps, actuator 5-10 Hz
+    # Observed: front and tail look-down sensors dy_S, dy_T (their difference is the
+    # heading error, the paper's method II), yaw-rate gyro r and curvature preview rho_ref,
+    # 4 past samples each and 4 past commands (v is constant). With dy_S and r alone the
+    # policy must form the heading from differences of a 1 cm-noise signal and did not
+    # learn to stay in the lane in 600k steps. delta_max 0.05 rad (the largest
+    # steady-state need at v = 40 on mu = 0.5 is about 0.014 rad). Reward: dy_S weighted
+    # 3x, no jerk term (it dominated the cost under sensor noise and kept the policy
+    # sluggish). Best model chosen every 50k steps on 5 nominal episodes with mu steps.
     n_envs: 4
-    steps: !!float 6e5
+    steps: !!float 1.3e6
+    eval_freq: 50000
     hyperparams:
       n_steps: 512
       batch_size: 512
@@ -34,13 +38,15 @@ default:
       gae_lambda: 0.95
       ent_coef: 0.0
       clip_range: 0.2
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.5}
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
-      observe: [dy_S, r, rho_ref]
+      observe: [dy_S, dy_T, r, rho_ref]
       delta_max: 0.05
       mu_steps: [0, 2]
+      reward_w_dy: 3.0
+      reward_w_jerk: 0.0
     eval:   # best model chosen on the nominal case at v = 40 with abrupt mu steps
       scenario: nominal
       env: {mu_steps: [0, 2]}
