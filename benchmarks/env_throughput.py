@@ -2,14 +2,20 @@
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/env_throughput.py [--seconds 3] [--batch-sizes 1 16 256 4096]
+    .venv/bin/python benchmarks/env_throughput.py [--seconds 3] [--repeats 3]
+        [--batch-sizes 1 16 256 1024 4096 16384] [--threads 2]
 
 Everything runs in one process on the same machine, one after the other. Random actions
 are drawn beforehand from a seeded generator (uniform in the action space) for every env,
 so that the timing measures the env and not ``action_space.sample()`` (about 20 us for a
 Box). Episodes are reset when they end (single envs) or autoreset (vector env). Each
-measurement starts after a warm-up of the same length (the LRU cache of exact
-discretizations fills during the warm-up; a cold-cache miss costs about 0.3 ms).
+measurement starts after a warm-up of the same length (the table of exact discretizations
+fills during the warm-up; a new (v, mu, bandwidth) costs about 0.3 ms). Each figure is the
+median of ``--repeats`` measurements; the ratios are formed from these medians of the same
+run. ``cpu`` is the process CPU time over the wall time of the measurement (below 1 per
+thread when other processes share the cores). The first line is the time of the first
+reset and step (the numba kernel: compiled on the first run on a machine, then loaded
+from its cache).
 
 OpenBLAS is limited to one thread (set before numpy is imported): on a shared 2-core
 machine its threading of tiny matrix products costs milliseconds per call.
@@ -32,12 +38,13 @@ import numpy as np
 import lanekeep_env  # noqa: F401  (registers lanekeep/LaneKeep-v0)
 
 
-def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float) -> float:
-    """Steps/s of a single env over about ``seconds`` (after an equal warm-up)."""
+def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float, repeats: int = 1) -> float:
+    """Median steps/s of a single env over ``repeats`` runs of about ``seconds`` each
+    (after a warm-up of the same length)."""
     env.reset(seed=0)
     n_act = len(actions)
-    rate = 0.0
-    for _phase in range(2):  # warm-up, then measurement
+    rates = []
+    for phase in range(repeats + 1):  # warm-up, then the measurements
         steps, t0 = 0, time.perf_counter()
         while True:
             for _ in range(1000):
@@ -48,30 +55,37 @@ def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float) -> float:
             dt = time.perf_counter() - t0
             if dt >= seconds:
                 break
-        rate = steps / dt
-    return rate
+        if phase:
+            rates.append(steps / dt)
+    return float(np.median(rates))
 
 
-def _vector_rate(num_envs: int, seconds: float, scenario: str) -> float:
+def _vector_rate(
+    num_envs: int, seconds: float, scenario: str, repeats: int, threads: int | None
+) -> tuple[float, float]:
+    """Median steps/s (env steps) and CPU share of the vector env."""
     venv = gym.make_vec(
         "lanekeep/LaneKeep-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-        scenario=scenario,
+        scenario=scenario, threads=threads,
     )  # fmt: skip
     venv.reset(seed=0)
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1, 1, (16, num_envs, 1)).astype(np.float32)
-    rate = 0.0
-    for _phase in range(2):
-        steps, t0 = 0, time.perf_counter()
+    rates, cpus = [], []
+    for phase in range(repeats + 1):  # warm-up, then the measurements
+        steps, t0, c0 = 0, time.perf_counter(), time.process_time()
         while True:
-            for _ in range(20):
+            for _ in range(5):
                 venv.step(actions[steps % 16])
                 steps += 1
             dt = time.perf_counter() - t0
             if dt >= seconds:
                 break
-        rate = steps * num_envs / dt
-    return rate
+        if phase:
+            rates.append(steps * num_envs / dt)
+            cpus.append((time.process_time() - c0) / dt)
+    venv.close()
+    return float(np.median(rates)), float(np.median(cpus))
 
 
 def _report(label: str, rate: float) -> None:
@@ -82,20 +96,28 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement [s]")
     p.add_argument("--scenario", default="nominal", help="LaneKeep scenario preset")
-    sizes = [1, 4, 16, 64, 256, 1024, 4096]
+    p.add_argument("--repeats", type=int, default=3, help="measurements per figure (median)")
+    p.add_argument("--threads", type=int, default=None, help="vector env threads (default: CPUs)")
+    sizes = [1, 16, 256, 1024, 4096, 16384]
     p.add_argument("--batch-sizes", type=int, nargs="+", default=sizes, help="vector batch sizes")
     p.add_argument("--skip-highway", action="store_true", help="do not time highway-env")
     args = p.parse_args(argv)
     rng = np.random.default_rng(0)
     results: dict[str, float] = {}
 
+    t0 = time.perf_counter()
     env = gym.make("lanekeep/LaneKeep-v0", scenario=args.scenario)
+    env.reset(seed=0)
+    env.step(np.zeros(1, np.float32))
+    print(f"first reset + step (kernel compile or cache load): {time.perf_counter() - t0:.2f} s")
     acts = rng.uniform(-1, 1, (4096, 1)).astype(np.float32)
-    results["LaneKeep-v0 (gymnasium.make)"] = _single_rate(env, acts, args.seconds)
+    results["LaneKeep-v0 (gymnasium.make)"] = _single_rate(env, acts, args.seconds, args.repeats)
     _report("LaneKeep-v0 (gymnasium.make)", results["LaneKeep-v0 (gymnasium.make)"])
 
     cart = gym.make("CartPole-v1")
-    results["CartPole-v1"] = _single_rate(cart, rng.integers(0, 2, 4096), args.seconds)
+    results["CartPole-v1"] = _single_rate(
+        cart, rng.integers(0, 2, 4096), args.seconds, args.repeats
+    )
     _report("CartPole-v1 (gymnasium.make)", results["CartPole-v1"])
 
     if not args.skip_highway:
@@ -111,9 +133,10 @@ def main(argv: list[str] | None = None) -> int:
 
     best_n, best = 0, 0.0
     for n in args.batch_sizes:
-        r = _vector_rate(n, args.seconds, args.scenario)
+        r, cpu = _vector_rate(n, args.seconds, args.scenario, args.repeats, args.threads)
         results[f"LaneKeepVectorEnv N={n}"] = r
-        print(f"LaneKeepVectorEnv N={n:<5d}               {r:>14,.0f} steps/s", flush=True)
+        print(f"LaneKeepVectorEnv N={n:<6d}              {r:>14,.0f} steps/s  cpu {cpu:.2f}",
+              flush=True)  # fmt: skip
         if r > best:
             best_n, best = n, r
 

@@ -81,6 +81,10 @@ limit), ``delta_f`` (front-wheel angle) [rad], ``mu``, ``rho_ref`` [1/m], ``v`` 
 ``t`` [s], and ``info["measured"]``: the noisy measurements of all signals of
 :data:`lanekeep_env.controller.SIGNALS` by name (what a classical controller reads).
 
+Implementation: one step is one call of the compiled kernel of :mod:`lanekeep_env.kernel`
+(numba) with N = 1, the kernel the vector env runs with N envs; episodes and noise come
+from the PCG64 stream of ``np_random`` (see :attr:`LaneKeepEnv.np_random`).
+
 Unwrapped attributes: ``dt`` [s], ``delta_max`` [rad], ``scenario``, ``observation_builder``,
 ``episode`` (the drawn :class:`~lanekeep_env.scenarios.Episode`).
 """
@@ -94,19 +98,20 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 
-from .discretize import N_STATES, STEP_OUTPUTS, output_matrix, step_matrix
+from .discretize import N_STATES, STEP_OUTPUTS
+from .kernel import O_MEAS, O_REW, Batch
 from .observation import ObservationBuilder
 from .params import check_mu, check_positive, check_v
-from .reward import step_reward
-from .scenarios import Episode, EpisodeCursor, Scenario, get_scenario, sample_episode
-from .sensors import MEASURED, NOISE_TABLE, block_rows, draw_noise_indices, noise_std
+from .scenarios import Episode, Scenario, get_scenario
+from .sensors import MEASURED
 
 __all__ = ["OBS_BOUND", "LaneKeepEnv", "apply_episode_options", "initial_state"]
 
 #: Bound of the observation box (normalized units).
 OBS_BOUND = 1000.0
-_TRUE = STEP_OUTPUTS  # dy_S dy_T dy_CG dpsi r beta ay_S delta_f
+_INFO = (*STEP_OUTPUTS, "delta", "delta_cmd", "mu", "rho_ref", "v", "t")
 _DYCG = 3  # state index of dy_CG (PLANT_STATES)
 
 
@@ -170,134 +175,92 @@ class LaneKeepEnv(gym.Env):
         self.observation_space = gym.spaces.Box(
             -OBS_BOUND, OBS_BOUND, (self.observation_builder.dim,), np.float32
         )
-        self._obs_idx = [MEASURED.index(s) for s in sc.observe]
-        self._std = noise_std(sc)
-        self._rows = block_rows(sc)
-        self._rate = sc.delta_rate_max * sc.dt
-        self._w = (sc.reward_w_dy, sc.reward_w_acc, sc.reward_w_jerk, sc.reward_w_rate)
         self.episode: Episode | None = None
         self._renderer = None
         self._last: dict[str, Any] | None = None
-        self._z = np.zeros(N_STATES + 2)
+        self._batch = Batch(sc, 1)
+        self._a = np.zeros(1)
+        self._row0 = np.zeros(1, dtype=np.int64)
+        _, self._out, self._done = self._batch.new_outputs()
+        self._obs_shape = (1, self.observation_builder.dim)
+        self._rng_live = False  # the kernel holds the stream of np_random (see np_random)
 
-    # ------------------------------------------------------------------ helpers
-    def _update_matrix(self) -> None:
-        sc = self.scenario
-        self._G = step_matrix(self._v, self._mu, self.episode.bandwidth_hz, sc.dt, sc.d_s, sc.d_t)
+    # ------------------------------------------------------------------ generator
+    def _generator(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
 
-    def _apply_events(self) -> None:
-        """Events of step ``self._k``: new curvature / mu / speed held from this step on."""
-        cur = self._cursor
-        changed = cur.advance(self._k)
-        self._v, self._mu, self._rho = cur.v, cur.mu, cur.rho
-        if changed:
-            self._update_matrix()
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's generator (PCG64). Episodes and noise are drawn from its stream by the
+        compiled kernel, which holds the stream during an episode: reading this attribute
+        writes the kernel's position back into the generator, and the next ``reset`` starts
+        from the generator's state then (including any draws made from it meanwhile; the
+        unused rest of the episode's noise block is then not skipped)."""
+        g = self._generator()
+        if self._rng_live:
+            self._batch.store_state(0, g)
+            self._rng_live = False
+        return g
 
-    def _draw_noise(self) -> None:
-        """A new block of noise indices from ``np_random`` (same draws as the vector env)."""
-        self._noise_idx = draw_noise_indices(self.np_random, self._rows)
-        self._j = 0
-        self._chunk_end = 0
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self._np_random, self._np_random_seed = value, -1
+        self._rng_live = False
 
-    def _measure(self, true: list[float]) -> list[float]:
-        """Noisy measurements of :data:`MEASURED` (dy_S dy_T r v rho_ref) from the true outputs."""
-        j = self._j
-        if j == self._chunk_end:  # scale the next rows of indices to noise, 64 at a time
-            if j == self._rows:
-                self._draw_noise()
-                j = 0
-            self._chunk_end = min(j + 64, self._rows)
-            rows = self._noise_idx[j : self._chunk_end]
-            self._chunk = (NOISE_TABLE[rows] * self._std).tolist()
-            self._chunk_start = j
-        n = self._chunk[j - self._chunk_start]
-        self._j = j + 1
-        return [true[0] + n[0], true[1] + n[1], true[4] + n[2], self._v + n[3], self._rho + n[4]]
-
-    def _info(self, true: list[float], meas: list[float]) -> dict[str, Any]:
-        info = dict(zip(_TRUE, true, strict=True))
-        info.update(
-            delta=self._delta, delta_cmd=self._cmd, mu=self._mu, rho_ref=self._rho, v=self._v,
-            t=self._k * self.dt, measured=dict(zip(MEASURED, meas, strict=True)),
-        )  # fmt: skip
+    def _info(self, out: np.ndarray) -> dict[str, Any]:
+        vals = out.ravel().tolist()
+        info = dict(zip(_INFO, vals[:O_MEAS], strict=True))
+        info["measured"] = dict(zip(MEASURED, vals[O_MEAS:O_REW], strict=True))
         return info
-
-    def _obs(self, meas: list[float], reset: bool) -> np.ndarray:
-        y = [meas[i] for i in self._obs_idx]
-        b = self.observation_builder
-        lst = b.reset_list(y) if reset else b.push_list(y, self._cmd)
-        return np.array(lst, dtype=np.float32)
 
     # ------------------------------------------------------------------ gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        ep = sample_episode(self.scenario, self.np_random)
-        self.episode = ep = apply_episode_options(ep, options)
-        self._draw_noise()
-        self._k = 0
-        self._cursor = EpisodeCursor(ep, self.scenario)
-        self._v, self._mu, self._rho = ep.v0, ep.mu0, 0.0
-        self._delta = self._cmd = 0.0
-        self._apply_events()
-        self._update_matrix()
-        self._z[:N_STATES] = initial_state(ep)
-        self._z[N_STATES:] = 0.0
-        sc = self.scenario
-        C = output_matrix(self._v, self._mu, ep.bandwidth_hz, sc.d_s, sc.d_t)
-        true = (C @ self._z[:N_STATES]).tolist()
-        self._ay = 0.0
-        meas = self._measure(true)
-        self._last = self._info(true, meas)
+        if seed is not None or not self._rng_live:
+            self._batch.set_state(0, self._generator())
+            self._rng_live = True
+        fn = (lambda i, ep: apply_episode_options(ep, options)) if options else None
+        obs, out, _ = self._batch.reset(self._row0, fn)
+        self.episode = self._batch.episode(0)
+        self._last = info = self._info(out)
         if self._renderer is not None:
             self._renderer.reset()
         if self.render_mode == "human":
             self.render()
-        return self._obs(meas, True), self._last
+        return obs[0], info
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
         try:
-            a = float(action[0]) if np.ndim(action) else float(action)
-        except (TypeError, IndexError):
+            if isinstance(action, (str, bytes)):
+                raise TypeError
+            try:
+                a = float(action[0])
+            except (TypeError, IndexError):  # a scalar or 0-d array
+                a = float(action)
+        except (TypeError, IndexError, ValueError):
             raise ValueError(
                 f"action must be a float array of shape (1,), got {action!r}"
             ) from None
         if not math.isfinite(a):
             raise ValueError(f"action must be finite, got {action!r}")
-        a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
-        sc = self.scenario
-        cmd = a * self.delta_max
-        prev = self._delta
-        d = cmd - prev
-        delta = cmd if -self._rate <= d <= self._rate else prev + math.copysign(self._rate, d)
-        self._cmd, self._delta = cmd, delta
-        z = self._z
-        z[N_STATES] = delta
-        z[N_STATES + 1] = self._rho
-        nxt = self._G @ z
-        z[:N_STATES] = nxt[:N_STATES]
-        true = nxt[N_STATES:].tolist()
-        self._k += 1
-        self._apply_events()
-        dy_S, ay_S = true[0], true[6]
-        reward = step_reward(
-            dy_S, ay_S - self._v * self._v * self._rho, (ay_S - self._ay) / self.dt,
-            (delta - prev) / self.dt, *self._w,
-        )  # fmt: skip
-        self._ay = ay_S
-        meas = self._measure(true)
-        info = self._info(true, meas)
+        self._a[0] = a
+        obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
+        _, out, done, _ = self._batch.step(self._a, outputs=(obs, self._out, self._done))
+        vals = out.ravel().tolist()
+        info = dict(zip(_INFO, vals[:O_MEAS], strict=True))
+        info["measured"] = dict(zip(MEASURED, vals[O_MEAS:O_REW], strict=True))
         self._last = info
-        terminated = abs(dy_S) > sc.lane_margin
-        truncated = self._k >= sc.episode_steps
         if self._renderer is not None:
             self._renderer.record(info)
         if self.render_mode == "human":
             self.render()
-        return self._obs(meas, False), float(reward), terminated, truncated, info
+        return obs[0], vals[O_REW], bool(done[0, 0]), bool(done[1, 0]), info
 
     def render(self):
         if self.render_mode is None:

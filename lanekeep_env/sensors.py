@@ -11,8 +11,13 @@ reproducibly: a unit-variance Gaussian sample is ``NOISE_TABLE[i]`` with ``i`` a
 draw). ``NOISE_TABLE`` holds the 65536 Gaussian quantiles at probabilities
 ``(i + 1/2) / 65536``, rescaled to unit variance: the samples are independent,
 exactly zero-mean and unit-variance, Gaussian to within the quantization (tails cut at
-4.3 sigma). Indices are drawn per env in blocks of :func:`block_rows` samples, at reset
-and when a block is used up, so that a batched env and N single envs draw identically.
+4.3 sigma). Indices are defined per env in blocks of :func:`block_rows` samples
+(:func:`draw_noise_indices`), one block at each reset and one more when a block is used
+up, so that a batched env and N single envs draw identically. The compiled kernel
+(:mod:`lanekeep_env.kernel`) draws each block's raw values as they are needed and jumps
+the generator past the unused rest of the block at the next reset: the same numbers as
+drawing the whole block at once, without the per-episode block (episodes with random
+actions use about 80 of its up to 1024 rows).
 """
 
 from __future__ import annotations

@@ -1,0 +1,868 @@
+"""The compiled step of N lane-keeping envs, shared by the single and the vector env.
+
+One numba kernel advances every env of a batch by one step in a single pass per env:
+the angle and rate limits of the command, the exact ZOH step ``[x; y] <- G [x; delta;
+rho_ref]`` (:func:`lanekeep_env.discretize.step_matrix`, taken from a table of the distinct
+``(v, mu, bandwidth)`` matrices, not one copy per env), the event walk of
+:class:`~lanekeep_env.scenarios.EpisodeCursor` (curvature and mu steps, speed ramp), the
+reward (:func:`lanekeep_env.reward.step_reward`, same arithmetic), the noisy measurements
+(:mod:`lanekeep_env.sensors`), the observation shift register
+(:class:`~lanekeep_env.observation.ObservationBuilder`, same arithmetic), termination,
+truncation and, for the vector env, the autoreset. :class:`LaneKeepEnv` runs it with
+N = 1, :class:`LaneKeepVectorEnv` with N envs (threads over envs for large N), so the two
+are identical by construction.
+
+Random numbers. Each env owns a PCG64 stream (numpy's ``PCG64`` bit generator, the
+generator of gymnasium's ``seeding.np_random``), advanced in the kernel: its 128-bit state
+is held in :attr:`Batch.rng` and stepped with numpy's algorithm (XSL-RR output,
+``next_double = (next_uint64 >> 11) 2^-53``), so the kernel draws exactly what numpy would.
+An episode draws, as :func:`~lanekeep_env.scenarios.sample_episode`, ``n_uniforms``
+doubles (:func:`sample_into` is a port of it, tested equal), then its noise: the 16-bit
+table indices of :func:`~lanekeep_env.sensors.draw_noise_indices` are the quarters of
+successive raw draws, lowest first, in blocks of :func:`~lanekeep_env.sensors.block_rows`
+rows. They are drawn as needed instead of a whole block at reset; at the next reset (or
+at the end of a block) the stream is jumped (PCG64 ``advance``) past the unused raws of
+the block. The numbers are thus the same as drawing each block at once: a seed gives the
+same episodes and noise as ``sample_episode`` followed by ``draw_noise_indices`` per block.
+
+Layout: per env one row of :attr:`Batch.f` (float64), :attr:`Batch.i` (int64) and
+:attr:`Batch.rng` (uint64) (column constants ``F_*``, ``I_*``, ``U_*``); the event tables
+:attr:`Batch.et` (steps) / :attr:`Batch.ex` (values), curvature events in columns
+``[0, wr)``, mu events in ``[wr, wr + wm)``, each padded with :data:`NEVER`. The per-step
+outputs go to a fresh block (:data:`OUT_ROWS` x N) whose rows are the info arrays.
+
+Compilation: ``cache=True`` (numba caches next to this module); the first use on a
+machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from numba import njit
+
+from .discretize import N_STATES, STEP_OUTPUTS, output_matrix, step_matrix
+from .reward import ACC_REF, DY_REF, JERK_REF, RATE_REF
+from .road import A_REF_MAX, ROAD_TYPES
+from .scenarios import Episode, Scenario
+from .sensors import MEASURED, NOISE_TABLE, block_rows, noise_std
+
+__all__ = [
+    "MODE_NEXT_STEP",
+    "MODE_NONE",
+    "MODE_SAME_STEP",
+    "NEVER",
+    "OUT_ROWS",
+    "O_MEAS",
+    "O_REW",
+    "Batch",
+    "seeded_generators",
+]
+
+#: Step of a padding event (never reached).
+NEVER = 1 << 62
+#: Autoreset modes of :meth:`Batch.step`.
+MODE_NONE, MODE_NEXT_STEP, MODE_SAME_STEP = 0, 1, 2
+_DYCG = 3  # state index of dy_CG
+
+# ---------------------------------------------------------------- per-env columns
+F_DELTA, F_CMD, F_AY, F_V, F_MU, F_RHO = 7, 8, 9, 10, 11, 12  # 0..6: plant state
+F_V0, F_MU0, F_ACCEL, F_BW, F_DY0 = 13, 14, 15, 16, 17
+NF = 18
+I_K, I_IR, I_IMU, I_NEXT, I_ASTART, I_AEND, I_MAT, I_ROAD = 0, 1, 2, 3, 4, 5, 6, 7
+I_Q, I_NLEFT, I_PEND, I_DONE = 8, 9, 10, 11  # noise quarter in block, quarters buffered
+NI = 12
+U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = 0, 1, 2, 3, 4
+NU = 5
+PEND_MATRIX, PEND_FIRST = 1, 2  # missing matrix for the next step / at reset
+
+#: Rows of the output block: STEP_OUTPUTS, then these, then MEASURED, then the reward.
+INFO_SCALARS = ("delta", "delta_cmd", "mu", "rho_ref", "v", "t")
+O_MEAS = len(STEP_OUTPUTS) + len(INFO_SCALARS)  # 14
+O_REW = O_MEAS + len(MEASURED)  # 19
+OUT_ROWS = O_REW + 1
+
+# ---------------------------------------------------------------- constant tables
+C_DMAX, C_RATE, C_DT, C_MARGIN = 0, 1, 2, 3
+C_WDY, C_WACC, C_WJERK, C_WRATE, C_IDY, C_IACC, C_IJERK, C_IRATE = 4, 5, 6, 7, 8, 9, 10, 11
+C_STD = 12  # 5 entries
+C_DINV = 17
+C_VLO, C_VHI, C_VGRID, C_MULO, C_MUHI, C_MUGRID, C_BWLO, C_BWHI, C_BWGRID = range(18, 27)
+C_APROB, C_ALO, C_AHI, C_EVLO, C_EVHI, C_DY0MAX, C_CSCALE, C_AREF = range(27, 35)
+C_VBLO, C_VBHI, C_VRGRID = 35, 36, 37
+C_END = 38  # then: obs offsets (S), obs 1/scales (S), draw tables, noise table
+K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = range(9)
+K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = range(9, 19)
+K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_NOISE, K_OBSOFF, K_OBSINV = range(19, 28)
+K_END = 28  # then: road codes (NROADS), observed indices into MEASURED (S)
+_ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = (ROAD_TYPES.index(r) for r in ROAD_TYPES)
+_TAB_MAX = 1 << 20  # largest precomputed grid table of a drawn value
+
+# ---------------------------------------------------------------- PCG64 (numpy's)
+_M32 = np.uint64(0xFFFFFFFF)
+_S32 = np.uint64(32)
+_S16 = np.uint64(16)
+_S11 = np.uint64(11)
+_S58 = np.uint64(58)
+_S63 = np.uint64(63)
+_S64 = np.uint64(64)
+_ONE = np.uint64(1)
+_ZERO = np.uint64(0)
+_M16 = np.uint64(0xFFFF)
+_MULT_HI = np.uint64(2549297995355413924)
+_MULT_LO = np.uint64(4865540595714422341)
+_TWO_M53 = 1.0 / 9007199254740992.0
+
+
+@njit(cache=True, inline="always")
+def _mul64(a, b):
+    """Full 128-bit product of two uint64 as (high, low)."""
+    a0, a1 = a & _M32, a >> _S32
+    b0, b1 = b & _M32, b >> _S32
+    p0, p1, p2, p3 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
+    mid = (p0 >> _S32) + (p1 & _M32) + (p2 & _M32)
+    return p3 + (p1 >> _S32) + (p2 >> _S32) + (mid >> _S32), (p0 & _M32) | (mid << _S32)
+
+
+@njit(cache=True, inline="always")
+def _mul128(ah, al, bh, bl):
+    """(a * b) mod 2^128 of 128-bit values given as (high, low)."""
+    h, lo = _mul64(al, bl)
+    return h + al * bh + ah * bl, lo
+
+
+@njit(cache=True, inline="always")
+def _add128(ah, al, bh, bl):
+    lo = al + bl
+    return ah + bh + (_ONE if lo < al else _ZERO), lo
+
+
+@njit(cache=True)
+def _next64(U, i):
+    """numpy's ``PCG64.next_uint64``: LCG step, then the XSL-RR output of the new state."""
+    h, lo = _mul128(U[i, U_SHI], U[i, U_SLO], _MULT_HI, _MULT_LO)
+    h, lo = _add128(h, lo, U[i, U_IHI], U[i, U_ILO])
+    U[i, U_SHI], U[i, U_SLO] = h, lo
+    x = h ^ lo
+    rot = h >> _S58
+    return (x >> rot) | (x << ((_S64 - rot) & _S63))
+
+
+@njit(cache=True)
+def _uniform(U, i):
+    return np.float64(_next64(U, i) >> _S11) * _TWO_M53
+
+
+@njit(cache=True)
+def _jump(U, i, delta):
+    """``PCG64.advance(delta)``: the state after ``delta`` draws (O(log delta))."""
+    am_h, am_l, ap_h, ap_l = _ZERO, _ONE, _ZERO, _ZERO
+    cm_h, cm_l, cp_h, cp_l = _MULT_HI, _MULT_LO, U[i, U_IHI], U[i, U_ILO]
+    d = delta
+    while d > 0:
+        if d & 1:
+            am_h, am_l = _mul128(am_h, am_l, cm_h, cm_l)
+            th, tl = _mul128(ap_h, ap_l, cm_h, cm_l)
+            ap_h, ap_l = _add128(th, tl, cp_h, cp_l)
+        th, tl = _add128(cm_h, cm_l, _ZERO, _ONE)
+        cp_h, cp_l = _mul128(th, tl, cp_h, cp_l)
+        cm_h, cm_l = _mul128(cm_h, cm_l, cm_h, cm_l)
+        d >>= 1
+    h, lo = _mul128(am_h, am_l, U[i, U_SHI], U[i, U_SLO])
+    U[i, U_SHI], U[i, U_SLO] = _add128(h, lo, ap_h, ap_l)
+
+
+@njit(cache=True)
+def _noise_index(U, I, i, nqb):
+    """Next 16-bit noise table index of env ``i`` (blocks of ``nqb`` quarters)."""
+    q = I[i, I_Q]
+    if q == nqb:  # block used up: the next starts at a fresh raw draw
+        q = 0
+        I[i, I_NLEFT] = 0
+    nl = I[i, I_NLEFT]
+    if nl == 0:
+        U[i, U_BUF] = _next64(U, i)
+        nl = 4
+    b = U[i, U_BUF]
+    U[i, U_BUF] = b >> _S16
+    I[i, I_NLEFT] = nl - 1
+    I[i, I_Q] = q + 1
+    return np.int64(b & _M16)
+
+
+# ---------------------------------------------------------------- matrix table (hash)
+@njit(cache=True, inline="always")
+def _hash(v, mu, bw, mask):
+    h = np.int64(v * 1e6) * 73856093 ^ np.int64(mu * 1e6) * 19349663
+    return (h ^ np.int64(bw * 1e6) * 83492791) & mask
+
+
+@njit(cache=True)
+def _find(HK, HV, v, mu, bw):
+    """Table index of the key ``(v, mu, bw)``, -1 if absent (open addressing)."""
+    mask = HV.shape[0] - 1
+    h = _hash(v, mu, bw, mask)
+    while True:
+        kv = HK[h, 0]
+        if kv != kv:  # NaN: empty slot
+            return -1
+        if kv == v and HK[h, 1] == mu and HK[h, 2] == bw:
+            return HV[h]
+        h = (h + 1) & mask
+
+
+@njit(cache=True)
+def _insert(HK, HV, v, mu, bw, idx):
+    mask = HV.shape[0] - 1
+    h = _hash(v, mu, bw, mask)
+    while HK[h, 0] == HK[h, 0]:
+        h = (h + 1) & mask
+    HK[h, 0], HK[h, 1], HK[h, 2] = v, mu, bw
+    HV[h] = idx
+
+
+@njit(cache=True)
+def _lookup(i, F, I, HK, HV):
+    """Set env ``i``'s matrix index for its current (v, mu, bw); False if not tabled."""
+    m = _find(HK, HV, F[i, F_V], F[i, F_MU], F[i, F_BW])
+    if m < 0:
+        return False
+    I[i, I_MAT] = m
+    return True
+
+
+# ---------------------------------------------------------------- episodes
+@njit(cache=True, inline="always")
+def _draw_value(CF, lo, hi, grid, n, tab, u):
+    """``scenarios._draw``: uniform on ``[lo, hi]``, quantized to ``grid``."""
+    if hi == lo:
+        return lo
+    if grid <= 0.0:
+        return lo + u * (hi - lo)
+    m = min(math.floor(u * (n + 1)), n)
+    if tab >= 0:  # the values round(lo + m grid, 10), computed by Python
+        return CF[tab + m]
+    return np.rint((lo + m * grid) * 1e10) / 1e10
+
+
+@njit(cache=True, inline="always")
+def _step_of(t, dt, last):
+    return min(max(np.int64(np.rint(t / dt)), 1), last)
+
+
+@njit(cache=True)
+def sample_into(i, F, I, U, ET, EX, CF, CI):
+    """Draw env ``i``'s next episode into its rows (port of ``sample_episode``).
+
+    First jumps the stream past the unused rest of the current noise block.
+    """
+    used = (I[i, I_Q] + 3) // 4
+    if CI[K_NRAW] > used:
+        _jump(U, i, CI[K_NRAW] - used)
+    I[i, I_Q] = 0
+    I[i, I_NLEFT] = 0
+    nu = CI[K_NUNIF]
+    u = np.empty(nu)
+    for j in range(nu):
+        u[j] = _uniform(U, i)
+    dt, ev_lo, ev_hi, last = CF[C_DT], CF[C_EVLO], CF[C_EVHI], CI[K_STEPS]
+    v0 = _draw_value(CF, CF[C_VLO], CF[C_VHI], CF[C_VGRID], CI[K_VN], CI[K_VTAB], u[0])
+    mu0 = _draw_value(CF, CF[C_MULO], CF[C_MUHI], CF[C_MUGRID], CI[K_MUN], CI[K_MUTAB], u[1])
+    bw = _draw_value(CF, CF[C_BWLO], CF[C_BWHI], CF[C_BWGRID], CI[K_BWN], CI[K_BWTAB], u[2])
+    nroads = CI[K_NROADS]
+    road = CI[K_END + min(np.int64(u[3] * nroads), nroads - 1)]
+    n_lo, n_hi = CI[K_CSLO], CI[K_CSHI]
+    if road == _ROAD_STRAIGHT:
+        nc = 0
+    elif road == _ROAD_REVERSAL:
+        nc = 2
+    else:
+        nc = n_lo + min(np.int64(u[4] * (n_hi - n_lo + 1)), n_hi - n_lo)
+    dy0 = CF[C_DY0MAX] * (2.0 * u[5] - 1.0)
+    accel, a_start, a_end = 0.0, last, last
+    if u[6] < CF[C_APROB]:
+        a_lo, a_hi = CF[C_ALO], CF[C_AHI]
+        accel = (a_lo + u[7] * (a_hi - a_lo)) * (1.0 if u[8] < 0.5 else -1.0)
+        a_start = _step_of(ev_lo + u[9] * (ev_hi - ev_lo), dt, last)
+        a_end = a_start + CI[K_ADUR]
+    m = CI[K_MCURVE]
+    wr, wm = CI[K_WR], CI[K_WM]
+    times = np.empty(max(nc, 1))
+    for j in range(nc):  # sorted event times (insertion sort)
+        t = ev_lo + u[10 + j] * (ev_hi - ev_lo)
+        p = j
+        while p > 0 and times[p - 1] > t:
+            times[p] = times[p - 1]
+            p -= 1
+        times[p] = t
+    rho = CF[C_CSCALE] * CF[C_AREF] / (v0 * v0)
+    for j in range(wr):
+        ET[i, j] = NEVER
+        EX[i, j] = 0.0
+    if road == _ROAD_STEPS:
+        for j in range(nc):
+            s = 1.0 if u[10 + m + j] < 0.5 else -1.0
+            ET[i, j] = _step_of(times[j], dt, last)
+            EX[i, j] = s * rho if j % 2 == 0 else 0.0
+    elif road == _ROAD_REVERSAL:
+        s = 1.0 if u[10 + m] < 0.5 else -1.0
+        ET[i, 0] = _step_of(times[0], dt, last)
+        EX[i, 0] = s * rho
+        ET[i, 1] = _step_of(times[1], dt, last)
+        EX[i, 1] = -s * rho
+    base = 10 + 2 * m
+    mu_lo, mu_hi = CI[K_MULO], CI[K_MUHI]
+    n_mu = mu_lo + min(np.int64(u[base] * (mu_hi - mu_lo + 1)), mu_hi - mu_lo)
+    for j in range(wm):
+        ET[i, wr + j] = NEVER
+        EX[i, wr + j] = 0.0
+    n_ev = 0
+    for j in range(n_mu + 1):
+        if j < n_mu:
+            tk = _step_of(ev_lo + u[base + 1 + j] * (ev_hi - ev_lo), dt, last)
+            uv = u[base + 1 + mu_hi + j]
+        elif CI[K_WCURVE] != 0 and nc > 0:  # one more step with the last curvature step
+            tk = ET[i, nc - 1]
+            uv = u[nu - 1]
+        else:
+            break
+        val = _draw_value(CF, CF[C_MULO], CF[C_MUHI], CF[C_MUGRID], CI[K_MUN], CI[K_MUTAB], uv)
+        p = n_ev  # insertion, sorted by (step, value) as Python's sorted() of pairs
+        while p > 0 and (
+            ET[i, wr + p - 1] > tk or (ET[i, wr + p - 1] == tk and EX[i, wr + p - 1] > val)
+        ):
+            ET[i, wr + p] = ET[i, wr + p - 1]
+            EX[i, wr + p] = EX[i, wr + p - 1]
+            p -= 1
+        ET[i, wr + p] = tk
+        EX[i, wr + p] = val
+        n_ev += 1
+    F[i, F_V0], F[i, F_MU0], F[i, F_BW], F[i, F_ACCEL], F[i, F_DY0] = v0, mu0, bw, accel, dy0
+    I[i, I_ASTART], I[i, I_AEND], I[i, I_ROAD] = a_start, a_end, road
+
+
+@njit(cache=True)
+def _advance(i, k, F, I, ET, EX, CF, CI):
+    """``EpisodeCursor.advance(k)`` of env ``i``; True if its plant matrix changes."""
+    changed = False
+    if k >= I[i, I_NEXT]:
+        wr = CI[K_WR]
+        ir = I[i, I_IR]
+        while ET[i, ir] <= k:
+            F[i, F_RHO] = EX[i, ir]
+            ir += 1
+        imu = I[i, I_IMU]
+        while ET[i, wr + imu] <= k:
+            F[i, F_MU] = EX[i, wr + imu]
+            imu += 1
+            changed = True
+        I[i, I_IR], I[i, I_IMU] = ir, imu
+        I[i, I_NEXT] = min(ET[i, ir], ET[i, wr + imu])
+    accel = F[i, F_ACCEL]
+    if accel != 0.0 and I[i, I_ASTART] <= k <= I[i, I_AEND]:
+        t = (min(k, I[i, I_AEND]) - I[i, I_ASTART]) * CF[C_DT]  # scenarios.ramp_speed
+        g = CF[C_VRGRID]
+        v = min(max(F[i, F_V0] + accel * t, CF[C_VBLO]), CF[C_VBHI])
+        v = np.rint(np.rint(v / g) * g * 1e10) / 1e10
+        if v != F[i, F_V]:
+            F[i, F_V] = v
+            changed = True
+    return changed
+
+
+@njit(cache=True)
+def begin(i, F, I, ET, EX, HK, HV, CF, CI):
+    """State at step 0 of the drawn episode (events of step 0); False if its matrix is new."""
+    for j in range(N_STATES):
+        F[i, j] = 0.0
+    F[i, _DYCG] = F[i, F_DY0]
+    F[i, F_DELTA] = F[i, F_CMD] = F[i, F_AY] = F[i, F_RHO] = 0.0
+    F[i, F_V], F[i, F_MU] = F[i, F_V0], F[i, F_MU0]
+    wr = CI[K_WR]
+    I[i, I_K] = I[i, I_IR] = I[i, I_IMU] = I[i, I_DONE] = 0
+    I[i, I_NEXT] = min(ET[i, 0], ET[i, wr])
+    _advance(i, 0, F, I, ET, EX, CF, CI)
+    if _lookup(i, F, I, HK, HV):
+        I[i, I_PEND] = 0
+        return True
+    I[i, I_PEND] = PEND_FIRST
+    return False
+
+
+# ---------------------------------------------------------------- measurement, observation
+@njit(cache=True)
+def _measure(i, col, dys, dyt, r, F, I, U, CF, CI, OUT):
+    """Noisy MEASURED signals into ``OUT[O_MEAS:O_REW, col]``."""
+    nqb, nz = CI[K_NQB], CI[K_NOISE]
+    s = C_STD
+    OUT[O_MEAS, col] = dys + CF[nz + _noise_index(U, I, i, nqb)] * CF[s]
+    OUT[O_MEAS + 1, col] = dyt + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 1]
+    OUT[O_MEAS + 2, col] = r + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 2]
+    OUT[O_MEAS + 3, col] = F[i, F_V] + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 3]
+    OUT[O_MEAS + 4, col] = F[i, F_RHO] + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 4]
+
+
+@njit(cache=True)
+def _observe(i, col, push, cmd, BUF, OBS, OUT, CF, CI):
+    """Observation of env ``i``: push (or reset) its shift register, copy to ``OBS[i]``."""
+    S, H, ny, dim = CI[K_S], CI[K_H], CI[K_NY], CI[K_DIM]
+    off, inv = CI[K_OBSOFF], CI[K_OBSINV]
+    if push:
+        for j in range(ny - 1, S - 1, -1):
+            BUF[i, j] = BUF[i, j - S]
+        for j in range(S):
+            y = OUT[O_MEAS + CI[K_END + CI[K_NROADS] + j], col]
+            BUF[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+        if dim > ny:
+            for j in range(dim - 1, ny, -1):
+                BUF[i, j] = BUF[i, j - 1]
+            BUF[i, ny] = np.float32(cmd * CF[C_DINV])
+    else:
+        for j in range(S):
+            y = OUT[O_MEAS + CI[K_END + CI[K_NROADS] + j], col]
+            yn = np.float32((y - CF[off + j]) * CF[inv + j])
+            for lag in range(H + 1):
+                BUF[i, lag * S + j] = yn
+        for j in range(ny, dim):
+            BUF[i, j] = 0.0
+    for j in range(dim):
+        OBS[i, j] = BUF[i, j]
+
+
+@njit(cache=True)
+def first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE):
+    """Outputs at reset (``C x0``), first measurement and observation of env ``i``."""
+    m, dy0 = I[i, I_MAT], F[i, F_DY0]
+    for r in range(len(STEP_OUTPUTS)):
+        OUT[r, i] = Cc[m, r] * dy0
+    OUT[8, i] = OUT[9, i] = 0.0  # delta, delta_cmd
+    OUT[10, i], OUT[11, i], OUT[12, i], OUT[13, i] = F[i, F_MU], F[i, F_RHO], F[i, F_V], 0.0
+    OUT[O_REW, i] = 0.0
+    DONE[0, i] = DONE[1, i] = False
+    _measure(i, i, OUT[0, i], OUT[1, i], OUT[4, i], F, I, U, CF, CI, OUT)
+    _observe(i, i, False, 0.0, BUF, OBS, OUT, CF, CI)
+    I[i, I_PEND] = 0
+
+
+# ---------------------------------------------------------------- the step
+@njit(cache=True, inline="always")
+def _dot(G, m, r, F, i, delta, rho):
+    """Row ``r`` of ``G[m] [x_i; delta; rho]``."""
+    acc = 0.0
+    for j in range(N_STATES):
+        acc += G[m, r, j] * F[i, j]
+    return acc + G[m, r, N_STATES] * delta + G[m, r, N_STATES + 1] * rho
+
+
+@njit(cache=True)
+def _step_env(i, a, F, I, U, G, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE):
+    """One step of env ``i`` with normalized action ``a`` (finite); 1 if its matrix is new."""
+    rate = CF[C_RATE]
+    a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+    cmd = a * CF[C_DMAX]
+    prev = F[i, F_DELTA]
+    d = cmd - prev
+    delta = cmd if -rate <= d <= rate else prev + math.copysign(rate, d)
+    m = I[i, I_MAT]
+    rho0 = F[i, F_RHO]
+    for r in range(8):  # outputs at k+1 first (they read the old state)
+        OUT[r, i] = _dot(G, m, N_STATES + r, F, i, delta, rho0)
+    x0, x1 = _dot(G, m, 0, F, i, delta, rho0), _dot(G, m, 1, F, i, delta, rho0)
+    x2, x3 = _dot(G, m, 2, F, i, delta, rho0), _dot(G, m, 3, F, i, delta, rho0)
+    x4, x5 = _dot(G, m, 4, F, i, delta, rho0), _dot(G, m, 5, F, i, delta, rho0)
+    x6 = _dot(G, m, 6, F, i, delta, rho0)
+    F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], F[i, 5], F[i, 6] = x0, x1, x2, x3, x4, x5, x6
+    k = I[i, I_K] + 1
+    I[i, I_K] = k
+    miss = 0
+    if _advance(i, k, F, I, ET, EX, CF, CI):
+        if not _lookup(i, F, I, HK, HV):
+            I[i, I_PEND] = PEND_MATRIX
+            miss = 1
+    v, rho = F[i, F_V], F[i, F_RHO]
+    dy_s, ay_s = OUT[0, i], OUT[6, i]
+    dt = CF[C_DT]
+    ra = dy_s * CF[C_IDY]  # reward.step_reward, same arithmetic
+    rb = (ay_s - v * v * rho) * CF[C_IACC]
+    rc = ((ay_s - F[i, F_AY]) / dt) * CF[C_IJERK]
+    rd = ((delta - prev) / dt) * CF[C_IRATE]
+    cost = CF[C_WDY] * ra * ra + CF[C_WACC] * rb * rb + CF[C_WJERK] * rc * rc
+    cost = cost + CF[C_WRATE] * rd * rd
+    OUT[O_REW, i] = 1.0 / (1.0 + cost)
+    F[i, F_AY], F[i, F_CMD], F[i, F_DELTA] = ay_s, cmd, delta
+    OUT[8, i], OUT[9, i], OUT[10, i], OUT[11, i] = delta, cmd, F[i, F_MU], rho
+    OUT[12, i], OUT[13, i] = v, k * dt
+    _measure(i, i, dy_s, OUT[1, i], OUT[4, i], F, I, U, CF, CI, OUT)
+    _observe(i, i, True, cmd, BUF, OBS, OUT, CF, CI)
+    term = abs(dy_s) > CF[C_MARGIN]
+    trunc = k >= CI[K_STEPS]
+    DONE[0, i], DONE[1, i] = term, trunc
+    I[i, I_DONE] = 1 if (term or trunc) else 0
+    return miss
+
+
+@njit(cache=True)
+def _one(i, a, mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE, FINAL):
+    if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
+        sample_into(i, F, I, U, ET, EX, CF, CI)
+        if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
+            return 1
+        first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
+        return 0
+    miss = _step_env(i, a, F, I, U, G, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
+    if mode == MODE_SAME_STEP:
+        for j in range(OBS.shape[1]):
+            FINAL[i, j] = OBS[i, j]
+        if I[i, I_DONE] != 0:
+            term, trunc = DONE[0, i], DONE[1, i]
+            sample_into(i, F, I, U, ET, EX, CF, CI)
+            if begin(i, F, I, ET, EX, HK, HV, CF, CI):
+                first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
+                miss = 0
+            else:
+                miss = 1
+            rew = OUT[O_REW, i]
+            DONE[0, i], DONE[1, i] = term, trunc  # this step's flags and reward are kept
+            OUT[O_REW, i] = rew
+    return miss
+
+
+@njit(cache=True, nogil=True)
+def step_range(lo, hi, A, mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE,
+               FINAL):  # fmt: skip
+    """Advance the envs ``lo <= i < hi`` one step; returns the number of matrix misses.
+
+    Releases the GIL, so that disjoint ranges may run in parallel threads.
+    """
+    nmiss = 0
+    for i in range(lo, hi):
+        nmiss += _one(i, A[i], mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT,
+                      DONE, FINAL)  # fmt: skip
+    return nmiss
+
+
+@njit(cache=True)
+def _sample_rows(idx, F, I, U, ET, EX, CF, CI):
+    for i in idx:
+        sample_into(i, F, I, U, ET, EX, CF, CI)
+
+
+@njit(cache=True)
+def _begin_rows(idx, F, I, ET, EX, HK, HV, CF, CI):
+    nmiss = 0
+    for i in idx:
+        if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
+            nmiss += 1
+    return nmiss
+
+
+@njit(cache=True)
+def _first_rows(idx, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE):
+    for i in idx:
+        first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
+
+
+# ---------------------------------------------------------------- Python side
+def _grid_table(lo: float, hi: float, grid: float) -> tuple[int, list[float] | None]:
+    """``n`` of ``scenarios._draw`` and its values ``round(lo + m grid, 10)`` (or None)."""
+    if hi == lo or grid <= 0.0:
+        return 0, None
+    n = math.floor((hi - lo) / grid + 1e-9)
+    if n + 1 > _TAB_MAX:
+        return n, None
+    return n, [round(lo + m * grid, 10) for m in range(n + 1)]
+
+
+def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's constant float and int arrays of a scenario."""
+    cf = [0.0] * C_END
+    cf[C_DMAX], cf[C_RATE], cf[C_DT], cf[C_MARGIN] = (
+        sc.delta_max, sc.delta_rate_max * sc.dt, sc.dt, sc.lane_margin)  # fmt: skip
+    cf[C_WDY], cf[C_WACC] = sc.reward_w_dy, sc.reward_w_acc
+    cf[C_WJERK], cf[C_WRATE] = sc.reward_w_jerk, sc.reward_w_rate
+    cf[C_IDY], cf[C_IACC] = 1.0 / DY_REF, 1.0 / ACC_REF
+    cf[C_IJERK], cf[C_IRATE] = 1.0 / JERK_REF, 1.0 / RATE_REF
+    cf[C_STD : C_STD + 5] = noise_std(sc).tolist()
+    cf[C_DINV] = 1.0 / sc.delta_max
+    cf[C_VLO], cf[C_VHI], cf[C_VGRID] = *sc.v_range, sc.v_grid
+    cf[C_MULO], cf[C_MUHI], cf[C_MUGRID] = *sc.mu_range, sc.mu_grid
+    cf[C_BWLO], cf[C_BWHI], cf[C_BWGRID] = *sc.bandwidth_hz_range, sc.bandwidth_grid_hz
+    cf[C_APROB], cf[C_ALO], cf[C_AHI] = sc.accel_prob, *sc.accel_range
+    cf[C_EVLO], cf[C_EVHI] = sc.event_time_range
+    cf[C_DY0MAX], cf[C_CSCALE], cf[C_AREF] = sc.dy0_max, sc.curve_scale, A_REF_MAX
+    cf[C_VBLO] = max(sc.v_bounds[0], sc.v_ramp_grid)
+    cf[C_VBHI], cf[C_VRGRID] = sc.v_bounds[1], sc.v_ramp_grid
+    obs_sig = list(sc.observe)
+    from .observation import OFFSETS, SCALES
+
+    ci = [0] * K_END
+    ci[K_OBSOFF] = len(cf)
+    cf += [OFFSETS[s] for s in obs_sig]
+    ci[K_OBSINV] = len(cf)
+    cf += (1.0 / np.array([SCALES[s] for s in obs_sig])).tolist()
+    for kn, kt, (lo, hi, g) in (
+        (K_VN, K_VTAB, (*sc.v_range, sc.v_grid)),
+        (K_MUN, K_MUTAB, (*sc.mu_range, sc.mu_grid)),
+        (K_BWN, K_BWTAB, (*sc.bandwidth_hz_range, sc.bandwidth_grid_hz)),
+    ):
+        n, tab = _grid_table(lo, hi, g)
+        ci[kn] = n
+        ci[kt] = -1 if tab is None else len(cf)
+        cf += tab or []
+    ci[K_NOISE] = len(cf)
+    rows = block_rows(sc)
+    ci[K_STEPS], ci[K_NQB] = sc.episode_steps, rows * len(MEASURED)
+    ci[K_NRAW] = (rows * len(MEASURED) + 3) // 4
+    ci[K_NUNIF], ci[K_MCURVE] = sc.n_uniforms, sc.max_curve_events
+    ci[K_MULO], ci[K_MUHI] = sc.mu_steps
+    ci[K_CSLO], ci[K_CSHI] = sc.curve_steps
+    ci[K_ADUR] = max(round(sc.accel_duration / sc.dt), 1)
+    ci[K_WCURVE], ci[K_NROADS] = int(sc.mu_step_with_curve), len(sc.roads)
+    S, H, Hu = len(obs_sig), sc.history, sc.command_history
+    ci[K_S], ci[K_H], ci[K_HU], ci[K_NY], ci[K_DIM] = S, H, Hu, S * (H + 1), S * (H + 1) + Hu
+    ci[K_WR], ci[K_WM] = sc.max_curve_events + 1, sc.mu_steps[1] + 2
+    ci += [ROAD_TYPES.index(r) for r in sc.roads]
+    ci += [MEASURED.index(s) for s in obs_sig]
+    return np.concatenate([np.array(cf), NOISE_TABLE]), np.array(ci, dtype=np.int64)
+
+
+class _MatrixTable:
+    """The distinct step matrices ``G`` and columns ``C[:, dy_CG]``, hashed by (v, mu, bw)."""
+
+    _LIMIT = 65536  # entries; beyond, the table is rebuilt from the keys in use
+
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
+        self._alloc(64)
+
+    def _alloc(self, cap: int) -> None:
+        nr, nc = N_STATES + len(STEP_OUTPUTS), N_STATES + 2
+        self.G = np.zeros((cap, nr, nc))
+        self.Cc = np.zeros((cap, len(STEP_OUTPUTS)))
+        self.keys = np.zeros((cap, 3))
+        self.HK = np.full((4 * cap, 3), np.nan)
+        self.HV = np.full(4 * cap, -1, dtype=np.int64)
+        self.count = 0
+
+    def _grow(self) -> None:
+        G, Cc, keys, n = self.G, self.Cc, self.keys, self.count
+        self._alloc(2 * len(G))
+        self.G[:n], self.Cc[:n], self.keys[:n] = G[:n], Cc[:n], keys[:n]
+        self.count = n
+        for j in range(n):
+            _insert(self.HK, self.HV, *keys[j], j)
+
+    def index(self, v: float, mu: float, bw: float) -> int:
+        """Table index of the key, computing the matrices if new."""
+        j = _find(self.HK, self.HV, v, mu, bw)
+        if j >= 0:
+            return int(j)
+        if self.count == len(self.G):
+            self._grow()
+        j = self.count
+        sc = self.sc
+        self.G[j] = step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t)
+        self.Cc[j] = output_matrix(v, mu, bw, sc.d_s, sc.d_t)[:, _DYCG]
+        self.keys[j] = (v, mu, bw)
+        _insert(self.HK, self.HV, v, mu, bw, j)
+        self.count = j + 1
+        return j
+
+    def fill(self, F: np.ndarray, I: np.ndarray, rows: np.ndarray) -> None:
+        """Set the matrix index of ``rows`` (after a miss), pruning an oversized table."""
+        if self.count + len(rows) > self._LIMIT:
+            live = np.setdiff1d(np.arange(len(F)), rows)
+            keys = {tuple(k) for k in F[live][:, [F_V, F_MU, F_BW]].tolist()}
+            self._alloc(64)
+            for k in keys:
+                self.index(*k)
+            for i in live.tolist():
+                I[i, I_MAT] = self.index(F[i, F_V], F[i, F_MU], F[i, F_BW])
+        for i in rows.tolist():
+            I[i, I_MAT] = self.index(F[i, F_V], F[i, F_MU], F[i, F_BW])
+
+
+class Batch:
+    """State and compiled step of ``n`` lane-keeping envs of one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    n : int
+        Number of envs.
+    parallel_from : int
+        From this batch size on, the envs are split into ``threads`` ranges stepped in
+        parallel threads (the kernel releases the GIL).
+    threads : int, optional
+        Number of threads (default: the CPUs available to the process).
+    """
+
+    def __init__(
+        self, scenario: Scenario, n: int, parallel_from: int = 2048, threads: int | None = None
+    ) -> None:
+        self.scenario = sc = scenario
+        self.n = n
+        self.cf, self.ci = _constants(sc)
+        self.dim = int(self.ci[K_DIM])
+        self.f = np.zeros((n, NF))
+        self.i = np.zeros((n, NI), dtype=np.int64)
+        self.i[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at the first reset
+        self.rng = np.zeros((n, NU), dtype=np.uint64)
+        w = int(self.ci[K_WR] + self.ci[K_WM])
+        self.et = np.full((n, w), NEVER, dtype=np.int64)
+        self.ex = np.zeros((n, w))
+        self.buf = np.zeros((n, self.dim), dtype=np.float32)
+        self.table = _MatrixTable(sc)
+        t = threads if threads is not None else len(os.sched_getaffinity(0))
+        self.threads = max(1, min(int(t), n // 256 or 1)) if n >= parallel_from else 1
+        self._pool: ThreadPoolExecutor | None = None
+        self._final = np.zeros((0, self.dim), dtype=np.float32)
+
+    # ------------------------------------------------------------------ generators
+    def close(self) -> None:
+        """Stop the worker threads (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def set_state(self, i: int, gen: np.random.Generator) -> None:
+        """Load env ``i``'s stream from a numpy PCG64 generator (e.g. after seeding)."""
+        st = gen.bit_generator.state
+        if st["bit_generator"] != "PCG64":
+            raise ValueError(f"np_random must use PCG64, got {st['bit_generator']}")
+        s, inc = st["state"]["state"], st["state"]["inc"]
+        m = (1 << 64) - 1
+        self.rng[i, :4] = (s >> 64, s & m, inc >> 64, inc & m)
+        self.i[i, I_Q] = self.ci[K_NQB]
+        self.i[i, I_NLEFT] = 0
+
+    def store_state(self, i: int, gen: np.random.Generator) -> None:
+        """Write env ``i``'s stream position back into a numpy PCG64 generator."""
+        bg = gen.bit_generator
+        st = bg.state
+        r = [int(x) for x in self.rng[i, :4]]
+        st["state"] = {"state": (r[0] << 64) | r[1], "inc": (r[2] << 64) | r[3]}
+        bg.state = st
+
+    # ------------------------------------------------------------------ episodes
+    def episode(self, i: int) -> Episode:
+        """Env ``i``'s current episode as an :class:`Episode`."""
+        f, it, wr = self.f[i].tolist(), self.i[i].tolist(), int(self.ci[K_WR])
+        t, x = self.et[i].tolist(), self.ex[i].tolist()
+        rho = tuple((k, v) for k, v in zip(t[:wr], x[:wr], strict=True) if k != NEVER)
+        mu = tuple((k, v) for k, v in zip(t[wr:], x[wr:], strict=True) if k != NEVER)
+        return Episode(
+            v0=f[F_V0], accel=f[F_ACCEL], accel_start=it[I_ASTART], accel_end=it[I_AEND],
+            bandwidth_hz=f[F_BW], mu0=f[F_MU0], dy0=f[F_DY0], rho_events=rho, mu_events=mu,
+            road=ROAD_TYPES[it[I_ROAD]],
+        )  # fmt: skip
+
+    def set_episode(self, i: int, ep: Episode) -> None:
+        """Write an episode (e.g. changed by reset options) into env ``i``'s tables."""
+        wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
+        if len(ep.rho_events) + 1 > wr or len(ep.mu_events) + 1 > wm:
+            self._widen(max(wr, len(ep.rho_events) + 1), max(wm, len(ep.mu_events) + 1))
+            wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
+        self.f[i, [F_V0, F_MU0, F_BW, F_ACCEL, F_DY0]] = (
+            ep.v0, ep.mu0, ep.bandwidth_hz, ep.accel, ep.dy0)  # fmt: skip
+        self.i[i, [I_ASTART, I_AEND, I_ROAD]] = (
+            ep.accel_start, ep.accel_end, ROAD_TYPES.index(ep.road))  # fmt: skip
+        self.et[i], self.ex[i] = NEVER, 0.0
+        for off, evs in ((0, ep.rho_events), (wr, ep.mu_events)):
+            for j, (k, val) in enumerate(evs):
+                self.et[i, off + j], self.ex[i, off + j] = k, val
+
+    def _widen(self, wr: int, wm: int) -> None:
+        owr, owm = int(self.ci[K_WR]), int(self.ci[K_WM])
+        et = np.full((self.n, wr + wm), NEVER, dtype=np.int64)
+        ex = np.zeros((self.n, wr + wm))
+        et[:, :owr], ex[:, :owr] = self.et[:, :owr], self.ex[:, :owr]
+        et[:, wr : wr + owm], ex[:, wr : wr + owm] = self.et[:, owr:], self.ex[:, owr:]
+        self.et, self.ex = et, ex
+        self.ci[K_WR], self.ci[K_WM] = wr, wm
+
+    # ------------------------------------------------------------------ reset / step
+    def new_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh (uninitialized) observation, output and done blocks."""
+        n = self.n
+        return (
+            np.empty((n, self.dim), dtype=np.float32),
+            np.empty((OUT_ROWS, n)),
+            np.empty((2, n), dtype=bool),
+        )
+
+    def reset(self, idx: np.ndarray, options_fn=None, outputs=None):
+        """Start new episodes in the envs ``idx`` (int64 array); returns the output blocks.
+
+        ``options_fn(i, episode) -> episode`` may change the drawn episodes (reset options).
+        """
+        obs, out, done = outputs if outputs is not None else self.new_outputs()
+        f, it, u, et, ex, cf, ci = self.f, self.i, self.rng, self.et, self.ex, self.cf, self.ci
+        _sample_rows(idx, f, it, u, et, ex, cf, ci)
+        if options_fn is not None:
+            for i in idx.tolist():
+                self.set_episode(i, options_fn(i, self.episode(i)))
+            et, ex, ci = self.et, self.ex, self.ci
+        t = self.table
+        if _begin_rows(idx, f, it, et, ex, t.HK, t.HV, cf, ci):
+            t.fill(f, it, idx[it[idx, I_PEND] != 0])
+        _first_rows(idx, f, it, u, t.Cc, cf, ci, self.buf, obs, out, done)
+        return obs, out, done
+
+    def step(self, actions: np.ndarray, mode: int = MODE_NONE, outputs=None):
+        """One step of all envs (``actions`` float64 (n,), finite); returns
+        ``(obs, out, done, final)`` (``final``: the pre-reset observations, SAME_STEP mode).
+
+        ``outputs``: the ``(obs, out, done)`` blocks to write (default: fresh ones).
+        """
+        obs, out, done = outputs if outputs is not None else self.new_outputs()
+        final = np.empty_like(obs) if mode == MODE_SAME_STEP else self._final
+        t = self.table
+        if self.n == 1:  # the single env: no threads, the shortest path
+            nmiss = step_range(0, 1, actions, mode, self.f, self.i, self.rng, t.G, t.Cc,
+                               self.cf, self.ci, self.et, self.ex, t.HK, t.HV, self.buf, obs,
+                               out, done, final)  # fmt: skip
+            if nmiss:
+                self._after_misses(mode, obs, out, done)
+            return obs, out, done, final
+        args = (actions, mode, self.f, self.i, self.rng, t.G, t.Cc, self.cf, self.ci, self.et,
+                self.ex, t.HK, t.HV, self.buf, obs, out, done, final)  # fmt: skip
+        if self.threads == 1:
+            nmiss = step_range(0, self.n, *args)
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads - 1)
+            cuts = np.linspace(0, self.n, self.threads + 1).astype(int).tolist()
+            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], *args)
+                    for j in range(1, self.threads)]  # fmt: skip
+            nmiss = step_range(0, cuts[1], *args)
+            nmiss += sum(f.result() for f in futs)
+        if nmiss:
+            self._after_misses(mode, obs, out, done)
+        return obs, out, done, final
+
+    def _after_misses(self, mode: int, obs, out, done) -> None:
+        """Table the new matrices of this step; finish the resets that waited for one."""
+        t = self.table
+        pend = self.i[:, I_PEND]
+        rows = np.flatnonzero(pend)
+        t.fill(self.f, self.i, rows)
+        firsts = rows[pend[rows] == PEND_FIRST]
+        self.i[rows, I_PEND] = 0
+        if len(firsts):
+            keep = done[:, firsts].copy(), out[O_REW, firsts].copy()
+            _first_rows(firsts, self.f, self.i, self.rng, t.Cc, self.cf, self.ci,
+                        self.buf, obs, out, done)  # fmt: skip
+            if mode == MODE_SAME_STEP:  # this step's flags and reward are kept
+                done[:, firsts], out[O_REW, firsts] = keep
+
+
+def seeded_generators(seeds: Sequence[int | None]) -> list[np.random.Generator]:
+    """gymnasium's ``seeding.np_random`` generators for the given seeds."""
+    from gymnasium.utils import seeding
+
+    return [seeding.np_random(None if s is None else int(s))[0] for s in seeds]
