@@ -14,11 +14,14 @@ default:
       gradient_steps: 1
       policy_kwargs: {net_arch: [32, 32]}
     env: {}
-  reference:   # v = 40 m/s, look-down d_S = 1.96 m, mu 0.5-1 with steps, actuator 5-10 Hz (see ppo.yml)
-    # Small state-dependent exploration (gSDE, log_std -4) also during warm-up: uniform
-    # random actions leave the lane within ~0.3 s at 40 m/s.
-    n_envs: 1
-    steps: !!float 6e4
+  reference:   # Tuned: v = 40 m/s, look-down d_S = 1.96 m, mu 0.5-1 with steps, actuator 5-10 Hz
+    # Same sensors and reward as the PPO reference preset (see ppo.yml). 4 envs with 2
+    # gradient steps per vector step (update-to-data ratio 0.5) to fit 15 minutes on 2
+    # cores. Small state-dependent exploration (gSDE, log_std -4) also during warm-up:
+    # uniform random actions leave the lane within ~0.3 s at 40 m/s.
+    n_envs: 4
+    steps: !!float 1.5e5
+    eval_freq: 10000
     hyperparams:
       learning_rate: !!float 1e-3
       buffer_size: 200000
@@ -27,7 +30,7 @@ default:
       gamma: 0.99
       tau: 0.02
       train_freq: 1
-      gradient_steps: 1
+      gradient_steps: 2
       ent_coef: auto_0.001
       use_sde: true
       use_sde_at_warmup: true
@@ -35,9 +38,11 @@ default:
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
-      observe: [dy_S, r, rho_ref]
+      observe: [dy_S, dy_T, r, rho_ref]
       delta_max: 0.05
       mu_steps: [0, 2]
+      reward_w_dy: 3.0
+      reward_w_jerk: 0.0
     eval:
       scenario: nominal
       env: {mu_steps: [0, 2]}
