@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from studies.commands._args import float_list
+
 HELP = "audit a controller's loop over v x mu x actuator (margins, damping, bound 17, ...)"
 DESCRIPTION = (
     "Close the controller's LTI form around the car at every grid point and check the "
@@ -16,31 +18,18 @@ DESCRIPTION = (
 )
 
 
-def _floats(name: str):
-    def parse(text: str) -> list[float]:
-        try:
-            values = [float(x) for x in text.split(",") if x.strip()]
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name}: expected comma-separated numbers, got {text!r}"
-            ) from None
-        return values
-
-    return parse
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("controller", metavar="CONTROLLER", help="registered controller name")
     p.add_argument(
-        "--v", type=_floats("--v"), default=None,
+        "--v", type=float_list("--v"), default=None,
         help="speeds [m/s], comma-separated, each > 0 (default 10,15,...,40)",
     )  # fmt: skip
     p.add_argument(
-        "--mu", type=_floats("--mu"), default=None,
+        "--mu", type=float_list("--mu"), default=None,
         help="road adhesion values in (0, 1], comma-separated (default 0.5,0.6,...,1.0)",
     )  # fmt: skip
     p.add_argument(
-        "--actuator-hz", dest="actuator_hz", type=_floats("--actuator-hz"), default=None,
+        "--actuator-hz", dest="actuator_hz", type=float_list("--actuator-hz"), default=None,
         help="actuator -3 dB bandwidths [Hz], comma-separated, each > 0 (default 5,10)",
     )  # fmt: skip
     p.add_argument(

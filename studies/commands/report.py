@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from studies.commands._args import float_list
+
 HELP = "compare learned policies (run dirs) and classical designs: audit + evaluation report"
 DESCRIPTION = (
     "Audit every controller (learned policies through their linearization at the lane centre) "
@@ -12,16 +14,6 @@ DESCRIPTION = (
     "(with heat maps of phase margin and damping, overlaid loop Bode and pole maps, the "
     "worst episode and a generated summary), report.json and the PNG figures into --out."
 )
-
-
-def _floats(name: str):
-    def parse(text: str) -> list[float]:
-        try:
-            return [float(x) for x in text.split(",") if x.strip()]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected comma-separated numbers") from None
-
-    return parse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,19 +35,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fix the evaluation speed [m/s] (default: the scenario's range)",
     )
     p.add_argument(
-        "--v", type=_floats("--v"), default=None, help="audit speeds [m/s], e.g. 10,20,40"
+        "--v", type=float_list("--v"), default=None, help="audit speeds [m/s], e.g. 10,20,40"
     )
-    p.add_argument("--mu", type=_floats("--mu"), default=None, help="audit adhesions in (0, 1]")
+    p.add_argument("--mu", type=float_list("--mu"), default=None, help="audit adhesions in (0, 1]")
     p.add_argument(
         "--actuator-hz",
         dest="actuator_hz",
-        type=_floats("--actuator-hz"),
+        type=float_list("--actuator-hz"),
         default=None,
         help="audit actuator bandwidths [Hz]",
     )
     p.add_argument(
         "--focus",
-        type=_floats("--focus"),
+        type=float_list("--focus"),
         default=[40.0, 0.5, 5.0],
         help="v,mu,actuator_hz of the overlaid figures and validity (default 40,0.5,5)",
     )
