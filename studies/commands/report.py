@@ -34,20 +34,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="fix the evaluation speed [m/s] (default: the scenario's range)",
     )
-    p.add_argument(
-        "--v", type=float_list("--v"), default=None, help="audit speeds [m/s], e.g. 10,20,40"
-    )
-    p.add_argument("--mu", type=float_list("--mu"), default=None, help="audit adhesions in (0, 1]")
+    p.add_argument("--v", type=float_list, default=None, help="audit speeds [m/s], e.g. 10,20,40")
+    p.add_argument("--mu", type=float_list, default=None, help="audit adhesions in (0, 1]")
     p.add_argument(
         "--actuator-hz",
         dest="actuator_hz",
-        type=float_list("--actuator-hz"),
+        type=float_list,
         default=None,
         help="audit actuator bandwidths [Hz]",
     )
     p.add_argument(
         "--focus",
-        type=float_list("--focus"),
+        type=float_list,
         default=[40.0, 0.5, 5.0],
         help="v,mu,actuator_hz of the overlaid figures and validity (default 40,0.5,5)",
     )
