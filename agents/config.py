@@ -21,6 +21,7 @@ from typing import Any
 import yaml
 
 __all__ = [
+    "ACTIVATIONS",
     "ALGOS",
     "TrainConfig",
     "algo_class",
@@ -31,6 +32,10 @@ __all__ = [
 
 #: Supported algorithms.
 ALGOS = ("ppo", "sac", "td3")
+
+#: Names allowed for ``policy_kwargs.activation_fn`` in presets and overrides (YAML holds
+#: the name; :func:`sb3_hyperparams` gives SB3 the torch class).
+ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu", "silu")
 
 #: Keys of the SB3 constructors that lanekeep sets itself and a preset may not.
 _RESERVED = {"env", "policy", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model"}
@@ -88,6 +93,20 @@ def parse_overrides(items: list[str] | None, what: str) -> dict[str, Any]:
     return out
 
 
+def sb3_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments for the SB3 constructor: ``policy_kwargs.activation_fn`` given
+    by name (:data:`ACTIVATIONS`) becomes the torch module class."""
+    out = dict(hyperparams)
+    pk = out.get("policy_kwargs")
+    if isinstance(pk, dict) and isinstance(pk.get("activation_fn"), str):
+        import torch.nn as nn
+
+        classes = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU,
+                   "leaky_relu": nn.LeakyReLU, "silu": nn.SiLU}  # fmt: skip
+        out["policy_kwargs"] = {**pk, "activation_fn": classes[pk["activation_fn"]]}
+    return out
+
+
 def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     cls = algo_class(algo)
     allowed = set(inspect.signature(cls.__init__).parameters) - {"self"} - _RESERVED
@@ -96,6 +115,13 @@ def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
         raise ValueError(
             f"--params: unknown hyperparameter(s) {unknown} for {algo}; "
             f"allowed: {', '.join(sorted(allowed))}"
+        )
+    pk = hyperparams.get("policy_kwargs")
+    act = pk.get("activation_fn") if isinstance(pk, dict) else None
+    if act is not None and act not in ACTIVATIONS:
+        raise ValueError(
+            f"--params: policy_kwargs.activation_fn must be one of {', '.join(ACTIVATIONS)}, "
+            f"got {act!r}"
         )
 
 

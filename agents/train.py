@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .config import TrainConfig, algo_class
+from .config import TrainConfig, algo_class, sb3_hyperparams
 
 __all__ = ["ENV_ID", "TrainResult", "latest_checkpoint", "make_env", "train"]
 
@@ -358,7 +358,12 @@ def train(
         )
         try:
             model = cls(
-                "MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0, **cfg.hyperparams
+                "MlpPolicy",
+                venv,
+                seed=cfg.seed,
+                device="cpu",
+                verbose=0,
+                **sb3_hyperparams(cfg.hyperparams),
             )
         except (AssertionError, TypeError, ValueError) as exc:
             raise ValueError(f"--params: {cfg.algo} rejects the hyperparameters: {exc}") from None

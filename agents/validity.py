@@ -426,6 +426,10 @@ class ValidityStudy:
         )
 
 
+#: Factor between the downward trial amplitudes of :func:`validity_study`.
+_DOWN = math.sqrt(10.0)
+
+
 def validity_study(
     policy,
     lin: Linearization,
@@ -435,6 +439,7 @@ def validity_study(
     fractions: Sequence[float] = FRACTIONS,
     threshold: float = 0.1,
     max_fraction: float = 2.0,
+    min_fraction: float = 1e-4,
     rel_tol: float = 0.02,
     step_time: float = 0.2,
     duration: float = 6.0,
@@ -458,6 +463,9 @@ def validity_study(
         Parting deviation (0.1 = 10 %).
     max_fraction : float
         Largest fraction searched (the grid is extended by doubling up to it).
+    min_fraction : float
+        Smallest fraction searched: if the policy parts already at the smallest of
+        ``fractions``, smaller steps (factors of sqrt(10)) are tried down to this one.
     rel_tol : float
         Relative accuracy of the bisection in the fraction.
     step_time, duration : float
@@ -493,6 +501,14 @@ def validity_study(
             parting = f
             break
         lo = f
+    if math.isfinite(parting) and lo is None:  # parted at the smallest: search downwards
+        f = parting
+        while f / _DOWN >= min_fraction:
+            f /= _DOWN
+            if ev(f).deviation <= threshold:
+                lo = f
+                break
+            parting = f
     if math.isfinite(parting) and lo is not None:
         hi = parting
         while hi / lo - 1.0 > rel_tol:
@@ -524,6 +540,7 @@ def validity_study(
             "duration_s": duration,
             "rel_tol": rel_tol,
             "max_fraction": max_fraction,
+            "min_fraction": min_fraction,
         },
     )
 

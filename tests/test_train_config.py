@@ -61,3 +61,23 @@ def test_unknown_config_key_in_saved_run() -> None:
     data = cfg.to_dict() | {"colour": "red"}
     with pytest.raises(ValueError, match="colour"):
         TrainConfig.from_dict(data)
+
+
+def test_activation_by_name_becomes_the_torch_class() -> None:
+    import torch.nn as nn
+
+    from agents.config import sb3_hyperparams
+
+    cfg = resolve_config(
+        algo="sac", scenario="train", preset="small",
+        params={"policy_kwargs": {"net_arch": [8], "activation_fn": "tanh"}},
+    )  # fmt: skip
+    assert cfg.hyperparams["policy_kwargs"]["activation_fn"] == "tanh"  # YAML keeps the name
+    kw = sb3_hyperparams(cfg.hyperparams)
+    assert kw["policy_kwargs"]["activation_fn"] is nn.Tanh
+    assert kw["policy_kwargs"]["net_arch"] == [8]
+    with pytest.raises(ValueError, match="activation_fn"):
+        resolve_config(
+            algo="sac", scenario="train", preset="small",
+            params={"policy_kwargs": {"activation_fn": "sigmoid"}},
+        )  # fmt: skip

@@ -18,7 +18,10 @@ default:
     # Same sensors and reward as the PPO reference preset (see ppo.yml). 4 envs with 2
     # gradient steps per vector step (update-to-data ratio 0.5) to fit 15 minutes on 2
     # cores. Small state-dependent exploration (gSDE, log_std -4) also during warm-up:
-    # uniform random actions leave the lane within ~0.3 s at 40 m/s.
+    # uniform random actions leave the lane within ~0.3 s at 40 m/s. tanh activations (SB3's
+    # SAC default is ReLU): a ReLU network is piecewise linear, its Jacobian jumps where a
+    # unit switches, and the linearization at the lane centre then holds only for tiny
+    # inputs (measured: 10 % deviation at 0.3 % of the nominal curvature step).
     n_envs: 4
     steps: !!float 1.5e5
     eval_freq: 10000
@@ -34,7 +37,7 @@ default:
       ent_coef: auto_0.001
       use_sde: true
       use_sde_at_warmup: true
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0}
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0, activation_fn: tanh}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
