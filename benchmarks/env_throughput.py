@@ -12,10 +12,12 @@ Box). Episodes are reset when they end (single envs) or autoreset (vector env). 
 measurement starts after a warm-up of the same length (the table of exact discretizations
 fills during the warm-up; a new (v, mu, bandwidth) costs about 0.3 ms). Each figure is the
 median of ``--repeats`` measurements; the ratios are formed from these medians of the same
-run. ``cpu`` is the process CPU time over the wall time of the measurement (below 1 per
-thread when other processes share the cores). The first line is the time of the first
-reset and step (the numba kernel: compiled on the first run on a machine, then loaded
-from its cache).
+run. Each figure is given twice: steps per wall-clock second and steps per CPU-second of
+this process (``time.process_time``, all its threads); the latter does not count the time
+other processes hold the cores (they still share its caches and memory bandwidth). ``cpu``
+is the process CPU time over the wall time (up to the number of threads; less when other
+processes share the cores). The first line is the time of the first reset and step (the
+numba kernel: compiled on the first run on a machine, then loaded from its cache).
 
 OpenBLAS is limited to one thread (set before numpy is imported): on a shared 2-core
 machine its threading of tiny matrix products costs milliseconds per call.
@@ -38,14 +40,16 @@ import numpy as np
 import lanekeep_env  # noqa: F401  (registers lanekeep/LaneKeep-v0)
 
 
-def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float, repeats: int = 1) -> float:
-    """Median steps/s of a single env over ``repeats`` runs of about ``seconds`` each
-    (after a warm-up of the same length)."""
+def _single_rate(
+    env: gym.Env, actions: np.ndarray, seconds: float, repeats: int = 1
+) -> tuple[float, float]:
+    """Median steps/s and steps per CPU-second of a single env over ``repeats`` runs of
+    about ``seconds`` each (after a warm-up of the same length)."""
     env.reset(seed=0)
     n_act = len(actions)
-    rates = []
+    rates, cpu_rates = [], []
     for phase in range(repeats + 1):  # warm-up, then the measurements
-        steps, t0 = 0, time.perf_counter()
+        steps, t0, c0 = 0, time.perf_counter(), time.process_time()
         while True:
             for _ in range(1000):
                 _, _, term, trunc, _ = env.step(actions[steps % n_act])
@@ -57,13 +61,14 @@ def _single_rate(env: gym.Env, actions: np.ndarray, seconds: float, repeats: int
                 break
         if phase:
             rates.append(steps / dt)
-    return float(np.median(rates))
+            cpu_rates.append(steps / (time.process_time() - c0))
+    return float(np.median(rates)), float(np.median(cpu_rates))
 
 
 def _vector_rate(
     num_envs: int, seconds: float, scenario: str, repeats: int, threads: int | None
 ) -> tuple[float, float]:
-    """Median steps/s (env steps) and CPU share of the vector env."""
+    """Median steps/s (env steps), steps per CPU-second and CPU share of the vector env."""
     venv = gym.make_vec(
         "lanekeep/LaneKeep-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
         scenario=scenario, threads=threads,
@@ -71,7 +76,7 @@ def _vector_rate(
     venv.reset(seed=0)
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1, 1, (16, num_envs, 1)).astype(np.float32)
-    rates, cpus = [], []
+    rates, cpu_rates, cpus = [], [], []
     for phase in range(repeats + 1):  # warm-up, then the measurements
         steps, t0, c0 = 0, time.perf_counter(), time.process_time()
         while True:
@@ -82,14 +87,18 @@ def _vector_rate(
             if dt >= seconds:
                 break
         if phase:
+            cpu = time.process_time() - c0
             rates.append(steps * num_envs / dt)
-            cpus.append((time.process_time() - c0) / dt)
+            cpu_rates.append(steps * num_envs / cpu)
+            cpus.append(cpu / dt)
     venv.close()
-    return float(np.median(rates)), float(np.median(cpus))
+    return float(np.median(rates)), float(np.median(cpu_rates)), float(np.median(cpus))
 
 
-def _report(label: str, rate: float) -> None:
-    print(f"{label:<38s}{rate:>14,.0f} steps/s", flush=True)
+def _report(label: str, rate: float, cpu_rate: float, cpu: float | None = None) -> None:
+    extra = "" if cpu is None else f"  cpu {cpu:.2f}"
+    print(f"{label:<34s}{rate:>13,.0f} steps/s {cpu_rate:>13,.0f} steps/CPU-s{extra}",
+          flush=True)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,22 +112,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-highway", action="store_true", help="do not time highway-env")
     args = p.parse_args(argv)
     rng = np.random.default_rng(0)
-    results: dict[str, float] = {}
+    results: dict[str, tuple[float, float]] = {}  # label -> (steps/s, steps/CPU-s)
 
     t0 = time.perf_counter()
     env = gym.make("lanekeep/LaneKeep-v0", scenario=args.scenario)
     env.reset(seed=0)
     env.step(np.zeros(1, np.float32))
     print(f"first reset + step (kernel compile or cache load): {time.perf_counter() - t0:.2f} s")
+    print(f"{'':34s}{'wall':>13s}         {'CPU-normalised':>13s}")
     acts = rng.uniform(-1, 1, (4096, 1)).astype(np.float32)
-    results["LaneKeep-v0 (gymnasium.make)"] = _single_rate(env, acts, args.seconds, args.repeats)
-    _report("LaneKeep-v0 (gymnasium.make)", results["LaneKeep-v0 (gymnasium.make)"])
+    label = "LaneKeep-v0 (gymnasium.make)"
+    results[label] = _single_rate(env, acts, args.seconds, args.repeats)
+    _report(label, *results[label])
 
-    cart = gym.make("CartPole-v1")
-    results["CartPole-v1"] = _single_rate(
-        cart, rng.integers(0, 2, 4096), args.seconds, args.repeats
-    )
-    _report("CartPole-v1 (gymnasium.make)", results["CartPole-v1"])
+    label = "CartPole-v1 (gymnasium.make)"
+    results[label] = _single_rate(cart := gym.make("CartPole-v1"), rng.integers(0, 2, 4096),
+                                  args.seconds, args.repeats)  # fmt: skip
+    cart.close()
+    _report(label, *results[label])
 
     if not args.skip_highway:
         with warnings.catch_warnings():
@@ -128,29 +139,34 @@ def main(argv: list[str] | None = None) -> int:
             hw = gym.make("lane-keeping-v0")
             hw.action_space.seed(0)
             hw_acts = np.array([hw.action_space.sample() for _ in range(256)])
-            results["highway-env lane-keeping-v0"] = _single_rate(hw, hw_acts, args.seconds)
-        _report("highway-env lane-keeping-v0", results["highway-env lane-keeping-v0"])
+            label = "highway-env lane-keeping-v0"
+            results[label] = _single_rate(hw, hw_acts, args.seconds)
+        _report(label, *results[label])
 
-    best_n, best = 0, 0.0
+    best_n, best, best_cpu = 0, 0.0, 0.0
     for n in args.batch_sizes:
-        r, cpu = _vector_rate(n, args.seconds, args.scenario, args.repeats, args.threads)
-        results[f"LaneKeepVectorEnv N={n}"] = r
-        print(f"LaneKeepVectorEnv N={n:<6d}              {r:>14,.0f} steps/s  cpu {cpu:.2f}",
-              flush=True)  # fmt: skip
+        r, rc, cpu = _vector_rate(n, args.seconds, args.scenario, args.repeats, args.threads)
+        results[f"LaneKeepVectorEnv N={n}"] = (r, rc)
+        _report(f"LaneKeepVectorEnv N={n}", r, rc, cpu)
         if r > best:
-            best_n, best = n, r
+            best_n, best, best_cpu = n, r, rc
 
-    single, cp = results["LaneKeep-v0 (gymnasium.make)"], results["CartPole-v1"]
-    print("\nratios")
-    print(f"  LaneKeep-v0 / CartPole-v1                  {single / cp:8.2f}")
-    print(f"  LaneKeepVectorEnv (best, N={best_n}) / CartPole-v1  {best / cp:8.1f}")
-    print(f"  LaneKeepVectorEnv (best) / LaneKeep-v0       {best / single:8.1f}")
+    single, cp = results["LaneKeep-v0 (gymnasium.make)"], results["CartPole-v1 (gymnasium.make)"]
+    print("\nratios (wall / CPU-normalised)")
+    print(f"  LaneKeep-v0 / CartPole-v1                     {single[0] / cp[0]:8.2f} "
+          f"{single[1] / cp[1]:8.2f}")  # fmt: skip
+    print(f"  LaneKeepVectorEnv (best, N={best_n}) / CartPole-v1 {best / cp[0]:8.1f} "
+          f"{best_cpu / cp[1]:8.1f}")  # fmt: skip
+    print(f"  LaneKeepVectorEnv (best) / LaneKeep-v0        {best / single[0]:8.1f} "
+          f"{best_cpu / single[1]:8.1f}")  # fmt: skip
     if "highway-env lane-keeping-v0" in results:
         hw_rate = results["highway-env lane-keeping-v0"]
-        print(f"  LaneKeep-v0 / highway-env lane-keeping-v0  {single / hw_rate:8.1f}")
-    met_single = "met" if single >= cp else "NOT met"
+        print(f"  LaneKeep-v0 / highway-env lane-keeping-v0     {single[0] / hw_rate[0]:8.1f} "
+              f"{single[1] / hw_rate[1]:8.1f}")  # fmt: skip
+    met_single = "met" if single[0] >= cp[0] else "NOT met"
     met_vec = "met" if best >= 1e7 else "NOT met"
-    print(f"\ntargets: single >= CartPole: {met_single}; vector >= 1e7 steps/s: {met_vec}")
+    print(f"\ntargets (wall clock): single >= CartPole: {met_single}; "
+          f"vector >= 1e7 steps/s: {met_vec}")  # fmt: skip
     return 0
 
 

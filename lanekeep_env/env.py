@@ -48,7 +48,8 @@ Order: all signals at lag 0, then all at lag 1, ..., lag ``history``, then the c
 ``observation_builder.names`` lists the entries, ``.linear_map()`` is the exact linear
 map as a discrete StateSpace. Values are not clipped: the bound +-1000 cannot be reached
 in a valid config (|rho_ref| <= 2 * 0.2 g / (1 m/s)^2 = 3.9 1/m -> 785, noise is bounded at
-4.3 sigma, |dy_S| <= lane margin until termination).
+4.3 sigma; dy_S would have to reach 150 m, i.e. a heading error above 3.6 rad with the
+point ``d_lane`` (at most 40 m from S) still within ``lane_margin`` <= 5 m).
 
 Rewards
 -------
@@ -59,9 +60,15 @@ ending an episode early never pays.
 
 Episode End
 -----------
-Termination: ``|dy_S| > lane_margin`` (true displacement, default 0.6 m). Truncation:
-internal, after ``episode_steps`` steps (default 1000 = 20 s); the env is registered
-without a TimeLimit wrapper.
+Termination (lane departure): ``|dy_CG + d_lane dpsi| > lane_margin`` after a step, the
+true displacement of a fixed point of the car, ``d_lane`` ahead of the CG (default 1.96 m,
+the front bumper of the Table 1 car; lane margin default 0.6 m), by the exact linear
+kinematics that define ``dy_S`` (eq. 9) with ``d_s`` replaced by ``d_lane``. It does not
+depend on the sensor position ``d_s``: an env built with a long virtual look-ahead (e.g.
+``d_s = 16.9`` m, the paper's Case I) ends when the car leaves the lane, not when the
+point 16.9 m ahead does. The reward is on ``dy_S``. Truncation: internal, after
+``episode_steps`` steps (default 1000 = 20 s); the env is registered without a
+TimeLimit wrapper.
 
 Arguments
 ---------

@@ -1,16 +1,19 @@
 """The compiled step of N lane-keeping envs, shared by the single and the vector env.
 
 One numba kernel advances every env of a batch by one step in a single pass per env:
-the angle and rate limits of the command, the exact ZOH step ``[x; y] <- G [x; delta;
-rho_ref]`` (:func:`lanekeep_env.discretize.step_matrix`, taken from a table of the distinct
-``(v, mu, bandwidth)`` matrices, not one copy per env), the event walk of
+the angle and rate limits of the command, the exact ZOH step ``x <- [Phi Gamma] [x; delta;
+rho_ref]`` (the state rows of :func:`lanekeep_env.discretize.step_matrix` without their
+structural zeros, 41 of 63 entries, taken from a table of the distinct ``(v, mu,
+bandwidth)`` matrices, not one copy per env: :func:`pack_step`), the outputs ``y = C x``
+(D = 0: copies of states, ``dy_CG +- d dpsi``, three terms for ``ay_S``), the event walk of
 :class:`~lanekeep_env.scenarios.EpisodeCursor` (curvature and mu steps, speed ramp), the
 reward (:func:`lanekeep_env.reward.step_reward`, same arithmetic), the noisy measurements
 (:mod:`lanekeep_env.sensors`), the observation shift register
-(:class:`~lanekeep_env.observation.ObservationBuilder`, same arithmetic), termination,
-truncation and, for the vector env, the autoreset. :class:`LaneKeepEnv` runs it with
-N = 1, :class:`LaneKeepVectorEnv` with N envs (threads over envs for large N), so the two
-are identical by construction.
+(:class:`~lanekeep_env.observation.ObservationBuilder`, same arithmetic), termination
+(lane departure of the point ``d_lane`` ahead of the CG: ``|dy_CG + d_lane dpsi| >
+lane_margin``, from the new state), truncation and, for the vector env, the autoreset.
+:class:`LaneKeepEnv` runs it with N = 1, :class:`LaneKeepVectorEnv` with N envs (threads
+over envs for large N), so the two are identical by construction.
 
 Random numbers. Each env owns a PCG64 stream (numpy's ``PCG64`` bit generator, the
 generator of gymnasium's ``seeding.np_random``), advanced in the kernel: its 128-bit state
@@ -30,6 +33,12 @@ Layout: per env one row of :attr:`Batch.f` (float64), :attr:`Batch.i` (int64) an
 :attr:`Batch.et` (steps) / :attr:`Batch.ex` (values), curvature events in columns
 ``[0, wr)``, mu events in ``[wr, wr + wm)``, each padded with :data:`NEVER`. The per-step
 outputs go to a fresh block (:data:`OUT_ROWS` x N) whose rows are the info arrays.
+
+Speed (``benchmarks/env_throughput.py``): the step of an env is one pass without calls
+that take arrays (a numba call costs two atomic reference counts per array argument,
+which were most of the time), over a packed record of 48 doubles per distinct matrix
+(384 bytes instead of the 1080 of the full 15 x 9 stacked map, so that the table of a
+preset stays in the L2 cache), with the five noise draws in registers.
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -80,11 +89,21 @@ U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = 0, 1, 2, 3, 4
 NU = 5
 PEND_MATRIX, PEND_FIRST = 1, 2  # missing matrix for the next step / at reset
 
+# ---------------------------------------------------------------- packed step record
+#: Structurally nonzero columns of each state row of ``step_matrix`` (states, delta, rho):
+#: beta and r do not see dpsi, dy_CG, rho; dpsi not dy_CG; the actuator only itself, delta.
+PACK_COLS = ((0, 1, 4, 5, 6, 7), (0, 1, 4, 5, 6, 7), (0, 1, 2, 4, 5, 6, 7, 8),
+             tuple(range(9)), (4, 5, 6, 7), (4, 5, 6, 7), (4, 5, 6, 7))  # fmt: skip
+P_AY = sum(len(c) for c in PACK_COLS)  # 41: then the C row of ay_S at beta, r, delta_f
+NP = 48  # record length (6 cache lines)
+
 #: Rows of the output block: STEP_OUTPUTS, then these, then MEASURED, then the reward.
 INFO_SCALARS = ("delta", "delta_cmd", "mu", "rho_ref", "v", "t")
 O_MEAS = len(STEP_OUTPUTS) + len(INFO_SCALARS)  # 14
 O_REW = O_MEAS + len(MEASURED)  # 19
 OUT_ROWS = O_REW + 1
+#: MEASURED order assumed by :func:`_measure`.
+assert tuple(MEASURED) == ("dy_S", "dy_T", "r", "v", "rho_ref")
 
 # ---------------------------------------------------------------- constant tables
 C_DMAX, C_RATE, C_DT, C_MARGIN = 0, 1, 2, 3
@@ -93,8 +112,8 @@ C_STD = 12  # 5 entries
 C_DINV = 17
 C_VLO, C_VHI, C_VGRID, C_MULO, C_MUHI, C_MUGRID, C_BWLO, C_BWHI, C_BWGRID = range(18, 27)
 C_APROB, C_ALO, C_AHI, C_EVLO, C_EVHI, C_DY0MAX, C_CSCALE, C_AREF = range(27, 35)
-C_VBLO, C_VBHI, C_VRGRID = 35, 36, 37
-C_END = 38  # then: obs offsets (S), obs 1/scales (S), draw tables, noise table
+C_VBLO, C_VBHI, C_VRGRID, C_DLANE, C_DS, C_DTAIL = 35, 36, 37, 38, 39, 40
+C_END = 41  # then: obs offsets (S), obs 1/scales (S), draw tables, noise table
 K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = range(9)
 K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = range(9, 19)
 K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_NOISE, K_OBSOFF, K_OBSINV = range(19, 28)
@@ -141,15 +160,48 @@ def _add128(ah, al, bh, bl):
     return ah + bh + (_ONE if lo < al else _ZERO), lo
 
 
-@njit(cache=True)
-def _next64(U, i):
-    """numpy's ``PCG64.next_uint64``: LCG step, then the XSL-RR output of the new state."""
-    h, lo = _mul128(U[i, U_SHI], U[i, U_SLO], _MULT_HI, _MULT_LO)
-    h, lo = _add128(h, lo, U[i, U_IHI], U[i, U_ILO])
-    U[i, U_SHI], U[i, U_SLO] = h, lo
+@njit(cache=True, inline="always")
+def _pcg_next(sh, sl, ih, il):
+    """numpy's ``PCG64.next_uint64`` on scalars: the new state (high, low) and the output
+    (LCG step, then the XSL-RR output of the new state)."""
+    h, lo = _mul128(sh, sl, _MULT_HI, _MULT_LO)
+    h, lo = _add128(h, lo, ih, il)
     x = h ^ lo
     rot = h >> _S58
-    return (x >> rot) | (x << ((_S64 - rot) & _S63))
+    return h, lo, (x >> rot) | (x << ((_S64 - rot) & _S63))
+
+
+@njit(cache=True, inline="always")
+def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
+    """Next 16-bit noise table index of a stream, on scalars: the quarters of successive
+    raw draws, lowest first, in blocks of ``nqb`` quarters (``q`` the quarter in the block,
+    ``nl`` the quarters left in ``buf``). Returns (index, q, nl, buf, state high, low)."""
+    if q == nqb:  # block used up: the next starts at a fresh raw draw
+        q = 0
+        nl = 0
+    if nl == 0:
+        sh, sl, buf = _pcg_next(sh, sl, ih, il)
+        nl = 4
+    return np.int64(buf & _M16), q + 1, nl - 1, buf >> _S16, sh, sl
+
+
+@njit(cache=True, inline="always")
+def _noise5(q, nl, buf, sh, sl, ih, il, nqb):
+    """The five noise indices of one sample (MEASURED order) and the new stream position."""
+    n0, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+    n1, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+    n2, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+    n3, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+    n4, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+    return n0, n1, n2, n3, n4, q, nl, buf, sh, sl
+
+
+@njit(cache=True, inline="always")
+def _next64(U, i):
+    """:func:`_pcg_next` of env ``i``'s stream."""
+    h, lo, out = _pcg_next(U[i, U_SHI], U[i, U_SLO], U[i, U_IHI], U[i, U_ILO])
+    U[i, U_SHI], U[i, U_SLO] = h, lo
+    return out
 
 
 @njit(cache=True)
@@ -174,24 +226,6 @@ def _jump(U, i, delta):
         d >>= 1
     h, lo = _mul128(am_h, am_l, U[i, U_SHI], U[i, U_SLO])
     U[i, U_SHI], U[i, U_SLO] = _add128(h, lo, ap_h, ap_l)
-
-
-@njit(cache=True)
-def _noise_index(U, I, i, nqb):
-    """Next 16-bit noise table index of env ``i`` (blocks of ``nqb`` quarters)."""
-    q = I[i, I_Q]
-    if q == nqb:  # block used up: the next starts at a fresh raw draw
-        q = 0
-        I[i, I_NLEFT] = 0
-    nl = I[i, I_NLEFT]
-    if nl == 0:
-        U[i, U_BUF] = _next64(U, i)
-        nl = 4
-    b = U[i, U_BUF]
-    U[i, U_BUF] = b >> _S16
-    I[i, I_NLEFT] = nl - 1
-    I[i, I_Q] = q + 1
-    return np.int64(b & _M16)
 
 
 # ---------------------------------------------------------------- matrix table (hash)
@@ -394,154 +428,187 @@ def begin(i, F, I, ET, EX, HK, HV, CF, CI):
 
 
 # ---------------------------------------------------------------- measurement, observation
-@njit(cache=True)
-def _measure(i, col, dys, dyt, r, F, I, U, CF, CI, OUT):
-    """Noisy MEASURED signals into ``OUT[O_MEAS:O_REW, col]``."""
-    nqb, nz = CI[K_NQB], CI[K_NOISE]
-    s = C_STD
-    OUT[O_MEAS, col] = dys + CF[nz + _noise_index(U, I, i, nqb)] * CF[s]
-    OUT[O_MEAS + 1, col] = dyt + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 1]
-    OUT[O_MEAS + 2, col] = r + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 2]
-    OUT[O_MEAS + 3, col] = F[i, F_V] + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 3]
-    OUT[O_MEAS + 4, col] = F[i, F_RHO] + CF[nz + _noise_index(U, I, i, nqb)] * CF[s + 4]
+@njit(cache=True, inline="always")
+def _measure(i, I, U, CF, CI, OUT, y0, y1, y2, y3, y4):
+    """Noisy MEASURED signals (true values ``y0..y4``) into ``OUT[O_MEAS:O_REW, i]``."""
+    nqb, nz, s = CI[K_NQB], CI[K_NOISE], C_STD
+    n0, n1, n2, n3, n4, q, nl, buf, sh, sl = _noise5(
+        I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO], U[i, U_IHI],
+        U[i, U_ILO], nqb)  # fmt: skip
+    I[i, I_Q], I[i, I_NLEFT] = q, nl
+    U[i, U_SHI], U[i, U_SLO], U[i, U_BUF] = sh, sl, buf
+    OUT[O_MEAS, i] = y0 + CF[nz + n0] * CF[s]
+    OUT[O_MEAS + 1, i] = y1 + CF[nz + n1] * CF[s + 1]
+    OUT[O_MEAS + 2, i] = y2 + CF[nz + n2] * CF[s + 2]
+    OUT[O_MEAS + 3, i] = y3 + CF[nz + n3] * CF[s + 3]
+    OUT[O_MEAS + 4, i] = y4 + CF[nz + n4] * CF[s + 4]
 
 
-@njit(cache=True)
-def _observe(i, col, push, cmd, BUF, OBS, OUT, CF, CI):
-    """Observation of env ``i``: push (or reset) its shift register, copy to ``OBS[i]``."""
-    S, H, ny, dim = CI[K_S], CI[K_H], CI[K_NY], CI[K_DIM]
-    off, inv = CI[K_OBSOFF], CI[K_OBSINV]
-    if push:
-        for j in range(ny - 1, S - 1, -1):
-            BUF[i, j] = BUF[i, j - S]
-        for j in range(S):
-            y = OUT[O_MEAS + CI[K_END + CI[K_NROADS] + j], col]
-            BUF[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
-        if dim > ny:
-            for j in range(dim - 1, ny, -1):
-                BUF[i, j] = BUF[i, j - 1]
-            BUF[i, ny] = np.float32(cmd * CF[C_DINV])
-    else:
-        for j in range(S):
-            y = OUT[O_MEAS + CI[K_END + CI[K_NROADS] + j], col]
-            yn = np.float32((y - CF[off + j]) * CF[inv + j])
-            for lag in range(H + 1):
-                BUF[i, lag * S + j] = yn
-        for j in range(ny, dim):
-            BUF[i, j] = 0.0
+@njit(cache=True, inline="always")
+def _observe_reset(i, BUF, OBS, OUT, CF, CI):
+    """First observation of env ``i`` into ``OBS[i]`` and ``BUF[i]``: every lag the first
+    normalized measurement, the commands 0."""
+    S, ny, dim = CI[K_S], CI[K_NY], CI[K_DIM]
+    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], K_END + CI[K_NROADS]
+    for j in range(S):
+        y = OUT[O_MEAS + CI[sig + j], i]
+        OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+    for j in range(S, ny):
+        OBS[i, j] = OBS[i, j - S]
+    for j in range(ny, dim):
+        OBS[i, j] = 0.0
     for j in range(dim):
-        OBS[i, j] = BUF[i, j]
+        BUF[i, j] = OBS[i, j]
+
+
+@njit(cache=True, inline="always")
+def _outputs(i, P, m, x0, x1, x2, x3, x4, CF, OUT):
+    """``y = C x`` of the STEP_OUTPUTS (D = 0) into ``OUT[0:8, i]``: copies of states, the
+    displacements ``dy_CG +- d dpsi`` and ``ay_S`` from its three-term C row."""
+    OUT[0, i] = x3 + CF[C_DS] * x2
+    OUT[1, i] = x3 - CF[C_DTAIL] * x2
+    OUT[2, i], OUT[3, i], OUT[4, i], OUT[5, i] = x3, x2, x1, x0
+    OUT[6, i] = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
+    OUT[7, i] = x4
 
 
 @njit(cache=True)
-def first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE):
+def first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
     """Outputs at reset (``C x0``), first measurement and observation of env ``i``."""
-    m, dy0 = I[i, I_MAT], F[i, F_DY0]
-    for r in range(len(STEP_OUTPUTS)):
-        OUT[r, i] = Cc[m, r] * dy0
+    _outputs(i, P, I[i, I_MAT], F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], CF, OUT)
     OUT[8, i] = OUT[9, i] = 0.0  # delta, delta_cmd
     OUT[10, i], OUT[11, i], OUT[12, i], OUT[13, i] = F[i, F_MU], F[i, F_RHO], F[i, F_V], 0.0
     OUT[O_REW, i] = 0.0
     DONE[0, i] = DONE[1, i] = False
-    _measure(i, i, OUT[0, i], OUT[1, i], OUT[4, i], F, I, U, CF, CI, OUT)
-    _observe(i, i, False, 0.0, BUF, OBS, OUT, CF, CI)
+    _measure(i, I, U, CF, CI, OUT, OUT[0, i], OUT[1, i], OUT[4, i], F[i, F_V], F[i, F_RHO])
+    _observe_reset(i, BUF, OBS, OUT, CF, CI)
     I[i, I_PEND] = 0
 
 
-# ---------------------------------------------------------------- the step
-@njit(cache=True, inline="always")
-def _dot(G, m, r, F, i, delta, rho):
-    """Row ``r`` of ``G[m] [x_i; delta; rho]``."""
-    acc = 0.0
-    for j in range(N_STATES):
-        acc += G[m, r, j] * F[i, j]
-    return acc + G[m, r, N_STATES] * delta + G[m, r, N_STATES + 1] * rho
-
-
 @njit(cache=True)
-def _step_env(i, a, F, I, U, G, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE):
-    """One step of env ``i`` with normalized action ``a`` (finite); 1 if its matrix is new."""
-    rate = CF[C_RATE]
-    a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
-    cmd = a * CF[C_DMAX]
-    prev = F[i, F_DELTA]
-    d = cmd - prev
-    delta = cmd if -rate <= d <= rate else prev + math.copysign(rate, d)
-    m = I[i, I_MAT]
-    rho0 = F[i, F_RHO]
-    for r in range(8):  # outputs at k+1 first (they read the old state)
-        OUT[r, i] = _dot(G, m, N_STATES + r, F, i, delta, rho0)
-    x0, x1 = _dot(G, m, 0, F, i, delta, rho0), _dot(G, m, 1, F, i, delta, rho0)
-    x2, x3 = _dot(G, m, 2, F, i, delta, rho0), _dot(G, m, 3, F, i, delta, rho0)
-    x4, x5 = _dot(G, m, 4, F, i, delta, rho0), _dot(G, m, 5, F, i, delta, rho0)
-    x6 = _dot(G, m, 6, F, i, delta, rho0)
-    F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], F[i, 5], F[i, 6] = x0, x1, x2, x3, x4, x5, x6
-    k = I[i, I_K] + 1
-    I[i, I_K] = k
-    miss = 0
-    if _advance(i, k, F, I, ET, EX, CF, CI):
-        if not _lookup(i, F, I, HK, HV):
-            I[i, I_PEND] = PEND_MATRIX
-            miss = 1
-    v, rho = F[i, F_V], F[i, F_RHO]
-    dy_s, ay_s = OUT[0, i], OUT[6, i]
-    dt = CF[C_DT]
-    ra = dy_s * CF[C_IDY]  # reward.step_reward, same arithmetic
-    rb = (ay_s - v * v * rho) * CF[C_IACC]
-    rc = ((ay_s - F[i, F_AY]) / dt) * CF[C_IJERK]
-    rd = ((delta - prev) / dt) * CF[C_IRATE]
-    cost = CF[C_WDY] * ra * ra + CF[C_WACC] * rb * rb + CF[C_WJERK] * rc * rc
-    cost = cost + CF[C_WRATE] * rd * rd
-    OUT[O_REW, i] = 1.0 / (1.0 + cost)
-    F[i, F_AY], F[i, F_CMD], F[i, F_DELTA] = ay_s, cmd, delta
-    OUT[8, i], OUT[9, i], OUT[10, i], OUT[11, i] = delta, cmd, F[i, F_MU], rho
-    OUT[12, i], OUT[13, i] = v, k * dt
-    _measure(i, i, dy_s, OUT[1, i], OUT[4, i], F, I, U, CF, CI, OUT)
-    _observe(i, i, True, cmd, BUF, OBS, OUT, CF, CI)
-    term = abs(dy_s) > CF[C_MARGIN]
-    trunc = k >= CI[K_STEPS]
-    DONE[0, i], DONE[1, i] = term, trunc
-    I[i, I_DONE] = 1 if (term or trunc) else 0
-    return miss
-
-
-@njit(cache=True)
-def _one(i, a, mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE, FINAL):
-    if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
-        sample_into(i, F, I, U, ET, EX, CF, CI)
-        if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
-            return 1
-        first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
-        return 0
-    miss = _step_env(i, a, F, I, U, G, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
-    if mode == MODE_SAME_STEP:
-        for j in range(OBS.shape[1]):
-            FINAL[i, j] = OBS[i, j]
-        if I[i, I_DONE] != 0:
-            term, trunc = DONE[0, i], DONE[1, i]
-            sample_into(i, F, I, U, ET, EX, CF, CI)
-            if begin(i, F, I, ET, EX, HK, HV, CF, CI):
-                first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
-                miss = 0
-            else:
-                miss = 1
-            rew = OUT[O_REW, i]
-            DONE[0, i], DONE[1, i] = term, trunc  # this step's flags and reward are kept
-            OUT[O_REW, i] = rew
-    return miss
+def _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE):
+    """Autoreset of env ``i`` (a new episode and its first outputs); 1 if its matrix is new."""
+    sample_into(i, F, I, U, ET, EX, CF, CI)
+    if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
+        return 1
+    first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE)
+    return 0
 
 
 @njit(cache=True, nogil=True)
-def step_range(lo, hi, A, mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE,
+def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE,
                FINAL):  # fmt: skip
     """Advance the envs ``lo <= i < hi`` one step; returns the number of matrix misses.
 
-    Releases the GIL, so that disjoint ranges may run in parallel threads.
+    One function with no array-passing call on the path of a step (each such call costs
+    atomic reference counts of its array arguments); resets and event changes call out.
+    The outputs, measurement and observation are :func:`_outputs`, :func:`_measure` and
+    the shift of :func:`_observe_reset`'s register, written out. Releases the GIL, so
+    that disjoint ranges may run in parallel threads.
     """
+    rate, dmax, dt, dinv = CF[C_RATE], CF[C_DMAX], CF[C_DT], CF[C_DINV]
+    ds, dtail, dlane, margin = CF[C_DS], CF[C_DTAIL], CF[C_DLANE], CF[C_MARGIN]
+    wdy, wacc, wjerk, wrate = CF[C_WDY], CF[C_WACC], CF[C_WJERK], CF[C_WRATE]
+    idy, iacc, ijerk, irate = CF[C_IDY], CF[C_IACC], CF[C_IJERK], CF[C_IRATE]
+    nqb, nz, steps = CI[K_NQB], CI[K_NOISE], CI[K_STEPS]
+    std0, std1, std2 = CF[C_STD], CF[C_STD + 1], CF[C_STD + 2]
+    std3, std4 = CF[C_STD + 3], CF[C_STD + 4]
+    S, ny, dim = CI[K_S], CI[K_NY], CI[K_DIM]
+    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], K_END + CI[K_NROADS]
     nmiss = 0
     for i in range(lo, hi):
-        nmiss += _one(i, A[i], mode, F, I, U, G, Cc, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT,
-                      DONE, FINAL)  # fmt: skip
+        if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
+            nmiss += _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
+            continue
+        # limits of the command
+        a = A[i]
+        a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+        cmd = a * dmax
+        prev = F[i, F_DELTA]
+        d = cmd - prev
+        delta = cmd if -rate <= d <= rate else prev + math.copysign(rate, d)
+        # the state rows of step_matrix, structural zeros skipped (pack_step), same order
+        m = I[i, I_MAT]
+        rho0 = F[i, F_RHO]
+        b0, b1, b2, b3 = F[i, 0], F[i, 1], F[i, 2], F[i, 3]
+        b4, b5, b6 = F[i, 4], F[i, 5], F[i, 6]
+        x0 = P[m, 0] * b0 + P[m, 1] * b1 + P[m, 2] * b4 + P[m, 3] * b5 + P[m, 4] * b6
+        x0 = x0 + P[m, 5] * delta
+        x1 = P[m, 6] * b0 + P[m, 7] * b1 + P[m, 8] * b4 + P[m, 9] * b5 + P[m, 10] * b6
+        x1 = x1 + P[m, 11] * delta
+        x2 = P[m, 12] * b0 + P[m, 13] * b1 + P[m, 14] * b2 + P[m, 15] * b4 + P[m, 16] * b5
+        x2 = x2 + P[m, 17] * b6 + P[m, 18] * delta + P[m, 19] * rho0
+        x3 = P[m, 20] * b0 + P[m, 21] * b1 + P[m, 22] * b2 + P[m, 23] * b3 + P[m, 24] * b4
+        x3 = x3 + P[m, 25] * b5 + P[m, 26] * b6 + P[m, 27] * delta + P[m, 28] * rho0
+        x4 = P[m, 29] * b4 + P[m, 30] * b5 + P[m, 31] * b6 + P[m, 32] * delta
+        x5 = P[m, 33] * b4 + P[m, 34] * b5 + P[m, 35] * b6 + P[m, 36] * delta
+        x6 = P[m, 37] * b4 + P[m, 38] * b5 + P[m, 39] * b6 + P[m, 40] * delta
+        F[i, 0], F[i, 1], F[i, 2], F[i, 3] = x0, x1, x2, x3
+        F[i, 4], F[i, 5], F[i, 6] = x4, x5, x6
+        # outputs y = C x (as _outputs)
+        dy_s, dy_t = x3 + ds * x2, x3 - dtail * x2
+        ay_s = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
+        OUT[0, i], OUT[1, i], OUT[2, i], OUT[3, i] = dy_s, dy_t, x3, x2
+        OUT[4, i], OUT[5, i], OUT[6, i], OUT[7, i] = x1, x0, ay_s, x4
+        # events of the next hold interval (a call only when one is due or v ramps)
+        k = I[i, I_K] + 1
+        I[i, I_K] = k
+        miss = 0
+        if k >= I[i, I_NEXT] or F[i, F_ACCEL] != 0.0:
+            if _advance(i, k, F, I, ET, EX, CF, CI):
+                if not _lookup(i, F, I, HK, HV):
+                    I[i, I_PEND] = PEND_MATRIX
+                    miss = 1
+        v, rho = F[i, F_V], F[i, F_RHO]
+        # reward (reward.step_reward, same arithmetic)
+        ra = dy_s * idy
+        rb = (ay_s - v * v * rho) * iacc
+        rc = ((ay_s - F[i, F_AY]) / dt) * ijerk
+        rd = ((delta - prev) / dt) * irate
+        cost = wdy * ra * ra + wacc * rb * rb + wjerk * rc * rc
+        cost = cost + wrate * rd * rd
+        OUT[O_REW, i] = 1.0 / (1.0 + cost)
+        F[i, F_AY], F[i, F_CMD], F[i, F_DELTA] = ay_s, cmd, delta
+        OUT[8, i], OUT[9, i], OUT[10, i], OUT[11, i] = delta, cmd, F[i, F_MU], rho
+        OUT[12, i], OUT[13, i] = v, k * dt
+        # measurements (as _measure)
+        n0, n1, n2, n3, n4, q, nl, buf, sh, sl = _noise5(
+            I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO], U[i, U_IHI],
+            U[i, U_ILO], nqb)  # fmt: skip
+        I[i, I_Q], I[i, I_NLEFT] = q, nl
+        U[i, U_SHI], U[i, U_SLO], U[i, U_BUF] = sh, sl, buf
+        OUT[O_MEAS, i] = dy_s + CF[nz + n0] * std0
+        OUT[O_MEAS + 1, i] = dy_t + CF[nz + n1] * std1
+        OUT[O_MEAS + 2, i] = x1 + CF[nz + n2] * std2
+        OUT[O_MEAS + 3, i] = v + CF[nz + n3] * std3
+        OUT[O_MEAS + 4, i] = rho + CF[nz + n4] * std4
+        # observation: the new measurements, then the previous one shifted by one lag
+        for j in range(S):
+            y = OUT[O_MEAS + CI[sig + j], i]
+            OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+        for j in range(S, ny):
+            OBS[i, j] = BUF[i, j - S]
+        if dim > ny:
+            OBS[i, ny] = np.float32(cmd * dinv)
+            for j in range(ny + 1, dim):
+                OBS[i, j] = BUF[i, j - 1]
+        for j in range(dim):
+            BUF[i, j] = OBS[i, j]
+        # end of the episode: lane departure at d_lane ahead of the CG, or time
+        term = abs(x3 + dlane * x2) > margin
+        trunc = k >= steps
+        DONE[0, i], DONE[1, i] = term, trunc
+        done = term or trunc
+        I[i, I_DONE] = 1 if done else 0
+        if mode == MODE_SAME_STEP:
+            for j in range(dim):
+                FINAL[i, j] = OBS[i, j]
+            if done:  # reset now; this step's flags and reward are kept
+                rew = OUT[O_REW, i]
+                miss = _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
+                DONE[0, i], DONE[1, i] = term, trunc
+                OUT[O_REW, i] = rew
+        nmiss += miss
     return nmiss
 
 
@@ -561,9 +628,9 @@ def _begin_rows(idx, F, I, ET, EX, HK, HV, CF, CI):
 
 
 @njit(cache=True)
-def _first_rows(idx, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE):
+def _first_rows(idx, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
     for i in idx:
-        first(i, F, I, U, Cc, CF, CI, BUF, OBS, OUT, DONE)
+        first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE)
 
 
 # ---------------------------------------------------------------- Python side
@@ -596,6 +663,7 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     cf[C_DY0MAX], cf[C_CSCALE], cf[C_AREF] = sc.dy0_max, sc.curve_scale, A_REF_MAX
     cf[C_VBLO] = max(sc.v_bounds[0], sc.v_ramp_grid)
     cf[C_VBHI], cf[C_VRGRID] = sc.v_bounds[1], sc.v_ramp_grid
+    cf[C_DLANE], cf[C_DS], cf[C_DTAIL] = sc.d_lane, sc.d_s, sc.d_t
     obs_sig = list(sc.observe)
     from .observation import OFFSETS, SCALES
 
@@ -630,8 +698,35 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([np.array(cf), NOISE_TABLE]), np.array(ci, dtype=np.int64)
 
 
+def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarray:
+    """The kernel's record of one step matrix: the structural nonzeros of the state rows of
+    ``G`` (:data:`PACK_COLS`, row by row) and the ``ay_S`` row of ``C`` at beta, r,
+    delta_f. Raises ``RuntimeError`` if an entry assumed zero is not exactly zero, or if
+    ``C`` is not the output map the kernel evaluates (copies of states, ``dy_CG +- d dpsi``).
+    """
+    rec = np.zeros(NP)
+    p = 0
+    for r, cols in enumerate(PACK_COLS):
+        rest = np.delete(G[r], cols)
+        if np.any(rest != 0.0):
+            raise RuntimeError(f"step matrix row {r}: nonzero outside columns {cols}")
+        rec[p : p + len(cols)] = G[r, list(cols)]
+        p += len(cols)
+    expected = np.zeros((len(STEP_OUTPUTS), N_STATES))
+    expected[0, 2:4] = d_s, 1.0
+    expected[1, 2:4] = -d_t, 1.0
+    for r, col in ((2, 3), (3, 2), (4, 1), (5, 0), (7, 4)):
+        expected[r, col] = 1.0
+    ay = STEP_OUTPUTS.index("ay_S")
+    expected[ay, [0, 1, 4]] = C[ay, [0, 1, 4]]
+    if not np.array_equal(C, expected):
+        raise RuntimeError("output matrix differs from the kernel's output map")
+    rec[P_AY : P_AY + 3] = C[ay, [0, 1, 4]]
+    return rec
+
+
 class _MatrixTable:
-    """The distinct step matrices ``G`` and columns ``C[:, dy_CG]``, hashed by (v, mu, bw)."""
+    """The distinct step records (:func:`pack_step`) ``P``, hashed by (v, mu, bw)."""
 
     _LIMIT = 65536  # entries; beyond, the table is rebuilt from the keys in use
 
@@ -640,18 +735,16 @@ class _MatrixTable:
         self._alloc(64)
 
     def _alloc(self, cap: int) -> None:
-        nr, nc = N_STATES + len(STEP_OUTPUTS), N_STATES + 2
-        self.G = np.zeros((cap, nr, nc))
-        self.Cc = np.zeros((cap, len(STEP_OUTPUTS)))
+        self.P = np.zeros((cap, NP))
         self.keys = np.zeros((cap, 3))
         self.HK = np.full((4 * cap, 3), np.nan)
         self.HV = np.full(4 * cap, -1, dtype=np.int64)
         self.count = 0
 
     def _grow(self) -> None:
-        G, Cc, keys, n = self.G, self.Cc, self.keys, self.count
-        self._alloc(2 * len(G))
-        self.G[:n], self.Cc[:n], self.keys[:n] = G[:n], Cc[:n], keys[:n]
+        P, keys, n = self.P, self.keys, self.count
+        self._alloc(2 * len(P))
+        self.P[:n], self.keys[:n] = P[:n], keys[:n]
         self.count = n
         for j in range(n):
             _insert(self.HK, self.HV, *keys[j], j)
@@ -661,12 +754,12 @@ class _MatrixTable:
         j = _find(self.HK, self.HV, v, mu, bw)
         if j >= 0:
             return int(j)
-        if self.count == len(self.G):
+        if self.count == len(self.P):
             self._grow()
         j = self.count
         sc = self.sc
-        self.G[j] = step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t)
-        self.Cc[j] = output_matrix(v, mu, bw, sc.d_s, sc.d_t)[:, _DYCG]
+        self.P[j] = pack_step(step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t),
+                              output_matrix(v, mu, bw, sc.d_s, sc.d_t), sc.d_s, sc.d_t)  # fmt: skip
         self.keys[j] = (v, mu, bw)
         _insert(self.HK, self.HV, v, mu, bw, j)
         self.count = j + 1
@@ -810,7 +903,7 @@ class Batch:
         t = self.table
         if _begin_rows(idx, f, it, et, ex, t.HK, t.HV, cf, ci):
             t.fill(f, it, idx[it[idx, I_PEND] != 0])
-        _first_rows(idx, f, it, u, t.Cc, cf, ci, self.buf, obs, out, done)
+        _first_rows(idx, f, it, u, t.P, cf, ci, self.buf, obs, out, done)
         return obs, out, done
 
     def step(self, actions: np.ndarray, mode: int = MODE_NONE, outputs=None):
@@ -823,13 +916,13 @@ class Batch:
         final = np.empty_like(obs) if mode == MODE_SAME_STEP else self._final
         t = self.table
         if self.n == 1:  # the single env: no threads, the shortest path
-            nmiss = step_range(0, 1, actions, mode, self.f, self.i, self.rng, t.G, t.Cc,
+            nmiss = step_range(0, 1, actions, mode, self.f, self.i, self.rng, t.P,
                                self.cf, self.ci, self.et, self.ex, t.HK, t.HV, self.buf, obs,
                                out, done, final)  # fmt: skip
             if nmiss:
                 self._after_misses(mode, obs, out, done)
             return obs, out, done, final
-        args = (actions, mode, self.f, self.i, self.rng, t.G, t.Cc, self.cf, self.ci, self.et,
+        args = (actions, mode, self.f, self.i, self.rng, t.P, self.cf, self.ci, self.et,
                 self.ex, t.HK, t.HV, self.buf, obs, out, done, final)  # fmt: skip
         if self.threads == 1:
             nmiss = step_range(0, self.n, *args)
@@ -855,7 +948,7 @@ class Batch:
         self.i[rows, I_PEND] = 0
         if len(firsts):
             keep = done[:, firsts].copy(), out[O_REW, firsts].copy()
-            _first_rows(firsts, self.f, self.i, self.rng, t.Cc, self.cf, self.ci,
+            _first_rows(firsts, self.f, self.i, self.rng, t.P, self.cf, self.ci,
                         self.buf, obs, out, done)  # fmt: skip
             if mode == MODE_SAME_STEP:  # this step's flags and reward are kept
                 done[:, firsts], out[O_REW, firsts] = keep

@@ -162,7 +162,15 @@ class Scenario:
         White-noise standard deviations of the measured signals [m, m, rad/s, m/s, 1/m],
         each >= 0 and at most 1, 1, 1, 10, 0.1.
     lane_margin : float
-        The episode terminates when |dy_S| > lane_margin [m], in (0, 5].
+        The episode terminates (lane departure) when ``|dy_CG + d_lane dpsi| > lane_margin``
+        [m], in (0, 5]: the true displacement of the point ``d_lane`` ahead of the CG (the
+        exact kinematics of ``dy_S``, eq. 9, with ``d_s`` replaced by ``d_lane``).
+    d_lane : float
+        Point ahead of the CG [m] where lane departure is judged, in [-10, 10]. Default
+        1.96 m: the front bumper of the Table 1 car. Independent of the sensor position
+        ``d_s``: a controller with a long virtual look-ahead (e.g. the paper's Case I,
+        ``d_s = 16.9`` m) is judged by where its car is, not by where its sensor looks; the
+        reward stays on ``dy_S`` (the requirement is stated at the sensor).
     reward_w_dy, reward_w_acc, reward_w_jerk, reward_w_rate : float
         Reward weights (see :mod:`lanekeep_env.reward`), each in [0, 100].
     """
@@ -201,6 +209,7 @@ class Scenario:
     noise_v: float = 0.1
     noise_rho_ref: float = 1e-5
     lane_margin: float = 0.6
+    d_lane: float = 1.96
     reward_w_dy: float = 1.0
     reward_w_acc: float = 0.1
     reward_w_jerk: float = 0.01
@@ -253,6 +262,7 @@ class Scenario:
         for name, hi in NOISE_LIMITS.items():
             s(self, name, _num(name, getattr(self, name), 0.0, hi))
         s(self, "lane_margin", _num("lane_margin", self.lane_margin, 0.0, 5.0, lo_open=True))
+        s(self, "d_lane", _num("d_lane", self.d_lane, -10.0, 10.0))
         for name in ("reward_w_dy", "reward_w_acc", "reward_w_jerk", "reward_w_rate"):
             s(self, name, _num(name, getattr(self, name), 0.0, 100.0))
 

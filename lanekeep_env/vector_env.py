@@ -7,7 +7,8 @@ step matrices are tabled, each env indexes its own), the event walk of
 :class:`~lanekeep_env.scenarios.EpisodeCursor`, the reward, the noise, the observation
 shift register, termination and the autoreset (episodes are drawn in the kernel, a port of
 :func:`~lanekeep_env.scenarios.sample_episode` on each env's own PCG64 stream). For large
-N the envs are spread over numba's threads.
+N the envs are split into ranges stepped in parallel Python threads (the kernel releases
+the GIL; ``parallel_from``, ``threads``).
 
 Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list seeds each env), exactly as
 ``LaneKeepEnv.reset(seed=s + i)``; then env ``i`` of the batch follows the same trajectory

@@ -46,7 +46,7 @@ signals (``info``), not the measurements:
     ``min(n, 256)`` samples, 50 % overlap, mean removed per segment) [(m/s^2)^2/Hz].
     Needs ``dt <= 0.05 s`` (Nyquist >= 10 Hz).
 ``failed``
-    The episode terminated: ``|dy_S| > lane_margin`` (the car left the lane).
+    The episode terminated: the car left the lane, ``|dy_CG + d_lane dpsi| > lane_margin``.
 ``passed``
     ``peak_dy_m <= dy_limit_m`` and not failed; ``dy_limit_m`` is 0.15 m for ``nominal``
     and ``train`` and 0.3 m for ``extreme`` (MODEL.md, section 2.2).

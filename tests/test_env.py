@@ -161,7 +161,8 @@ BAD_FIELDS = [
     ("delta_max", 0), ("delta_max", 1.0), ("delta_rate_max", 0), ("observe", ("dy_X",)),
     ("observe", ()), ("observe", ("dy_S", "dy_S")), ("history", -1), ("command_history", 51),
     ("noise_dy_S", -0.1), ("noise_dy_T", 2), ("noise_r", math.nan), ("noise_v", 11),
-    ("noise_rho_ref", 1), ("lane_margin", 0), ("reward_w_dy", -1), ("reward_w_acc", 101),
+    ("noise_rho_ref", 1), ("lane_margin", 0), ("d_lane", 10.5), ("d_lane", -11),
+    ("reward_w_dy", -1), ("reward_w_acc", 101),
     ("reward_w_jerk", math.inf), ("reward_w_rate", -0.5), ("name", ""),
 ]  # fmt: skip
 

@@ -131,3 +131,27 @@ def test_pruned_matrix_table_keeps_vector_equal_to_single() -> None:
             np.testing.assert_array_equal(o, obs_v[i])
             assert r == rew_v[i]
     assert venv._batch.table.count <= 3 + n
+
+
+def test_packed_step_record_is_the_state_rows_of_step_matrix() -> None:
+    """The kernel's record holds exactly the nonzero entries of the ZOH state rows (the
+    rest is exactly zero) and the ay_S row of C; a matrix without that structure is refused."""
+    from lanekeep_env.discretize import N_STATES, output_matrix, step_matrix
+    from lanekeep_env.kernel import P_AY, PACK_COLS, pack_step
+
+    for v, mu, bw in ((10.0, 0.5, 5.0), (37.0, 1.0, 10.0)):
+        G, C = step_matrix(v, mu, bw, 0.02, 16.9, 2.84), output_matrix(v, mu, bw, 16.9, 2.84)
+        rec = pack_step(G, C, 16.9, 2.84)
+        rebuilt = np.zeros((N_STATES, N_STATES + 2))
+        p = 0
+        for r, cols in enumerate(PACK_COLS):
+            rebuilt[r, list(cols)] = rec[p : p + len(cols)]
+            p += len(cols)
+        np.testing.assert_array_equal(rebuilt, G[:N_STATES])
+        assert rec[P_AY : P_AY + 3].tolist() == C[6, [0, 1, 4]].tolist()
+        bad = G.copy()
+        bad[4, 0] = 1e-30  # the actuator would see beta
+        with pytest.raises(RuntimeError, match="row 4"):
+            pack_step(bad, C, 16.9, 2.84)
+        with pytest.raises(RuntimeError, match="output matrix"):
+            pack_step(G, C, 1.96, 2.84)  # C of d_s = 16.9 is not the map with d_s = 1.96
