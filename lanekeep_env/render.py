@@ -67,8 +67,9 @@ class LaneKeepRenderer:
             psi = st["dpsi"] * ex
             width = 1.8
             c, s = np.cos(psi), np.sin(psi)
-            corners = np.array([[-sc.d_t, -width / 2], [sc.d_s, -width / 2],
-                                [sc.d_s, width / 2], [-sc.d_t, width / 2]])  # fmt: skip
+            front = sc.d_lane  # the car's front bumper (the sensor S may be far ahead of it)
+            corners = np.array([[-sc.d_t, -width / 2], [front, -width / 2],
+                                [front, width / 2], [-sc.d_t, width / 2]])  # fmt: skip
             rot = corners @ np.array([[c, s], [-s, c]])
             rot[:, 1] += st["dy_CG"] * ex
             top.fill(rot[:, 0], rot[:, 1], color="tab:blue", alpha=0.7, label="car")

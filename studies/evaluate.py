@@ -57,7 +57,7 @@ signals (``info``), not the measurements:
     Steps where the env's rate limit changed the command (``delta != delta_cmd``).
 
 An episode that ends at a lane departure is measured up to that sample only: its metrics
-are censored (peak |dy_S| just above ``lane_margin``), so means and CVaRs of a controller
+are censored (the bumper just past ``lane_margin``), so means and CVaRs of a controller
 with failures understate how far it would have gone (evaluate with a larger
 ``lane_margin`` override to see the uncensored values).
 
@@ -207,7 +207,7 @@ class Trajectory:
     episode : Episode
         The drawn episode.
     terminated : bool
-        The car left the lane (``|dy_S| > lane_margin``).
+        The car left the lane (``|dy_CG + d_lane dpsi| > lane_margin``, front bumper).
     dt, delta_max : float
         Control period [s] and angle limit [rad] of the env.
     geometry : SensorGeometry

@@ -69,7 +69,8 @@ def _header(result: EvaluationResult) -> str:
         f"scenario {sc.name}, {result.episodes} episodes, seeds {result.seed}.."
         f"{result.seed + result.episodes - 1} (episode i: reset(seed = {result.seed} + i) for "
         f"every controller), dt = {sc.dt} s, {sc.episode_steps} steps, pass: peak |dy_S| <= "
-        f"{result.dy_limit_m} m and no lane departure (|dy_S| > {sc.lane_margin} m), "
+        f"{result.dy_limit_m} m and no lane departure (front bumper, d_lane = {sc.d_lane} m, "
+        f"beyond {sc.lane_margin} m), "
         f"CVaR alpha = {result.cvar_alpha}"
     )
 

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"scenario {sc.name}: {result.episodes} episodes, seeds {result.seed}.."
             f"{result.seed + result.episodes - 1}; pass: peak |dy_S| <= {result.dy_limit_m} m "
-            f"and |dy_S| never > {sc.lane_margin} m; means over episodes, "
+            f"and no lane departure (front bumper beyond {sc.lane_margin} m); means over episodes, "
             f"CVaR alpha {result.cvar_alpha}"
         )
         print(summary_table(result, "text"), end="")
