@@ -18,10 +18,12 @@ default:
     # Same sensors and reward as the PPO reference preset (see ppo.yml). 4 envs with 2
     # gradient steps per vector step (update-to-data ratio 0.5) to fit 15 minutes on 2
     # cores. Small state-dependent exploration (gSDE, log_std -4) also during warm-up:
-    # uniform random actions leave the lane within ~0.3 s at 40 m/s. tanh activations (SB3's
-    # SAC default is ReLU): a ReLU network is piecewise linear, its Jacobian jumps where a
-    # unit switches, and the linearization at the lane centre then holds only for tiny
-    # inputs (measured: 10 % deviation at 0.3 % of the nominal curvature step).
+    # uniform random actions leave the lane within ~0.3 s at 40 m/s. Activations: SB3's
+    # default ReLU. A ReLU net is piecewise linear, so its linearization at the lane centre
+    # holds only for small inputs (seed 0: 10 % deviation from 0.27 % of the nominal curvature
+    # step). `activation_fn: tanh` was tried (seed 0): it also meets the requirement (max
+    # peak 0.103 m, 518 s) but learned a steering trim of 7.1 mrad, around which the
+    # zero-history linearization is off by 57 % at every amplitude.
     n_envs: 4
     steps: !!float 1.5e5
     eval_freq: 10000
@@ -37,7 +39,7 @@ default:
       ent_coef: auto_0.001
       use_sde: true
       use_sde_at_warmup: true
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0, activation_fn: tanh}
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
