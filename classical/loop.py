@@ -6,10 +6,14 @@ Conventions (see :mod:`lanekeep_env.controller`): the controller is ``delta = K(
 loop broken at the steering command is L = -K_y P_y with P_y the plant from ``delta`` to the
 controller's measured inputs (``rho_ref`` is an exogenous feedforward input, not part of
 the loop). H(s) is the closed loop from rho_ref [1/m] to the displacement [m]; bound (17) is
-|H(j omega)| <= 0.15 / (0.2 g / v^2). The closed-loop bandwidth is the -3 dB frequency of
-T = L / (1 + L), which is the transfer from ddot y_ref to ddot y_S of Fig. 3.
+|H(j omega)| <= 0.15 / (0.2 g / v^2). The bandwidth here is the -3 dB frequency of the
+complementary sensitivity T = L / (1 + L) at the actuator input. For a controller that reads
+dy_S alone this is the paper's transfer from ddot y_ref to ddot y_S (Fig. 3, without the
+kinematic zero at -v/d_S); for multi-sensor or feedforward designs it is not, and the
+audit's ``bandwidth_hz`` (:mod:`studies.audit`, the true ddot y_ref -> ddot y_S) differs.
 
-This module is for the designers' own checks; the project-wide audit lives elsewhere.
+This module is for the designers' own checks while tuning; the project-wide verdicts are
+the audit's.
 """
 
 from __future__ import annotations
@@ -121,7 +125,7 @@ class Requirements:
     gm_min : float
         Upper gain margin [-] (factor 2 = 6 dB).
     bandwidth_max_hz : float
-        Closed-loop bandwidth from ddot y_ref to ddot y_S [Hz] (section 2.3: below 5 Hz).
+        Bandwidth of T = L/(1 + L) [Hz] (section 2.3: below 5 Hz; see the module docstring).
     bound17 : bool
         Whether ||H||_inf <= bound (17) is required.
     """
