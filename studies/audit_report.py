@@ -127,8 +127,9 @@ def _checks(grid: AuditGrid) -> list[str]:
     return out
 
 
-def render_markdown(grid: AuditGrid, figures: dict[str, str]) -> str:
-    """The report text; ``figures`` maps a caption to a relative image path."""
+def render_markdown(grid: AuditGrid, figures: dict[str, str], learned: dict | None = None) -> str:
+    """The report text; ``figures`` maps a caption to a relative image path; ``learned`` is
+    the trim and validity section of a learned policy (:func:`studies.learned.learned_section`)."""
     th = asdict(grid.thresholds)
     vs = sorted({p.v for p in grid.points})
     mus = sorted({p.mu for p in grid.points})
@@ -163,6 +164,10 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str]) -> str:
     e = s["all"]
     L.append(f"| **all** | every requirement | {e['passed']}/{e['total']} "
              f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
+    if learned is not None:
+        from studies.learned import learned_markdown
+
+        L += ["", *learned_markdown(grid.controller, learned, level="##")]
     L += ["", "## Extremes over the stable points", "", "| quantity | value | where |",
           "|---|---|---|"]  # fmt: skip
     L += [f"| {a} | {b} | {c} |" for a, b, c in _extremes(grid)]
@@ -204,8 +209,10 @@ def write_report(
     *,
     vehicle: VehicleParams | None = None,
     settings: AuditSettings | None = None,
+    learned: dict | None = None,
 ) -> Path:
-    """Write ``report.md``, ``audit.json`` and PNG figures into the new directory ``out_dir``.
+    """Write ``report.md``, ``audit.json`` and PNG figures into the new directory ``out_dir``
+    (with ``learned``: the trim and validity section of a learned policy, also in the JSON).
 
     Raises
     ------
@@ -250,6 +257,10 @@ def write_report(
             fig.savefig(tmp / name, dpi=110)
             plt.close(fig)
             captions[caption] = name
-        (tmp / "report.md").write_text(render_markdown(grid, captions))
-        (tmp / "audit.json").write_text(json.dumps(grid.to_json(), indent=1) + "\n")
+        (tmp / "report.md").write_text(render_markdown(grid, captions, learned))
+        data = grid.to_json()
+        if learned is not None:
+            data["trim"] = learned["trim"]
+            data["validity"] = {**learned["validity"], "verdict": learned["verdict"]}
+        (tmp / "audit.json").write_text(json.dumps(data, indent=1) + "\n")
     return out

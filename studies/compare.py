@@ -37,6 +37,7 @@ from studies.audit import (
     loop_response,
 )
 from studies.evaluate import EvaluationResult, evaluate
+from studies.learned import is_learned, learned_markdown, learned_section
 from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["Comparison", "compare", "summary_lines", "write_comparison"]
@@ -74,32 +75,6 @@ class Comparison:
         }
 
 
-def _is_learned(c: Controller) -> bool:
-    return hasattr(c, "linearization") and hasattr(c, "policy")
-
-
-def _learned_section(c: Controller, focus: tuple[float, float, float]) -> dict[str, Any]:
-    from dataclasses import asdict
-
-    from agents.validity import validity_study
-
-    v, mu, hz = focus
-    lin = c.linearization(v)
-    study = validity_study(c.policy, lin, mu=mu, bandwidth_hz=hz)
-    return {
-        "v": v,
-        "trim_rad": lin.trim,
-        "trim_action": lin.trim_action,
-        "offset": asdict(lin.offset),
-        "jacobian_check": asdict(lin.jacobian_check),
-        "action_clip_active": lin.action_clip_active,
-        "obs_clip_active": list(lin.obs_clip_active),
-        "v_range": list(lin.v_range),
-        "validity": study.to_json(),
-        "verdict": study.verdict(),
-    }
-
-
 def compare(
     specs: Sequence[str | Controller],
     *,
@@ -134,9 +109,9 @@ def compare(
     ev = evaluate(ctrls, scenario, episodes, seed, progress=progress, **(eval_overrides or {}))
     learned = {}
     for c in ctrls:
-        if _is_learned(c):
+        if is_learned(c):
             say(f"linearization validity of {c.name} at v = {focus[0]:g} m/s")
-            learned[c.name] = _learned_section(c, focus)
+            learned[c.name] = learned_section(c, *focus)
     return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus))
 
 
@@ -243,31 +218,7 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
     if cmp.learned:
         L += ["## Learned policies: trim and validity of the linearization", ""]
         for name, d in cmp.learned.items():
-            jc, off = d["jacobian_check"], d["offset"]
-            fd = ", ".join(
-                f"h = {h:g}: {e:.1e}" for h, e in zip(jc["steps"], jc["rel_error"], strict=True)
-            )
-            if off["integral_action"]:
-                offset = "0 (the linear controller has integral action)"
-            elif off["stable"]:
-                offset = f"{_fmt(off['offset_dy_S'], '.3e')} m"
-            else:
-                offset = "undefined (the linear closed loop is unstable)"
-            L += [
-                f"### {name}",
-                "",
-                f"- Trim at v = {d['v']:g} m/s: δ* = {_fmt(d['trim_rad'], '.3e')} rad "
-                f"(action {_fmt(d['trim_action'], '.3e')}); steady Δy_S offset on a straight "
-                f"road: {offset}; the policy's own equilibrium: "
-                f"{_fmt(off['offset_policy'], '.3e')} m.",
-                f"- Jacobian (autograd) vs central finite differences, ‖J_fd − J‖/‖J‖: {fd}.",
-                f"- Action clip active at the operating point: {d['action_clip_active']}; "
-                f"observation clip active: {', '.join(d['obs_clip_active']) or 'none'}; "
-                f"trained speed range {d['v_range']} m/s (audit points outside it are "
-                "extrapolation).",
-                f"- Validity: {d['verdict']}",
-                "",
-            ]
+            L += learned_markdown(name, d)
     L += ["## Figures", ""]
     for caption, fname in figures.items():
         L += [f"### {caption}", "", f"![{caption}]({fname})", ""]

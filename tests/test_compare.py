@@ -59,7 +59,7 @@ def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
         assert table[name]["eval_pass_rate"] == cmp.evaluation.summary[name].pass_rate
     # the learned section: an exactly linear, unbiased policy has no trim
     sec = cmp.learned[str(linear_run)]
-    assert sec["trim_rad"] == pytest.approx(0.0, abs=1e-9)
+    assert sec["trim"]["trim_rad"] == pytest.approx(0.0, abs=1e-9)
     assert "verdict" in sec and sec["validity"]["threshold"] == pytest.approx(0.1)
     assert len(summary_lines(cmp)) == 2
     out = write_comparison(cmp, tmp_path / "report")
@@ -70,7 +70,7 @@ def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
     assert set(data["audits"]) == {str(linear_run), "lqg"}
     assert data["evaluation"]["episodes"] == 2
     md = (out / "report.md").read_text()
-    assert "![" in md and "lqg" in md and "Trim at v = 40" in md
+    assert "![" in md and "lqg" in md and "At v = 40 m/s" in md and "- Trim:" in md
     # nothing is overwritten
     with pytest.raises(ValueError, match="--out"):
         write_comparison(cmp, out)
@@ -88,3 +88,18 @@ def test_registered_design_in_report_grid_matches_audit() -> None:
     c = get_controller("case2")
     cmp_grid = audit_grid(c, **GRID)
     assert len(cmp_grid.points) == 4
+
+
+def test_audit_of_a_run_directory_adds_trim_and_validity(linear_run: Path, capsys) -> None:
+    rc = main(["audit", str(linear_run), "--v", "10", "--mu", "1", "--actuator-hz", "5", "--json"])
+    assert rc == 0
+    data = json.loads(capsys.readouterr().out)
+    assert {"points", "summary", "trim", "validity"} <= set(data)
+    assert data["trim"]["trim_rad"] == pytest.approx(0.0, abs=1e-9)
+    assert data["validity"]["v"] == 10.0
+    # an exactly linear policy: the linearization is the policy for small steps; it parts
+    # only where VecNormalize's clip (|dy_S| > 10 x 0.15 m) saturates the observation
+    small = data["validity"]["comparisons"][0]
+    assert small["fraction"] == pytest.approx(0.01)
+    assert small["deviation"] < 1e-4
+    assert data["validity"]["parting_fraction"] > 0.1

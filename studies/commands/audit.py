@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         audit_grid,
         check_grid,
     )
+    from studies.learned import is_learned, learned_section, validity_point
     from studies.resolve import controller_geometry, resolve_controller
 
     grid = check_grid(
@@ -63,16 +64,26 @@ def run(args: argparse.Namespace) -> int:
     controller = resolve_controller(args.controller)
     geometry = controller_geometry(controller, d_s=args.d_s, d_t=args.d_t)
     result = audit_grid(controller, *grid, geometry=geometry)
+    learned = None
+    if is_learned(controller):
+        v = validity_point(controller, grid[0])
+        learned = learned_section(controller, v, min(grid[1]), min(grid[2]))
     if args.out:
         from studies.audit_report import write_report
 
-        write_report(result, controller, args.out)
+        write_report(result, controller, args.out, learned=learned)
     if args.json:
-        print(json.dumps(result.to_json()))
+        out = result.to_json()
+        if learned is not None:
+            out["trim"] = learned["trim"]
+            out["validity"] = {**learned["validity"], "verdict": learned["verdict"]}
+        print(json.dumps(out))
     else:
         from studies.audit_report import summary_text
 
         print(summary_text(result))
+        if learned is not None:
+            print(f"linearization at v = {learned['v']:g} m/s: {learned['verdict']}")
         if args.out:
             print(f"report: {args.out}/report.md")
     return 0
