@@ -52,6 +52,7 @@ def summary_table(result: EvaluationResult, fmt: str = "text") -> str:
     """
     head, rows = _rows(result)
     if fmt == "md":
+        head = [h.replace("|", "\\|") for h in head]  # a bare | would split the cell
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         return "\n".join(lines) + "\n"
