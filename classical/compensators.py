@@ -28,19 +28,14 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
+from lanekeep_env.params import check_positive
+
 __all__ = ["Lead", "lead", "lead_phase_deg", "pidmtn"]
 
 
-def _check_positive(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return value
-
-
 def _check_band(omega_lo: float, omega_hi: float) -> tuple[float, float]:
-    lo = _check_positive("omega_lo", omega_lo)
-    hi = _check_positive("omega_hi", omega_hi)
+    lo = check_positive("omega_lo", omega_lo)
+    hi = check_positive("omega_hi", omega_hi)
     if hi <= lo:
         raise ValueError(f"omega_hi must be > omega_lo [rad/s], got {hi!r} <= {lo!r}")
     return lo, hi
@@ -198,9 +193,9 @@ def pidmtn(
     TransferFunction
         C(s), positive: close the loop as delta = -C(s) Delta y.
     """
-    kp = _check_positive("kp", kp)
-    zeros = [_check_positive(f"zeros[{i}]", z) for i, z in enumerate(zeros)]
-    poles = [_check_positive(f"poles[{i}]", p) for i, p in enumerate(poles)]
+    kp = check_positive("kp", kp)
+    zeros = [check_positive(f"zeros[{i}]", z) for i, z in enumerate(zeros)]
+    poles = [check_positive(f"poles[{i}]", p) for i, p in enumerate(poles)]
     if len(poles) <= len(zeros):
         raise ValueError(
             f"poles: PIDmTn needs n > m (strictly proper), got n={len(poles)}, m={len(zeros)}"
@@ -213,6 +208,6 @@ def pidmtn(
         den = np.polymul(den, [1.0 / p, 1.0])
     C = ct.tf(num, den)
     if ti is not None:
-        ti = _check_positive("ti", ti)
+        ti = check_positive("ti", ti)
         C = C * ct.tf([ti, 1.0], [ti, 0.0])  # 1 + 1/(T_I s)
     return C
