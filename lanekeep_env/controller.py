@@ -98,6 +98,30 @@ class Controller(ABC):
     def act(self, y: Mapping[str, float]) -> float:
         """One control step: measurements ``y`` (by signal name) -> command ``delta`` [rad]."""
 
+    #: ``ct.sample_system`` method that turns a continuous LTI form into the policy the env
+    #: runs (see :meth:`discrete`).
+    method: str = "tustin"
+
+    def discrete(self, v: float, dt: float) -> ct.StateSpace:
+        """The LTI form at ``v`` as it runs in the env at control period ``dt`` [s].
+
+        A continuous form is sampled with :attr:`method` (the controller's own
+        discretization, what :meth:`act` executes); a discrete form must already have
+        period ``dt``.
+        """
+        sys = ct.ss(self.lti(v))
+        if sys.dt is None or sys.dt == 0:
+            d = ct.sample_system(
+                ct.ss(sys.A, sys.B, sys.C, sys.D, 0), dt, method=self.method
+            )
+            return ct.ss(d.A, d.B, d.C, d.D, dt, inputs=list(sys.input_labels),
+                         outputs=list(sys.output_labels), name=sys.name)  # fmt: skip
+        if not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
+            raise ValueError(
+                f"dt: controller {self.name} is discrete with dt={sys.dt}, env dt={dt}"
+            )
+        return sys
+
     def describe(self) -> str:
         """One-line description for listings (first docstring line by default)."""
         doc = (type(self).__doc__ or "").strip().splitlines()
@@ -161,17 +185,6 @@ class LTIController(Controller):
             sys.A, sys.B, sys.C, sys.D, sys.dt,
             inputs=list(self.lti_inputs), outputs=["delta"], name=self.name,
         )  # fmt: skip
-
-    def discrete(self, v: float, dt: float) -> ct.StateSpace:
-        """The LTI form at ``v`` as a discrete system with period ``dt`` [s]."""
-        sys = self.lti(v)
-        if sys.isctime():
-            return ct.sample_system(sys, dt, method=self.method)
-        if not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
-            raise ValueError(
-                f"dt: controller {self.name} is discrete with dt={sys.dt}, env dt={dt}"
-            )
-        return sys
 
     def reset(self, *, v: float, dt: float) -> None:
         self._sys = self.discrete(v, dt)

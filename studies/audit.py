@@ -13,6 +13,13 @@ Loop
     ``dy_T``, ``r``) and ``K_y`` the controller from those to ``delta``. A MIMO ``K_y``
     gives a SISO ``L``. ``rho_ref`` inputs of the controller are feedforward: they are not
     in ``L`` but enter the closed loop ``H``. Negative-feedback margin formulas apply to L.
+Sampling (the loop as it runs)
+    The env samples the car with a zero-order hold at its control period (0.02 s) and runs
+    every controller in discrete time. A controller with a continuous LTI form (the
+    classical designs) is therefore analysed in the form it runs in, sampled at
+    ``AuditSettings.control_dt`` by its own method (Tustin), see :func:`controller_form`;
+    ``control_dt = 0`` analyses the continuous idealization instead (the design on paper,
+    ideal sampling). The measured margins of :mod:`studies.measured_margins` check this.
 Discrete controllers
     (``K.dt > 0``) are analysed against the plant discretized at the same period with a
     zero-order hold (``ct.sample_system(..., "zoh")``); frequency responses are then
@@ -117,6 +124,8 @@ __all__ = [
     "audit_point",
     "build_closed_loop",
     "check_grid",
+    "closed_loop_at",
+    "controller_form",
     "loop_margins",
     "loop_response",
     "representative_points",
@@ -218,6 +227,13 @@ class AuditSettings:
         For continuous loops, also compute margins by python-control's frd method on the
         grid (a cross-check costing about 0.1 s a point, off by default; discrete loops use
         that method as the primary one). The eigenvalue check is always done.
+    control_dt : float
+        Control period [s] at which a controller with a *continuous* LTI form is analysed:
+        its form as it runs in the env (:meth:`Controller.discrete`, the design's own
+        discretization, Tustin for the classical designs) against the plant sampled with a
+        zero-order hold, as the env samples it. Default 0.02 s, the env's period. 0: the
+        continuous idealization (the design as drawn on paper, no sampling). A discrete
+        form (a learned policy) is always analysed at its own period.
     """
 
     omega_min: float = 1e-3
@@ -232,6 +248,13 @@ class AuditSettings:
     step_t_max_s: float = 120.0
     step_max_samples: int = 2000
     frd_check: bool = False
+    control_dt: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.control_dt) and 0.0 <= self.control_dt <= 0.1):
+            raise ValueError(
+                f"control_dt (control period [s]) must lie in [0, 0.1], got {self.control_dt!r}"
+            )
 
     def omega(self, dt: float = 0.0) -> np.ndarray:
         """The frequency grid [rad/s]; for a discrete loop only omega < pi/dt."""
@@ -362,6 +385,56 @@ def build_closed_loop(K: ct.StateSpace, P: ct.StateSpace) -> ClosedLoop:
         feedback_inputs=tuple(inputs[i] for i in fb),
         feedforward_inputs=tuple(inputs[i] for i in ff),
     )
+
+
+def controller_form(
+    controller: Controller,
+    v: float,
+    K: ct.StateSpace | None = None,
+    settings: AuditSettings | None = None,
+) -> ct.StateSpace:
+    """The controller's LTI form as the audit analyses it: as it runs.
+
+    ``K`` (default ``controller.lti(v)``) if discrete; a continuous form sampled at
+    ``settings.control_dt`` by the controller's own method (:meth:`Controller.discrete`),
+    or kept continuous if ``control_dt`` is 0 (the idealization).
+    """
+    st = settings or AuditSettings()
+    K = ct.ss(controller.lti(v) if K is None else K)
+    if K.dt is True:
+        raise ValueError(f"controller {controller.name}: LTI form needs a numeric dt, got True")
+    labels = {"inputs": list(K.input_labels), "outputs": list(K.output_labels)}
+    if not K.dt:  # None (a static gain) or 0: continuous
+        K = ct.ss(K.A, K.B, K.C, K.D, 0, **labels)
+        if st.control_dt > 0:
+            d = ct.sample_system(K, st.control_dt, method=getattr(controller, "method", "tustin"))
+            K = ct.ss(d.A, d.B, d.C, d.D, st.control_dt, **labels)
+    return K
+
+
+def closed_loop_at(
+    controller: Controller,
+    v: float,
+    mu: float,
+    actuator_hz: float,
+    *,
+    K: ct.StateSpace | None = None,
+    vehicle: VehicleParams | None = None,
+    geometry: SensorGeometry | None = None,
+    settings: AuditSettings | None = None,
+) -> ClosedLoop:
+    """The loop the audit analyses at ``(v, mu, actuator_hz)``, sampled as it runs.
+
+    The controller form of :func:`controller_form` closed (:func:`build_closed_loop`)
+    around :func:`lateral_plant_ss` with ``geometry`` (default ``SensorGeometry()``),
+    which is sampled with a zero-order hold at the controller's period if it is discrete.
+    ``ClosedLoop.L`` is the SISO loop broken at the steering command.
+    """
+    K = controller_form(controller, v, K, settings)
+    P = lateral_plant_ss(v, mu, vehicle, geometry or SensorGeometry(), ActuatorParams(actuator_hz))
+    if K.dt:
+        P = ct.sample_system(P, float(K.dt), method="zoh")
+    return build_closed_loop(K, P)
 
 
 def _freqresp(sys: ct.StateSpace, omega: np.ndarray) -> np.ndarray:
@@ -769,16 +842,10 @@ def audit_point(
     th = thresholds or AuditThresholds()
     st = settings or AuditSettings()
     geom = geometry or SensorGeometry()
-    K = ct.ss(controller.lti(v) if K is None else K)
-    if K.dt is True:
-        raise ValueError(f"controller {controller.name}: LTI form needs a numeric dt, got True")
-    dt = float(K.dt or 0.0)  # None: a static gain, no timebase -> continuous
-    if K.dt is None:
-        K = ct.ss(K.A, K.B, K.C, K.D, 0, inputs=K.input_labels, outputs=K.output_labels)
-    P = lateral_plant_ss(v, mu, vehicle, geom, ActuatorParams(actuator_hz))
-    if dt:
-        P = ct.sample_system(P, dt, method="zoh")
-    cl = build_closed_loop(K, P)
+    cl = closed_loop_at(
+        controller, v, mu, actuator_hz, K=K, vehicle=vehicle, geometry=geom, settings=st
+    )
+    dt = cl.dt
     omega = st.omega(dt)
 
     poles = np.linalg.eigvals(cl.A_cl)
@@ -1062,14 +1129,10 @@ def loop_response(
     :func:`audit_point`)."""
     th = thresholds or AuditThresholds()
     st = settings or AuditSettings()
-    K = ct.ss(controller.lti(v) if K is None else K)
-    dt = float(K.dt or 0.0)
-    if K.dt is None:
-        K = ct.ss(K.A, K.B, K.C, K.D, 0, inputs=K.input_labels, outputs=K.output_labels)
-    P = lateral_plant_ss(v, mu, vehicle, geometry or SensorGeometry(), ActuatorParams(actuator_hz))
-    if dt:
-        P = ct.sample_system(P, dt, method="zoh")
-    cl = build_closed_loop(K, P)
+    cl = closed_loop_at(
+        controller, v, mu, actuator_hz, K=K, vehicle=vehicle, geometry=geometry, settings=st
+    )
+    dt = cl.dt
     omega = st.omega(dt)
     Ljw = _freqresp(cl.L, omega)[:, 0, 0]
     Hjw = _freqresp(cl.T, omega)[:, 0, 0]

@@ -26,6 +26,8 @@ from studies.audit import (
 )
 
 CASE1 = SensorGeometry(d_s=16.9)
+#: The continuous idealization: these tests hold the audit against continuous references.
+CONT = AuditSettings(control_dt=0.0)
 
 
 def p_controller(gain: float = 0.03) -> LTIController:
@@ -82,7 +84,7 @@ def test_toy_loop_unstable_has_gm_below_one():
 @pytest.mark.parametrize(("v", "mu", "hz"), [(40, 1.0, 10), (40, 0.5, 5), (10, 0.5, 5)])
 def test_gain_margin_puts_pole_on_axis(v, mu, hz):
     """Scaling the controller by the GM (independent loop via ct.feedback) is marginal."""
-    p = audit_point(p_controller(), v, mu, hz, geometry=CASE1)
+    p = audit_point(p_controller(), v, mu, hz, geometry=CASE1, settings=CONT)
     gm = 10 ** (p.gain_margin_db / 20)
     assert p.gain_margin_lower_db == -math.inf  # P control: no lower margin
     P = lateral_plant_ss(v, mu, geometry=CASE1, actuator=ActuatorParams(hz))[0, 0]
@@ -99,7 +101,7 @@ def test_gain_margin_puts_pole_on_axis(v, mu, hz):
 def test_margins_match_frd_method_and_loop_matches_minus_KP():
     v, mu, hz = 30.0, 0.7, 5.0
     geom = SensorGeometry(d_s=5.8)
-    p = audit_point(lead_controller(), v, mu, hz, geometry=geom)
+    p = audit_point(lead_controller(), v, mu, hz, geometry=geom, settings=CONT)
     P = lateral_plant_ss(v, mu, geometry=geom, actuator=ActuatorParams(hz))[0, 0]
     L_ref = -lead_tf() * ct.tf(P)  # L = -K P_y
     w = np.logspace(-3, 3, 3000)
@@ -119,8 +121,9 @@ def test_margins_match_frd_method_and_loop_matches_minus_KP():
 
 
 def test_continuous_vs_tustin_small_dt():
-    cont = audit_point(lead_controller(), 40, 1.0, 10, geometry=SensorGeometry(d_s=5.8))
-    disc = audit_point(lead_controller(0.001), 40, 1.0, 10, geometry=SensorGeometry(d_s=5.8))
+    g = SensorGeometry(d_s=5.8)
+    cont = audit_point(lead_controller(), 40, 1.0, 10, geometry=g, settings=CONT)
+    disc = audit_point(lead_controller(0.001), 40, 1.0, 10, geometry=g, settings=CONT)
     assert disc.dt == 0.001 and cont.dt == 0.0
     assert disc.gain_margin_db == pytest.approx(cont.gain_margin_db, abs=0.2)
     assert disc.phase_margin_deg == pytest.approx(cont.phase_margin_deg, abs=0.5)
@@ -135,7 +138,7 @@ def test_discrete_unstable_controller_detected():
     c = LTIController(
         "hot", ("dy_S",), lambda v: ct.ss([], [], [], [[-1.0]], 0.02, inputs=["dy_S"])
     )
-    p = audit_point(c, 40, 1.0, 5, geometry=CASE1)
+    p = audit_point(c, 40, 1.0, 5, geometry=CASE1, settings=CONT)
     K = ct.ss([], [], [], [[-1.0]], 0.02)
     P = ct.sample_system(
         lateral_plant_ss(40, 1.0, geometry=CASE1, actuator=ActuatorParams(5)), 0.02
@@ -149,7 +152,7 @@ def test_discrete_unstable_controller_detected():
 
 def test_H_inf_and_paper_form_vs_dense_grid():
     v, mu = 40.0, 1.0
-    p = audit_point(p_controller(), v, mu, 10, geometry=CASE1)
+    p = audit_point(p_controller(), v, mu, 10, geometry=CASE1, settings=CONT)
     H = H_tf(ct.tf(0.03, 1), v, mu, geometry=CASE1, actuator=ActuatorParams(10))
     w = np.logspace(-3, 3, 200001)
     mag = np.abs(ct.frequency_response(H, w).complex.ravel())
@@ -166,7 +169,7 @@ def test_H_inf_and_paper_form_vs_dense_grid():
 
 def test_peak_step_vs_independent_simulation():
     v, mu = 25.0, 0.6
-    p = audit_point(p_controller(), v, mu, 5, geometry=CASE1)
+    p = audit_point(p_controller(), v, mu, 5, geometry=CASE1, settings=CONT)
     H = ct.ss(H_tf(ct.tf(0.03, 1), v, mu, geometry=CASE1, actuator=ActuatorParams(5)))
     t = np.linspace(0, 120, 240001)
     _, y = sig.step((H.A, H.B, H.C, H.D), T=t)
@@ -176,7 +179,7 @@ def test_peak_step_vs_independent_simulation():
 
 def test_bandwidth_vs_ct_bandwidth():
     v, mu, hz = 40.0, 1.0, 10.0
-    p = audit_point(p_controller(), v, mu, hz, geometry=CASE1)
+    p = audit_point(p_controller(), v, mu, hz, geometry=CASE1, settings=CONT)
     P = lateral_plant_ss(v, mu, geometry=CASE1, actuator=ActuatorParams(hz))
     K = ct.ss([], [], [], [[-0.03]], inputs=["dy_S"], outputs=["delta"])
     cl = ct.interconnect([P, K], inplist=["rho_ref"], outlist=["ay_S"], check_unused=False)
@@ -193,7 +196,7 @@ def test_mimo_feedforward_closed_loop_vs_interconnect():
     )  # fmt: skip
     c = LTIController("mimo", K.input_labels, lambda v: K)
     v, mu, hz = 30.0, 0.8, 10.0
-    p = audit_point(c, v, mu, hz)
+    p = audit_point(c, v, mu, hz, settings=CONT)
     P = lateral_plant_ss(v, mu, actuator=ActuatorParams(hz))
     cl = ct.interconnect([P, K], inplist=["rho_ref"], outlist=["dy_S"], check_unused=False)
     assert p.stable == bool(np.max(ct.poles(cl).real) < 0)
@@ -215,7 +218,8 @@ def test_mimo_feedforward_closed_loop_vs_interconnect():
 
 def test_noise_gain_and_damping_definitions():
     v, mu, hz = 20.0, 0.9, 10.0
-    p = audit_point(lead_controller(), v, mu, hz, geometry=SensorGeometry(d_s=5.8))
+    g = SensorGeometry(d_s=5.8)
+    p = audit_point(lead_controller(), v, mu, hz, geometry=g, settings=CONT)
     w = 2 * np.pi * np.linspace(5, 50, 20001)
     K = np.abs(ct.frequency_response(lead_tf(), w).complex.ravel())
     assert p.noise_gain_hf == pytest.approx(K.max(), rel=1e-3)
@@ -276,7 +280,7 @@ def test_lower_gain_margin_of_pi_loop_puts_pole_on_axis():
     C = 0.03 * ct.tf([1, 0.3], [1, 0])  # C(s) = 0.03 (1 + 0.3/s)
     c = LTIController("pi", ("dy_S",), lambda v: -C)
     v, mu, hz = 40.0, 1.0, 10.0
-    p = audit_point(c, v, mu, hz, geometry=CASE1)
+    p = audit_point(c, v, mu, hz, geometry=CASE1, settings=CONT)
     assert p.stable and p.gain_margin_lower_db < 0 < p.gain_margin_db
     P = lateral_plant_ss(v, mu, geometry=CASE1, actuator=ActuatorParams(hz))[0, 0]
 
@@ -287,3 +291,17 @@ def test_lower_gain_margin_of_pi_loop_puts_pole_on_axis():
     assert abs(max_real(lo)) < 1e-5
     assert max_real(0.97 * lo) > 0 > max_real(1.03 * lo)
     assert p.checks["gm_pole_distance"] < 1e-6
+
+
+def test_default_audit_is_the_sampled_loop_as_it_runs():
+    """By default a continuous design is audited in the form the env runs: its Tustin
+    discretization at 0.02 s against the ZOH plant (the same as auditing that discrete form)."""
+    g = SensorGeometry(d_s=5.8)
+    sampled = audit_point(lead_controller(), 40, 1.0, 10, geometry=g)
+    disc = audit_point(lead_controller(0.02), 40, 1.0, 10, geometry=g, settings=CONT)
+    cont = audit_point(lead_controller(), 40, 1.0, 10, geometry=g, settings=CONT)
+    assert sampled.dt == 0.02 and cont.dt == 0.0
+    for key in ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "H_inf", "min_damping"):
+        assert getattr(sampled, key) == pytest.approx(getattr(disc, key), rel=1e-9), key
+    # sampling costs phase: the sampled loop has less phase margin than the idealization
+    assert sampled.phase_margin_deg < cont.phase_margin_deg
