@@ -190,6 +190,32 @@ class LearnedController(Controller):
         self._last = check_command(self.policy.delta(obs))
         return self._last
 
+    def batch(self, n: int, *, v: float, dt: float):
+        """Vectorized :meth:`Controller.batch`: one batched observation builder and one
+        actor call for all ``n`` rows per step (the deployed path of :meth:`act`)."""
+        self.reset(v=v, dt=dt)  # checks dt
+        p = self.policy
+        b = p.builder
+        builder = ObservationBuilder(b.signals, b.history, b.command_history, b.delta_max, b.dt, n)
+        rows = np.arange(int(n))
+        state = {"last": None}
+
+        def act(y: Mapping[str, np.ndarray]) -> np.ndarray:
+            Y = np.stack([np.asarray(y[s], dtype=float) for s in builder.signals], axis=1)
+            if state["last"] is None:
+                builder.reset_rows(rows, Y)
+                obs = builder.buffer
+            else:
+                obs = builder.push(Y, state["last"])
+            a = np.asarray(p.action(obs), dtype=np.float64).reshape(len(rows))
+            delta = p.delta_max * np.clip(a, -1.0, 1.0)
+            if not np.isfinite(delta).all():
+                raise ValueError(f"{self.name}: non-finite steering command")
+            state["last"] = delta
+            return delta
+
+        return act
+
     def linearization(self, v: float):
         """The :class:`agents.linearize.Linearization` at speed ``v`` (cached)."""
         from .linearize import linearize

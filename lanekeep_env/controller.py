@@ -24,6 +24,7 @@ controller works with whatever geometry the env has (its LTI form does not depen
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -34,7 +35,10 @@ import numpy as np
 
 from .params import SensorGeometry
 
-__all__ = ["SIGNALS", "Controller", "LTIController", "check_command"]
+__all__ = ["SIGNALS", "BatchAct", "Controller", "LTIController", "check_command"]
+
+#: A batched policy step: measurements by signal name, arrays (n,) -> commands (n,) [rad].
+BatchAct = Callable[[Mapping[str, np.ndarray]], np.ndarray]
 
 #: Measured signals a controller may read, with units. ``v`` is a scheduling variable: it
 #: is read by the policy but does not appear as an input of the LTI form at fixed v.
@@ -127,6 +131,26 @@ class Controller(ABC):
         doc = (type(self).__doc__ or "").strip().splitlines()
         return doc[0] if doc else type(self).__name__
 
+    def batch(self, n: int, *, v: float, dt: float) -> BatchAct:
+        """``n`` independent copies of the policy, started by ``reset(v=v, dt=dt)``.
+
+        Returns a function ``act(y) -> delta``: ``y`` maps each signal name to an array (n,)
+        of measurements, ``delta`` the (n,) commands [rad]; row ``i`` is exactly the
+        sequence of :meth:`act` of a controller fed row ``i``. This default runs ``n``
+        deep copies one by one; subclasses vectorize it.
+        """
+        copies = [copy.deepcopy(self) for _ in range(int(n))]
+        for c in copies:
+            c.reset(v=v, dt=dt)
+
+        def act(y: Mapping[str, np.ndarray]) -> np.ndarray:
+            cols = {s: np.asarray(y[s], dtype=float) for s in self.inputs}
+            return np.array(
+                [c.act({s: float(x[i]) for s, x in cols.items()}) for i, c in enumerate(copies)]
+            )
+
+        return act
+
 
 class LTIController(Controller):
     """A controller that *is* its LTI form: the policy runs ``lti(v)`` discretized at ``dt``.
@@ -189,6 +213,24 @@ class LTIController(Controller):
     def reset(self, *, v: float, dt: float) -> None:
         self._sys = self.discrete(v, dt)
         self._x = np.zeros(self._sys.nstates)
+
+    def batch(self, n: int, *, v: float, dt: float) -> BatchAct:
+        """Vectorized :meth:`Controller.batch`: the same state update on (n, states) arrays."""
+        sys = self.discrete(v, dt)
+        A, B, C, D = sys.A, sys.B, sys.C, sys.D
+        x = np.zeros((int(n), sys.nstates))
+        names = self.lti_inputs
+
+        def act(y: Mapping[str, np.ndarray]) -> np.ndarray:
+            nonlocal x
+            u = np.stack([np.asarray(y[s], dtype=float) for s in names], axis=1)
+            out = x @ C.T + u @ D.T
+            x = x @ A.T + u @ B.T
+            if not np.isfinite(out).all():
+                raise ValueError(f"{self.name}: non-finite steering command")
+            return out[:, 0]
+
+        return act
 
     def act(self, y: Mapping[str, float]) -> float:
         if self._sys is None or self._x is None:

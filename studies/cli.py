@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "report": "report",
     "linearize": "linearize",
     "evaluate": "evaluate",
+    "margins": "margins",
 }
 
 

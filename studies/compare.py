@@ -38,6 +38,7 @@ from studies.audit import (
 )
 from studies.evaluate import EvaluationResult, evaluate
 from studies.learned import is_learned, learned_markdown, learned_section
+from studies.measured_margins import EXCITATIONS, MarginPoint, measure_margins
 from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["Comparison", "compare", "summary_lines", "write_comparison"]
@@ -63,6 +64,7 @@ class Comparison:
     evaluation: EvaluationResult
     learned: dict[str, dict[str, Any]] = field(default_factory=dict)
     focus: tuple[float, float, float] = (40.0, 0.5, 5.0)
+    margins: list[MarginPoint] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -72,6 +74,7 @@ class Comparison:
             "audits": {n: g.to_json() for n, g in self.audits.items()},
             "evaluation": self.evaluation.to_json(),
             "learned": self.learned,
+            "margins": {"points": [p.to_json() for p in self.margins]},
         }
 
 
@@ -87,8 +90,12 @@ def compare(
     focus: tuple[float, float, float] = (40.0, 0.5, 5.0),
     eval_overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    margins: bool = True,
+    excitations: Sequence[float] = EXCITATIONS,
 ) -> Comparison:
-    """Audit, evaluate and (for learned policies) linearize every controller in ``specs``."""
+    """Audit, evaluate and (for learned policies) linearize every controller in ``specs``;
+    with ``margins``, also measure every controller's margins in the env at the focus point
+    at each of ``excitations`` (:mod:`studies.measured_margins`)."""
     from studies.resolve import resolve_controller
 
     check_grid(v, mu, actuator_hz)
@@ -112,7 +119,12 @@ def compare(
         if is_learned(c):
             say(f"linearization validity of {c.name} at v = {focus[0]:g} m/s")
             learned[c.name] = learned_section(c, *focus)
-    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus))
+    measured: list[MarginPoint] = []
+    if margins:
+        say(f"measure margins in the env at the focus point, excitations {list(excitations)}")
+        measured = measure_margins(ctrls, [focus[0]], [focus[1]], [focus[2]], excitations,
+                                   progress=progress)  # fmt: skip
+    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured)
 
 
 def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
@@ -219,6 +231,10 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
         L += ["## Learned policies: trim and validity of the linearization", ""]
         for name, d in cmp.learned.items():
             L += learned_markdown(name, d)
+    if cmp.margins:
+        from studies.margins_report import margins_markdown
+
+        L += ["## Linear audit vs measured", "", *margins_markdown(cmp.margins)]
     L += ["## Figures", ""]
     for caption, fname in figures.items():
         L += [f"### {caption}", "", f"![{caption}]({fname})", ""]
@@ -283,6 +299,13 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
                 ),
             ),
         }
+        if cmp.margins:
+            from studies.margins_report import margins_plot
+
+            figs["Measured against linear margins (linear audit vs measured)"] = (
+                "margins_vs_linear.png",
+                margins_plot(cmp.margins),
+            )
         captions = {}
         for caption, (name, (fig, _ax)) in figs.items():
             fig.savefig(tmp / name, dpi=100)

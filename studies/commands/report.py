@@ -49,13 +49,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[40.0, 0.5, 5.0],
         help="v,mu,actuator_hz of the overlaid figures and validity (default 40,0.5,5)",
     )
+    p.add_argument(
+        "--no-margins", dest="margins", action="store_false",
+        help="skip the margins measured in the env (section 'linear audit vs measured')",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress output")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch
+
     from studies.audit import DEFAULT_ACTUATOR_HZ, DEFAULT_MU, DEFAULT_V
     from studies.compare import compare, summary_lines, write_comparison
 
+    torch.set_num_threads(1)  # small MLP policies: one thread is fastest, and no oversubscription
     if len(args.focus) != 3:
         raise ValueError("--focus: expected three numbers v,mu,actuator_hz")
     overrides = {} if args.eval_v is None else {"v_range": (args.eval_v, args.eval_v)}
@@ -63,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         args.controllers, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
         v=args.v or DEFAULT_V, mu=args.mu or DEFAULT_MU,
         actuator_hz=args.actuator_hz or DEFAULT_ACTUATOR_HZ, focus=tuple(args.focus),
-        eval_overrides=overrides, progress=not args.quiet,
+        eval_overrides=overrides, progress=not args.quiet, margins=args.margins,
     )  # fmt: skip
     out = write_comparison(cmp, args.out)
     for line in summary_lines(cmp):
