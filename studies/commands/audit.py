@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import tempfile
+from pathlib import Path
 
 from studies.commands._args import float_list
 
@@ -14,7 +17,10 @@ DESCRIPTION = (
     "steering command), least closed-loop damping vs the car's D_p, ||H||inf vs bound (17), "
     "bandwidth ddot y_ref -> ddot y_S, high-frequency noise gain, peak |dy_S| for the "
     "nominal curvature step. Prints a summary, or one JSON object with --json; --out DIR "
-    "writes a Markdown report with figures and audit.json. Definitions: studies/audit.py."
+    "writes a Markdown report with figures, audit.json and loops.json: the SISO loop L of "
+    "every grid point (broken at the steering command, sampled as it runs; A, B, C, D, dt "
+    "for control.ss and its w-plane form for control.stability_margins), points[i] "
+    "matching audit.json's points[i]. Definitions: studies/audit.py, studies/loop_export.py."
 )
 
 
@@ -42,7 +48,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="override the tail sensor distance d_T [m] (default: controller's, else 2.84)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--out", metavar="DIR", default=None, help="write report.md + figures here")
+    p.add_argument(
+        "--out", metavar="DIR", default=None,
+        help="write report.md, figures, audit.json and loops.json (the loop L of every grid "
+        "point as state-space matrices, for python-control) into this new directory",
+    )  # fmt: skip
+
+
+def _write_loops(path: Path, loops: dict) -> None:
+    """Write ``loops.json`` (temporary file renamed into place)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(loops, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,8 +92,11 @@ def run(args: argparse.Namespace) -> int:
         learned = learned_section(controller, v, min(grid[1]), min(grid[2]))
     if args.out:
         from studies.audit_report import write_report
+        from studies.loop_export import grid_loops_json
 
+        loops = grid_loops_json(controller, *grid, geometry=geometry)
         write_report(result, controller, args.out, learned=learned)
+        _write_loops(Path(args.out) / "loops.json", loops)
     if args.json:
         out = result.to_json()
         if learned is not None:
@@ -86,4 +111,5 @@ def run(args: argparse.Namespace) -> int:
             print(f"linearization at v = {learned['v']:g} m/s: {learned['verdict']}")
         if args.out:
             print(f"report: {args.out}/report.md")
+            print(f"loops:  {args.out}/loops.json")
     return 0

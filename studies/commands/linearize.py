@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import tempfile
@@ -17,7 +18,10 @@ DESCRIPTION = (
     "(inputs the raw signals except v, output delta [rad], dt of the env). --out writes A, "
     "B, C, D, dt, names, operating point, trim and the Jacobian check as JSON (rebuild with "
     "control.ss(A, B, C, D, dt)). --validity adds the comparison of the policy and its "
-    "linearization in closed loop for curvature steps of growing amplitude."
+    "linearization in closed loop for curvature steps of growing amplitude. The JSON's "
+    "'loop' is the SISO loop L of the audit at the plant point (v, --mu, --actuator-hz), "
+    "broken at the steering command and sampled as it runs, with its w-plane form for "
+    "control.stability_margins (see studies/loop_export.py)."
 )
 
 
@@ -28,14 +32,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--mu",
         type=float,
         default=1.0,
-        help="adhesion of the plant for offset/validity (default 1)",
+        help="road adhesion in (0, 1] of the plant point: trim offset, validity and the "
+        "exported loop (default 1)",
     )
     p.add_argument(
+        "--actuator-hz",
         "--bandwidth-hz",
         dest="bandwidth_hz",
+        metavar="HZ",
         type=float,
         default=10.0,
-        help="actuator -3 dB bandwidth [Hz] of the plant for offset/validity (default 10)",
+        help="actuator -3 dB bandwidth [Hz] > 0 of the plant point: trim offset, validity and "
+        "the exported loop (default 10; --bandwidth-hz is the same option)",
     )
     p.add_argument(
         "--which",
@@ -43,7 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="best",
         help="model of the run: best by evaluation (default) or final",
     )
-    p.add_argument("--out", type=Path, default=None, help="write the linearization as JSON here")
+    p.add_argument(
+        "--out", type=Path, default=None, help="write the linearization (with 'loop') as JSON here"
+    )
     p.add_argument(
         "--validity",
         action="store_true",
@@ -70,6 +80,18 @@ def _g(x: float, fmt: str = ".4g") -> str:
     return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, fmt))
 
 
+def _loop(lin, args: argparse.Namespace) -> dict:
+    """The audit's loop L of the linearized controller at (v, mu, actuator) (JSON-ready)."""
+    from lanekeep_env.controller import LTIController
+    from lanekeep_env.params import SensorGeometry
+    from studies.loop_export import loop_json
+
+    K = lin.controller
+    c = LTIController(str(args.run), tuple(K.input_labels), lambda v: K)
+    geometry = SensorGeometry(d_s=lin.d_s, d_t=lin.d_t)
+    return loop_json(c, lin.v, args.mu, args.bandwidth_hz, K=K, geometry=geometry)
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -79,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_v(args.v)
     check_mu(args.mu)
-    check_positive("--bandwidth-hz", args.bandwidth_hz)
+    check_positive("--actuator-hz (actuator bandwidth [Hz])", args.bandwidth_hz)
     policy = load_deployed(Path(args.run), args.which)
     lin = linearize(
         policy, args.v, mu=args.mu, bandwidth_hz=args.bandwidth_hz, source=str(args.run)
@@ -90,7 +112,9 @@ def run(args: argparse.Namespace) -> int:
 
         study = validity_study(policy, lin, mu=args.mu, bandwidth_hz=args.bandwidth_hz)
         lin.extra["validity"] = study.to_json()
-    text = lin.dumps()
+    data = lin.to_json()
+    data["loop"] = _loop(lin, args)
+    text = json.dumps(data, indent=2, allow_nan=False)
     if args.out is not None:
         _write_atomic(args.out, text + "\n")
     if args.json:
@@ -126,6 +150,11 @@ def run(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {x:+.4g}" for k, x in zip(K.input_labels, dc, strict=True))
     )
     print(f"  d delta / d v:        {lin.scheduling_gain:+.4g} rad/(m/s) (scheduling, not in LTI)")
+    lp = data["loop"]
+    print(
+        f"  loop L (audit):       {len(lp['A'])} states, dt = {lp['dt']:g} s, at v = {lp['v']:g}"
+        f" m/s, mu = {lp['mu']:g}, {lp['actuator_hz']:g} Hz (JSON 'loop', with 'w_plane')"
+    )
     if study is not None:
         print("  validity (policy vs linear closed loop, curvature steps x 0.2 g/v^2):")
         for s in study.comparisons:
