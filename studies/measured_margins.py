@@ -29,8 +29,8 @@ Decay (the stability criterion)
     ``dy_S`` over the first window after the pulse, the window ending at ``T/2`` and the last
     window ``[T - W, T]``. The loop *decays* iff the car stayed on the road (no
     termination, lane margin 5 m), every sample is finite, ``A_last < A_first`` and
-    ``A_last < decay_ratio * A_mid`` (or ``A_mid`` is down to rounding, ``1e-10
-    A_first``). Peak-to-peak, so that a steady offset (a learned policy's trim) does not
+    ``A_last < decay_ratio * A_mid``, or ``A_last <= 1e-5 A_first`` (:data:`FLOOR`: the
+    response is down at the rounding level of a float32 policy). Peak-to-peak, so that a steady offset (a learned policy's trim) does not
     count as a non-decaying response. By ``T/2`` the faster modes have died out and the
     slowest (the one that crosses at a margin) dominates both late windows, so the last
     condition asks its growth rate to be below ``ln(decay_ratio) / (T/2)``: with
@@ -103,6 +103,10 @@ __all__ = [
 
 CONFIRMED = "linear audit confirmed"
 CONTRADICTED = "linear audit contradicted"
+#: A last window this far below the first counts as decayed: a float32 policy (SB3 casts
+#: observations to float32) keeps a settled loop moving at its rounding level, about 5e-7 of
+#: the first window at 1 % excitation for the reference PPO run.
+FLOOR = 1e-5
 #: Default excitations: 1 % and 100 % of the nominal curvature step 0.2 g / v^2.
 EXCITATIONS: tuple[float, ...] = (0.01, 1.0)
 
@@ -345,8 +349,8 @@ def decays(
     mid = np.ptp(dy[:, n // 2 - w : n // 2], axis=1)
     last = np.ptp(dy[:, -w:], axis=1)
     with np.errstate(invalid="ignore"):
-        gone = mid <= 1e-10 * first  # decayed to rounding by mid-horizon
-        return alive & (last < first) & (gone | (last < decay_ratio * mid))
+        floor = last <= FLOOR * first  # down at the policy's numerical resolution
+        return alive & (last < first) & (floor | (last < decay_ratio * mid))
 
 
 # ---------------------------------------------------------------------------------------

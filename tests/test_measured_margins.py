@@ -129,16 +129,16 @@ def test_delay_in_fine_steps_shifts_the_command():
 
 def test_decay_criterion():
     t = np.arange(0, 60, 0.02)
-    alive = np.ones(4, dtype=bool)
     dy = np.stack([
         np.exp(-0.05 * t) * np.sin(3 * t),  # decays
         np.exp(+0.01 * t) * np.sin(3 * t),  # grows slowly
         np.sin(3 * t),  # limit cycle
         1e-3 + np.exp(-0.2 * t) * np.sin(3 * t),  # decays to an offset
+        np.exp(-0.5 * t) * np.sin(3 * t) + 1e-9 * np.sin(40 * t),  # down to a rounding floor
     ])  # fmt: skip
-    ok = decays(dy, alive, 0.02, 6.0, 2.0, 0.99)
-    assert ok.tolist() == [True, False, False, True]
-    assert not decays(dy, np.zeros(4, dtype=bool), 0.02, 6.0, 2.0, 0.99).any()
+    ok = decays(dy, np.ones(5, dtype=bool), 0.02, 6.0, 2.0, 0.99)
+    assert ok.tolist() == [True, False, False, True, True]
+    assert not decays(dy, np.zeros(5, dtype=bool), 0.02, 6.0, 2.0, 0.99).any()
 
 
 def test_tanh_policy_measured_at_two_excitations(tmp_path):
