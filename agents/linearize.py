@@ -17,11 +17,27 @@ is a linear dynamic map of the raw signals and of the policy's own past commands
     \\xi_{k+1} = A_o \\xi_k + B_{oy} y_k + B_{o\\delta} \\delta_k, \\qquad
     o_k - b = C_o \\xi_k + D_{oy} y_k.
 
-Operating point
-    The lane centre on a straight road with zero history: every measurement and every past
-    command zero, except the speed entries, which equal the given ``v`` (all lags). Its
-    observation is ``o*``; the policy's output there is the *trim* ``delta* =
-    delta_max clip(pi(n(o*)))`` [rad] (a nonzero trim is a steady steering bias).
+Operating point (``at``)
+    ``at="zero"`` (default): the lane centre on a straight road with zero history: every
+    measurement and every past command zero, except the speed entries, which equal the
+    given ``v`` (all lags). ``at="equilibrium"``: the policy's own closed-loop equilibrium on
+    a straight road: the real policy runs in the env (noise off, no curvature, no adhesion
+    steps, steering-rate limit off, adhesion ``mu`` and actuator ``bandwidth_hz``) from the
+    lane centre until its observation settles (:func:`settle`), and the settled observation
+    is the point. A steady state on a straight road has ``r = beta = 0``, hence ``delta = 0``
+    (eq. 1), ``dpsi = 0`` and equal readings ``dy_S = dy_T = dy_CG`` in every lag: it is
+    the root ``dy_eq`` of the policy's straight-road command (:func:`policy_equilibrium`),
+    which is the check of the settled point. Either observation is ``o*``; the policy's
+    output there is the *trim* ``delta* = delta_max clip(pi(n(o*)))`` [rad] (a nonzero
+    trim at the lane centre is a steady steering bias; at the equilibrium it is ~0).
+Jacobian difference of the two points
+    ``||J_eq - J_zero||_2 / ||J_zero||_2`` over the entries other than the speed's
+    (:attr:`Linearization.jacobian_difference`), with ``J_eq`` at the equilibrium
+    observation (for ``at="zero"`` at ``o(dy_eq)`` from the root
+    :func:`policy_equilibrium`, no simulation; for ``at="equilibrium"`` at the settled
+    observation). Near 0: both points give the same controller; large: the trim's offset
+    moves the policy to where its gains differ, and the zero-history linearization
+    describes a point the policy does not sit at.
 Jacobian
     ``J = d a / d o`` at ``o*`` [1 per observation unit], by torch autograd through a
     float64 copy of the actor, including the VecNormalize clip (derivative 0 for an entry
@@ -39,13 +55,19 @@ LTI controller
     a discrete ``StateSpace`` at the env's ``dt`` with inputs the observed signals except
     ``v`` (its deviation is zero at fixed speed; ``rho_ref`` is the curvature-preview
     feedforward) and output ``delta``. The trim enters the affine form as the constant
-    input ``trim`` (= 1): state ``B_{o delta} delta*``, output ``delta*``
-    (:meth:`Linearization.affine_controller`).
+    input ``trim`` (= 1): state ``B_{o delta} delta_0``, output ``delta_0``
+    (:meth:`Linearization.affine_controller`), with ``delta_0 = delta* + K (o_0 - o*)``
+    the affine law's command at the zero-history lane-centre observation ``o_0``
+    (:attr:`Linearization.affine_trim`; ``= delta*`` for ``at="zero"``): the LTI form's
+    inputs and states are the raw signals and their history, all zero at the lane centre.
 Trim offset
     On a straight road the trim drives the car to a steady displacement. At steady state
     ``r = beta = 0`` requires ``delta = 0`` (eq. 1) and then ``dpsi = 0``, so
-    ``dy_S = dy_T = dy_CG`` and ``0 = delta* + (K_S(1) + K_T(1)) dy_S`` with ``K_S(1)``,
-    ``K_T(1)`` the DC gains of the controller from ``dy_S``, ``dy_T``. The offset is
+    ``dy_S = dy_T = dy_CG`` and ``0 = K_0(1) + (K_S(1) + K_T(1)) dy_S`` with ``K_S(1)``,
+    ``K_T(1)`` the DC gains of the controller from ``dy_S``, ``dy_T`` and ``K_0(1)`` that of
+    the affine form from its ``trim`` input: ``delta_0 / (1 - K O_delta(1))``, ``delta_0``
+    passed through the internal loop of the command history ``O_delta`` (``= delta_0``
+    without command history; for ``at="equilibrium"`` the offset is ~``dy_eq``). The offset is
     computed from the closed loop with the plant (ZOH at ``dt``) and this formula is its
     check. A controller with a pole at z = 1 (integral action) has offset 0. The real
     policy's own equilibrium (the displacement at which it commands 0) is reported next
@@ -72,19 +94,25 @@ from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.serialize import jsonify as _jsonify
 
 __all__ = [
+    "AT",
     "FD_STEPS",
     "FORMAT",
+    "Equilibrium",
     "JacobianCheck",
     "Linearization",
     "TrimOffset",
     "actor_function",
     "closed_loop",
     "discrete_plant",
+    "equilibrium_observation",
     "jacobian",
+    "jacobian_difference",
     "linearize",
     "operating_observation",
     "policy_equilibrium",
+    "quiet_env",
     "run_scenario",
+    "settle",
     "trim_offset",
 ]
 
@@ -94,6 +122,8 @@ FORMAT = "lanekeep.linearization/1"
 FD_STEPS: tuple[float, ...] = (1e-1, 1e-2, 1e-3, 1e-4)
 #: A controller eigenvalue within this distance of z = 1 counts as integral action.
 _INTEGRATOR_TOL = 1e-9
+#: Operating points of :func:`linearize` (module docstring).
+AT: tuple[str, ...] = ("zero", "equilibrium")
 
 
 # ---------------------------------------------------------------------------------------
@@ -275,7 +305,7 @@ class TrimOffset:
     offset_dy_S : float
         Steady ``dy_S`` [m] (NaN if the linear closed loop is unstable).
     offset_formula : float
-        ``-delta* / (K_S(1) + K_T(1))`` [m] (see the module docstring), its check.
+        ``-K_0(1) / (K_S(1) + K_T(1))`` [m] (see the module docstring), its check.
     integral_action : bool
         The controller has a pole at z = 1 (then the offset is 0).
     stable : bool
@@ -303,7 +333,7 @@ class TrimOffset:
 
 @dataclass
 class Linearization:
-    """The linearization of a deployed policy at the lane centre (module docstring).
+    """The linearization of a deployed policy at one operating point (module docstring).
 
     Attributes
     ----------
@@ -315,7 +345,7 @@ class Linearization:
     obs_names : tuple of str
         Observation entry names.
     obs_point : ndarray
-        ``o*`` (env observation units).
+        ``o*`` (env observation units): zero history, or the settled equilibrium (``at``).
     normalized_point : ndarray
         VecNormalize output at ``o*`` (before its clip).
     trim_action : float
@@ -329,7 +359,7 @@ class Linearization:
     gains : dict
         ``d delta / d(raw entry)`` by entry name [rad per raw unit, e.g. rad/m].
     trim_state : ndarray
-        State update of the trim per period, ``B_{o delta} delta*``.
+        State update of the trim per period, ``B_{o delta} delta_0`` (``affine_trim``).
     obs_clip_active : tuple of str
         Entries clipped by VecNormalize at ``o*`` (their derivative is 0).
     action_clip_active : bool
@@ -344,6 +374,27 @@ class Linearization:
         Speed range of the training scenario [m/s] (is ``v`` inside it?).
     source : str
         Run directory or description.
+    extra : dict
+        Further JSON-ready results (e.g. ``"validity"``).
+    at : str
+        Operating point, ``"zero"`` or ``"equilibrium"`` (:data:`AT`).
+    point_dy : float
+        Lateral displacement of the car's CG at the operating point [m] (0 for ``"zero"``;
+        the settled ``dy_CG`` for ``"equilibrium"``); episodes of :mod:`agents.validity`
+        start there.
+    settle_time_s : float
+        Time the policy took to settle (``"equilibrium"``) [s]; NaN for ``"zero"``.
+    affine_trim : float
+        ``delta_0 = delta* + K (o_0 - o*)`` [rad], the affine law's command at the
+        zero-history lane centre ``o_0`` (equals ``trim`` for ``"zero"``; NaN: ``trim``).
+    command_state : ndarray or None
+        ``B_{o delta}``: how a command enters the controller's states (its command
+        history) [state units per rad]; None if unknown (then taken as zero).
+    jacobian_difference : float
+        ``||J_eq - J_zero|| / ||J_zero||`` over the non-speed entries (module docstring);
+        NaN if the policy has no equilibrium within +-2 m.
+    equilibrium_dy : float
+        ``dy_eq`` [m] of that equilibrium (for ``"equilibrium"``: the settled ``dy_S``).
     """
 
     controller: ct.StateSpace
@@ -370,6 +421,19 @@ class Linearization:
     v_range: tuple[float, float]
     source: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    at: str = "zero"
+    point_dy: float = 0.0
+    settle_time_s: float = math.nan
+    affine_trim: float = math.nan
+    command_state: np.ndarray | None = None
+    jacobian_difference: float = math.nan
+    equilibrium_dy: float = math.nan
+
+    def __post_init__(self) -> None:
+        if self.at not in AT:
+            raise ValueError(f"at must be one of {AT}, got {self.at!r}")
+        if math.isnan(self.affine_trim):
+            self.affine_trim = float(self.trim)
 
     @property
     def geometry(self) -> SensorGeometry:
@@ -384,11 +448,12 @@ class Linearization:
         """The affine controller: :attr:`controller` with the extra constant input ``trim``.
 
         With ``trim = 1`` it is the linearized policy including its bias: output
-        ``delta* + delta_lin`` [rad], state update ``+ B_{o delta} delta*``.
+        ``delta_0 + delta_lin`` [rad], state update ``+ B_{o delta} delta_0``
+        (``delta_0 = affine_trim``, ``= delta*`` for ``at="zero"``).
         """
         K = self.controller
         B = np.hstack([K.B, self.trim_state.reshape(-1, 1)])
-        D = np.hstack([K.D, [[self.trim]]])
+        D = np.hstack([K.D, [[self.affine_trim]]])
         return ct.ss(
             K.A, B, K.C, D, K.dt,
             inputs=[*K.input_labels, "trim"], outputs=["delta"], states=K.state_labels,
@@ -403,13 +468,15 @@ class Linearization:
             {
                 "format": FORMAT,
                 "description": (
-                    "Linearized learned steering policy at the lane centre: "
-                    "x[k+1] = A x[k] + B u[k], delta[k] = C x[k] + D u[k] + trim_rad, with u "
-                    "the raw signals named in 'inputs' (SI units); the trim also adds "
-                    "trim_state to x[k+1]. Discrete, period dt [s]."
+                    "Linearized learned steering policy at the operating point 'at': "
+                    "x[k+1] = A x[k] + B u[k], delta[k] = C x[k] + D u[k] + affine_trim_rad, "
+                    "with u the raw signals named in 'inputs' (SI units, zero at the lane "
+                    "centre); the trim also adds trim_state to x[k+1]. Discrete, period "
+                    "dt [s]."
                 ),
                 "source": self.source,
                 "algo": self.algo,
+                "at": self.at,
                 "A": K.A.tolist(),
                 "B": K.B.tolist(),
                 "C": K.C.tolist(),
@@ -420,7 +487,10 @@ class Linearization:
                 "states": list(K.state_labels),
                 "operating_point": {
                     "v": self.v,
-                    "description": "lane centre, straight road, zero history",
+                    "at": self.at,
+                    "description": _AT_TEXT[self.at],
+                    "dy_CG_m": self.point_dy,
+                    "settle_time_s": self.settle_time_s,
                     "obs_names": list(self.obs_names),
                     "obs": self.obs_point.tolist(),
                     "normalized_obs": self.normalized_point.tolist(),
@@ -431,6 +501,7 @@ class Linearization:
                     "action": self.trim_action,
                     "actor_output": self.actor_output,
                     "trim_rad": self.trim,
+                    "affine_trim_rad": self.affine_trim,
                     "trim_state": self.trim_state.tolist(),
                     "offset": asdict(self.offset),
                 },
@@ -441,6 +512,17 @@ class Linearization:
                     "obs_clip_active": list(self.obs_clip_active),
                     "action_clip_active": self.action_clip_active,
                     "check": asdict(self.jacobian_check),
+                    "command_state": (
+                        None if self.command_state is None else self.command_state.tolist()
+                    ),
+                    "difference_equilibrium_zero": {
+                        "rel_norm": self.jacobian_difference,
+                        "equilibrium_dy_m": self.equilibrium_dy,
+                        "description": (
+                            "||J_eq - J_zero|| / ||J_zero|| over the non-speed entries, J_eq "
+                            "at the policy's straight-road equilibrium dy_eq"
+                        ),
+                    },
                 },
                 "env": {
                     "delta_max": self.delta_max,
@@ -500,6 +582,21 @@ class Linearization:
                 v_range=tuple(op["v_range_training"]),
                 source=str(data.get("source", "")),
                 extra=dict(data.get("extra", {})),
+                at=str(data.get("at", "zero")),
+                point_dy=_num(op.get("dy_CG_m", 0.0)),
+                settle_time_s=_num(op.get("settle_time_s")),
+                affine_trim=_num(tr.get("affine_trim_rad", tr["trim_rad"])),
+                command_state=(
+                    None
+                    if jac.get("command_state") is None
+                    else np.array(jac["command_state"], dtype=float)
+                ),
+                jacobian_difference=_num(
+                    jac.get("difference_equilibrium_zero", {}).get("rel_norm")
+                ),
+                equilibrium_dy=_num(
+                    jac.get("difference_equilibrium_zero", {}).get("equilibrium_dy_m")
+                ),
             )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"corrupt linearization data: missing or bad key {exc}") from None
@@ -507,6 +604,12 @@ class Linearization:
     def dumps(self) -> str:
         """:meth:`to_json` as a JSON string (strict JSON: no NaN/inf)."""
         return json.dumps(self.to_json(), indent=2, allow_nan=False)
+
+
+_AT_TEXT = {
+    "zero": "lane centre, straight road, zero history",
+    "equilibrium": "the policy's settled closed-loop equilibrium on a straight road",
+}
 
 
 def _num(x):
@@ -578,6 +681,163 @@ def _dc(sys: ct.StateSpace, j: int) -> float:
     return float(sys.C[0] @ x + sys.D[0, j])
 
 
+def quiet_env(policy, n_steps: int, *, rate_limit: bool = False):
+    """The run's env with sensor noise off, a 5 m lane margin and >= ``n_steps`` steps.
+
+    Parameters
+    ----------
+    policy : DeployedPolicy
+    n_steps : int
+        Steps the episode must allow (> 0).
+    rate_limit : bool
+        Keep the steering-rate limit (default off: the env is then the linear plant).
+    """
+    from lanekeep_env.env import LaneKeepEnv
+
+    if int(n_steps) < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps!r}")
+    sc = run_scenario(policy)
+    noise = {k: 0.0 for k in ("noise_dy_S", "noise_dy_T", "noise_r", "noise_v", "noise_rho_ref")}
+    sc = sc.replace(
+        **noise, lane_margin=5.0, episode_steps=max(int(n_steps) + 1, sc.episode_steps),
+        **({} if rate_limit else {"delta_rate_max": math.inf}),
+    )  # fmt: skip
+    return LaneKeepEnv(scenario=sc)
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """Where the real policy settles on a straight road (:func:`settle`).
+
+    Attributes
+    ----------
+    obs : ndarray
+        The settled observation (env observation units, float32 values).
+    dy_CG, dy_S : float
+        Settled lateral displacements of the CG and at the front sensor [m].
+    delta : float
+        Settled steering command [rad] (~0: eq. 1).
+    time_s : float
+        Time until the settling window was complete [s].
+    max_step_change : float
+        ``max |o_k - o_{k-1}|`` over the settling window [observation units].
+    """
+
+    obs: np.ndarray
+    dy_CG: float
+    dy_S: float
+    delta: float
+    time_s: float
+    max_step_change: float
+
+
+def settle(
+    policy,
+    v: float,
+    *,
+    mu: float = 1.0,
+    bandwidth_hz: float = ActuatorParams.bandwidth_hz,
+    t_max: float = 120.0,
+    tol: float = 1e-6,
+    window: float = 1.0,
+) -> Equilibrium:
+    """Run the real policy on a straight road from the lane centre until it settles.
+
+    Noise off, no curvature or adhesion steps, steering-rate limit off (:func:`quiet_env`),
+    initial state zero. Settled: every observation entry changed by less than ``tol`` per
+    step over the last ``window`` seconds.
+
+    Parameters
+    ----------
+    policy : DeployedPolicy
+    v : float
+        Speed [m/s] (> 0).
+    mu, bandwidth_hz : float
+        Adhesion in (0, 1] and actuator bandwidth [Hz] (the equilibrium does not depend on
+        them, the way there does).
+    t_max : float
+        Longest simulated time [s] (> 0).
+    tol : float
+        Per-step change that counts as settled [observation units] (> 0; the env's
+        observations are float32, whose spacing near 2 is 2.4e-7, and a float32 policy
+        keeps a settled loop moving at that level).
+    window : float
+        Length of the settled stretch [s] (> 0).
+
+    Raises
+    ------
+    ValueError
+        The policy does not settle within ``t_max`` (a limit cycle, a drift, an unstable
+        loop) or leaves the 5 m margin; the message names ``at='equilibrium'``.
+    """
+    v = check_v(v)
+    mu = check_mu(mu)
+    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    t_max = check_positive("t_max", t_max)
+    tol = check_positive("tol", tol)
+    window = check_positive("window", window)
+    n = round(t_max / policy.dt)
+    need = max(1, round(window / policy.dt))
+    env = quiet_env(policy, n)
+    opts = dict(
+        v0=v, mu0=mu, bandwidth_hz=bandwidth_hz, dy0=0.0, accel=0.0, rho_events=(),
+        mu_events=(),
+    )  # fmt: skip
+    obs, info = env.reset(seed=0, options=opts)
+    prev = np.asarray(obs, dtype=np.float64)
+    calm, worst = 0, 0.0
+    try:
+        for k in range(n):
+            a = float(np.squeeze(policy.action(prev)))
+            obs, _, terminated, _, info = env.step(np.array([a], dtype=np.float32))
+            o = np.asarray(obs, dtype=np.float64)
+            if terminated:
+                raise ValueError(
+                    f"at='equilibrium': the policy leaves the 5 m margin on a straight road at "
+                    f"v = {v:g} m/s after {(k + 1) * policy.dt:.3g} s (no equilibrium)"
+                )
+            step = float(np.max(np.abs(o - prev)))
+            if step < tol:
+                calm, worst = calm + 1, max(worst, step)
+            else:
+                calm, worst = 0, 0.0
+            prev = o
+            if calm >= need:
+                return Equilibrium(
+                    obs=o, dy_CG=float(info["dy_CG"]), dy_S=float(info["dy_S"]),
+                    delta=float(info["delta_cmd"]), time_s=(k + 1) * policy.dt,
+                    max_step_change=worst,
+                )  # fmt: skip
+    finally:
+        env.close()
+    raise ValueError(
+        f"at='equilibrium': the policy does not settle on a straight road at v = {v:g} m/s "
+        f"within t_max = {t_max:g} s (per-step changes below tol = {tol:g} obs units for "
+        f"only {calm * policy.dt:.3g} of the required {window:g} s, last {step:.3g}: a limit "
+        "cycle or a slow drift); linearize at='zero' instead"
+    )
+
+
+def equilibrium_observation(policy, v: float, dy: float) -> np.ndarray:
+    """Observation of a straight-road steady state at displacement ``dy`` [m].
+
+    Every displacement entry (``dy_S``, ``dy_T``, all lags) reads ``dy``; yaw rate,
+    curvature and past commands zero; speed ``v`` (module docstring).
+    """
+    b = policy.builder
+    o0 = operating_observation(policy, v)
+    disp = np.array([nm.split("[")[0] in ("dy_S", "dy_T") for nm in b.names])
+    return o0 + float(dy) * np.where(disp, 1.0 / b.scales, 0.0)
+
+
+def jacobian_difference(policy, J: np.ndarray, J_ref: np.ndarray) -> float:
+    """``||J - J_ref||_2 / ||J_ref||_2`` over the non-speed entries (inf if J_ref = 0 != J)."""
+    keep = np.array([not nm.startswith("v[") for nm in policy.builder.names])
+    d = float(np.linalg.norm((np.asarray(J) - np.asarray(J_ref))[keep]))
+    n = float(np.linalg.norm(np.asarray(J_ref)[keep]))
+    return d / n if n > 0 else (0.0 if d == 0 else math.inf)
+
+
 def policy_equilibrium(policy, v: float, span: float = 2.0) -> float:
     """Displacement [m] at which the policy commands 0 on a straight road (see TrimOffset).
 
@@ -639,8 +899,11 @@ def trim_offset(
         formula = 0.0
     else:
         dc_disp = sum(_dc(K, j) for j in disp)
-        formula = -lin.trim / dc_disp if dc_disp != 0.0 else math.nan
-        if lin.trim == 0.0:
+        # the trim's own DC gain through the command history (delta_0 without history)
+        aff = lin.affine_controller()
+        dc_trim = _dc(aff, list(aff.input_labels).index("trim"))
+        formula = -dc_trim / dc_disp if dc_disp != 0.0 else math.nan
+        if lin.affine_trim == 0.0:
             formula = 0.0
     P = discrete_plant(lin.v, mu, bandwidth_hz, lin.dt, lin.geometry)
     cl = closed_loop(lin.affine_controller(), P)
@@ -692,12 +955,13 @@ def linearize(
     policy,
     v: float,
     *,
+    at: str = "zero",
     mu: float = 1.0,
     bandwidth_hz: float = ActuatorParams.bandwidth_hz,
     fd_steps: tuple[float, ...] = FD_STEPS,
     source: str = "",
 ) -> Linearization:
-    """Linearize a deployed policy at the lane centre at speed ``v`` (module docstring).
+    """Linearize a deployed policy at speed ``v`` at the operating point ``at``.
 
     Parameters
     ----------
@@ -705,9 +969,12 @@ def linearize(
         From :func:`agents.policy.load_deployed` (or built directly).
     v : float
         Speed of the operating point [m/s] (> 0).
+    at : {"zero", "equilibrium"}
+        ``"zero"``: the lane centre with zero history; ``"equilibrium"``: where the real
+        policy settles on a straight road (:func:`settle`; module docstring).
     mu, bandwidth_hz : float
-        Plant (adhesion in (0, 1], actuator bandwidth [Hz]) for the trim offset; no policy
-        observes mu, so the controller does not depend on them.
+        Plant (adhesion in (0, 1], actuator bandwidth [Hz]) for the trim offset and the
+        settling run; no policy observes mu, so the controller does not depend on them.
     fd_steps : tuple of float
         Finite-difference step sizes [observation units] of the Jacobian check.
     source : str
@@ -716,15 +983,31 @@ def linearize(
     Returns
     -------
     Linearization
+
+    Raises
+    ------
+    ValueError
+        Bad ``v``, ``at``, ``mu``, ``bandwidth_hz`` or ``fd_steps``; for
+        ``at="equilibrium"`` also if the policy does not settle.
     """
     import torch
 
     v = check_v(v)
+    if at not in AT:
+        raise ValueError(f"at must be one of {', '.join(AT)}, got {at!r}")
+    mu = check_mu(mu)
+    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
     if not fd_steps:
         raise ValueError("fd_steps must hold at least one step size")
     b = policy.builder
     sc = run_scenario(policy)
-    o_star = operating_observation(policy, v)
+    o_zero = operating_observation(policy, v)
+    eq = None
+    if at == "equilibrium":
+        eq = settle(policy, v, mu=mu, bandwidth_hz=bandwidth_hz)
+        o_star = eq.obs
+    else:
+        o_star = o_zero
     std = np.sqrt(policy.obs_var + policy.epsilon)
     n_raw = (o_star - policy.obs_mean) / std
     clipped = tuple(nm for nm, x in zip(b.names, n_raw, strict=True) if abs(x) >= policy.clip_obs)
@@ -738,6 +1021,8 @@ def linearize(
     a_star, J = float(a_arr[0]), J_arr[0]
     sat = kind == "clip" and abs(actor_out) > 1.0
     trim = policy.delta_max * a_star
+    # the affine law's command at the zero-history lane centre (the LTI form's origin)
+    affine_trim = policy.delta_max * (a_star + float(J @ (o_zero - o_star)))
 
     # delta_k - delta* = K (o_k - o*), o_k - bias = C_o xi + D_oy y  (linear_map)
     M = b.linear_map()
@@ -760,6 +1045,17 @@ def linearize(
     gains = {nm: float(policy.delta_max * J[i] / b.scales[i]) for i, nm in enumerate(b.names)}
     sched = sum(g for nm, g in gains.items() if nm.startswith("v["))
     check = _fd_check(policy, o_star, J, fd_steps, copy_err)
+    # the other operating point, for the Jacobian difference
+    dy_root = policy_equilibrium(policy, v)
+    if eq is not None:
+        J_zero, dy_eq, J_eq = jacobian(policy, o_zero)[1][0], eq.dy_S, J
+    else:
+        J_zero, dy_eq = J, dy_root
+        J_eq = (
+            jacobian(policy, equilibrium_observation(policy, v, dy_root))[1][0]
+            if math.isfinite(dy_root) else None
+        )  # fmt: skip
+    jdiff = math.nan if J_eq is None else jacobian_difference(policy, J_eq, J_zero)
     lin = Linearization(
         controller=ctrl,
         v=v,
@@ -771,7 +1067,7 @@ def linearize(
         actor_output=actor_out,
         jacobian=J,
         gains=gains,
-        trim_state=(Bd[:, 0] * trim),
+        trim_state=(Bd[:, 0] * affine_trim),
         obs_clip_active=clipped,
         action_clip_active=bool(sat),
         jacobian_check=check,
@@ -784,7 +1080,14 @@ def linearize(
         d_t=float(sc.d_t),
         v_range=tuple(float(x) for x in sc.v_range),
         source=source,
+        at=at,
+        point_dy=0.0 if eq is None else eq.dy_CG,
+        settle_time_s=math.nan if eq is None else eq.time_s,
+        affine_trim=affine_trim,
+        command_state=Bd[:, 0].copy(),
+        jacobian_difference=jdiff,
+        equilibrium_dy=dy_eq,
     )
     off = trim_offset(lin, mu, bandwidth_hz)
-    lin.offset = dataclasses.replace(off, offset_policy=policy_equilibrium(policy, v))
+    lin.offset = dataclasses.replace(off, offset_policy=dy_root)
     return lin

@@ -8,7 +8,9 @@ For every controller (a registry name or a training run directory):
 - the paired evaluation in the env on the same seeded episodes
   (:func:`studies.evaluate.evaluate`);
 - for learned policies, the trim, the Jacobian check and the validity study of the
-  linearization at the focus point (:mod:`agents.linearize`, :mod:`agents.validity`).
+  linearization at the focus point (:mod:`agents.linearize`, :mod:`agents.validity`):
+  closed- and open-loop comparison, the loop's amplification and the case (the policy is
+  nonlinear / the loop is fragile / the linearization is trustworthy) in one sentence.
 
 :func:`write_comparison` writes ``report.md`` (with the figures), ``report.json`` and the PNG
 figures: heat maps of phase margin, damping and ‖H‖/bound over v x mu, loop Bode and
@@ -54,7 +56,7 @@ class Comparison:
     audits : dict name -> AuditGrid
     evaluation : EvaluationResult
     learned : dict name -> dict
-        Trim, Jacobian check, validity study (JSON-ready) and its one-line verdict.
+        Trim, Jacobian check, validity study (JSON-ready), its case and verdict sentence.
     focus : (v, mu, actuator_hz)
         Operating point of the overlaid Bode and pole figures and of the validity study.
     """
@@ -168,7 +170,8 @@ def summary_lines(cmp: Comparison) -> list[str]:
             f"{row['eval_mean_peak_dy_m']:.3f} m (CVaR {row['eval_cvar_peak_dy_m']:.3f} m)."
         )
         if name in cmp.learned:
-            s += f" Linearization: {cmp.learned[name]['verdict']}"
+            s += f" Linearization ({cmp.learned[name].get('case', '—')}): "
+            s += cmp.learned[name]["verdict"]
         lines.append(s)
     return lines
 

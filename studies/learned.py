@@ -1,6 +1,8 @@
 """The learned-policy sections of the audit and the comparison report: trim, Jacobian check
 and validity of the linearization at one operating point (:mod:`agents.linearize`,
-:mod:`agents.validity`).
+:mod:`agents.validity`): closed- and open-loop comparison, loop amplification, and the case
+(nonlinear controller, fragile loop, trustworthy) in one sentence,
+:meth:`agents.validity.ValidityStudy.verdict`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,11 @@ def validity_point(c: Controller, vs: list[float]) -> float:
 
 
 def learned_section(c: Controller, v: float, mu: float, actuator_hz: float) -> dict[str, Any]:
-    """Trim, offset, Jacobian check and validity study (JSON-ready) at (v, mu, actuator)."""
+    """Trim, offset, Jacobian check and validity study (JSON-ready) at (v, mu, actuator).
+
+    The linearization is the one the audit analyses (zero history, ``c.linearization``);
+    ``operating_point`` reports how far the policy's own equilibrium is from it.
+    """
     from agents.validity import validity_study
 
     lin = c.linearization(v)
@@ -38,6 +44,12 @@ def learned_section(c: Controller, v: float, mu: float, actuator_hz: float) -> d
         "v": v,
         "mu": mu,
         "actuator_hz": actuator_hz,
+        "operating_point": {
+            "at": lin.at,
+            "equilibrium_dy_m": lin.equilibrium_dy,
+            "jacobian_difference": lin.jacobian_difference,
+        },
+        "case": study.case,
         "trim": {
             "trim_rad": lin.trim,
             "trim_action": lin.trim_action,
@@ -58,6 +70,23 @@ def _fmt(x: Any, f: str) -> str:
     return format(x, f)
 
 
+_AT = {"zero": "zero history (the audit's)", "equilibrium": "the policy's equilibrium"}
+
+
+def _from(f: Any) -> str:
+    """The parting point as text: "from 0.05 x", or "not up to ..." for None and inf."""
+    if f is None or (isinstance(f, float) and not math.isfinite(f)):
+        return "not up to the largest step tried"
+    return f"from {f:.3g} x"
+
+
+def _pct(x: Any) -> str:
+    """A fraction as a percentage, two significant digits ("—" for None, inf, NaN)."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    return f"{100 * x:.2g} %"
+
+
 def learned_markdown(name: str, d: dict[str, Any], level: str = "###") -> list[str]:
     """Markdown lines of one learned section (from :func:`learned_section`)."""
     t, jc, off = d["trim"], d["trim"]["jacobian_check"], d["trim"]["offset"]
@@ -68,11 +97,32 @@ def learned_markdown(name: str, d: dict[str, Any], level: str = "###") -> list[s
         offset = f"{_fmt(off['offset_dy_S'], '.3e')} m"
     else:
         offset = "undefined (the linear closed loop is unstable)"
+    va = d["validity"]
+    op = d.get("operating_point", {})
+    amp = va.get("amplification") or {}
+    keep = {0.01, 0.1, 1.0, 2.0, va.get("parting_fraction"), va.get("open_loop_parting_fraction")}
+    steps = "; ".join(
+        f"{c['fraction']:.3g} x: {_pct(c['deviation'])} / {_pct(c.get('open_loop_deviation'))}"
+        for c in va["comparisons"]
+        if c["fraction"] in keep
+    )
     return [
         f"{level} {name}: trim and validity of the linearization",
         "",
         f"At v = {d['v']:g} m/s, µ = {d['mu']:g}, actuator {d['actuator_hz']:g} Hz.",
         "",
+        f"- **Case: {d.get('case', '—')}**. Curvature steps (× 0.2 g/v²), closed-loop deviation "
+        f"/ open-loop (controller) fidelity: {steps}. The closed loops part "
+        f"{_from(va.get('parting_fraction'))}, the controller alone "
+        f"{_from(va.get('open_loop_parting_fraction'))} (by more than "
+        f"{_pct(va.get('threshold'))}).",
+        f"- Loop amplification (linear loop): max|S| = {_fmt(amp.get('max_S'), '.3g')}, "
+        f"max|T| = {_fmt(amp.get('max_T'), '.3g')}; a 1 % change of the controller changes "
+        f"the curvature-step response by {_fmt(amp.get('step_change'), '.2g')} % "
+        f"(|H(jω)|: {_fmt(amp.get('H_change'), '.2g')} %).",
+        f"- Operating point: {_AT.get(op.get('at', 'zero'), '—')}; the policy's straight-road "
+        f"equilibrium Δy = {_fmt(op.get('equilibrium_dy_m'), '.3e')} m, where its Jacobian "
+        f"differs by {_pct(op.get('jacobian_difference'))} (‖J_eq − J_zero‖/‖J_zero‖).",
         f"- Trim: δ* = {_fmt(t['trim_rad'], '.3e')} rad (action {_fmt(t['trim_action'], '.3e')});"
         f" steady Δy_S offset on a straight road: {offset}; the policy's own equilibrium: "
         f"{_fmt(off['offset_policy'], '.3e')} m.",

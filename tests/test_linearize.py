@@ -280,3 +280,40 @@ def test_cli_linearize_writes_json(pd_policy, tmp_path, capsys):
     assert main(["linearize", str(tmp_path / "nope")]) == 2
     assert main(["linearize", str(run), "--out", str(tmp_path / "no" / "x.json")]) == 2
     assert not (tmp_path / "no").exists()
+
+
+def test_offset_formula_passes_the_trim_through_the_command_history():
+    """a = w.o + b with a weight c on delta[k-1]: at a straight-road steady state delta = 0,
+    so the command history is 0 and w_dy dy / 0.15 + b = 0 whatever c: dy = -0.15 b / w_dy.
+    The formula must pass the trim through the history's internal loop (factor 1/(1 - c))."""
+    bias = 0.015625
+    p = reference_policy({**W_PD, "delta[k-1]": 0.25}, bias=bias, env=ENV_PD)
+    lin = linearize(p, V)
+    dy = -0.15 * bias / (W_PD["dy_S[k]"] + W_PD["dy_S[k-1]"])
+    o = lin.offset
+    assert o.stable and not o.integral_action
+    assert o.offset_dy_S == pytest.approx(dy, rel=1e-9)
+    assert o.offset_formula == pytest.approx(dy, rel=1e-9)
+    assert o.offset_policy == pytest.approx(dy, rel=1e-5)
+
+
+def test_cli_linearize_at_equilibrium(tmp_path, capsys):
+    """--at equilibrium in the JSON and the text; the Jacobian difference of a biased tanh
+    law is (b/s)^2 (tests/test_validity_split.py derives it); --validity names the case."""
+    from studies.cli import main
+
+    s, b = 0.2, 0.015625
+    run = save_run(reference_policy(W_PD, env=ENV_PD, saturation=s, bias=b), tmp_path / "run")
+    assert main(["linearize", str(run), "--at", "equilibrium", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["at"] == "equilibrium" and d["operating_point"]["at"] == "equilibrium"
+    diff = d["jacobian"]["difference_equilibrium_zero"]["rel_norm"]
+    assert diff == pytest.approx((b / s) ** 2, rel=1e-4)
+    assert abs(d["trim"]["trim_rad"]) < 1e-7 and d["operating_point"]["dy_CG_m"] > 0.1
+    assert main(["linearize", str(run), "--validity"]) == 0
+    text = capsys.readouterr().out
+    assert "zero history at the lane centre" in text and "J_eq vs J_zero" in text
+    assert "open loop" in text and "max|S|" in text and "(case " in text
+    with pytest.raises(SystemExit):  # argparse: invalid choice, exit code 2
+        main(["linearize", str(run), "--at", "centre"])
+    assert "invalid choice" in capsys.readouterr().err

@@ -21,7 +21,11 @@ DESCRIPTION = (
     "linearization in closed loop for curvature steps of growing amplitude. The JSON's "
     "'loop' is the SISO loop L of the audit at the plant point (v, --mu, --actuator-hz), "
     "broken at the steering command and sampled as it runs, with its w-plane form for "
-    "control.stability_margins (see studies/loop_export.py)."
+    "control.stability_margins (see studies/loop_export.py). --at equilibrium linearizes at "
+    "the policy's own settled equilibrium on a straight road instead of zero history; both "
+    "report the Jacobian difference between the two points. --validity then separates the "
+    "policy's own nonlinearity (open loop, on its recorded observations) from the loop's "
+    "amplification (max|S|, max|T|) and names the case (agents/validity.py)."
 )
 
 
@@ -44,6 +48,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=10.0,
         help="actuator -3 dB bandwidth [Hz] > 0 of the plant point: trim offset, validity and "
         "the exported loop (default 10; --bandwidth-hz is the same option)",
+    )
+    p.add_argument(
+        "--at",
+        choices=("zero", "equilibrium"),
+        default="zero",
+        help="operating point: zero history at the lane centre (default, the audit's) or the "
+        "policy's settled straight-road equilibrium",
     )
     p.add_argument(
         "--which",
@@ -104,8 +115,9 @@ def run(args: argparse.Namespace) -> int:
     check_positive("--actuator-hz (actuator bandwidth [Hz])", args.bandwidth_hz)
     policy = load_deployed(Path(args.run), args.which)
     lin = linearize(
-        policy, args.v, mu=args.mu, bandwidth_hz=args.bandwidth_hz, source=str(args.run)
-    )
+        policy, args.v, at=args.at, mu=args.mu, bandwidth_hz=args.bandwidth_hz,
+        source=str(args.run),
+    )  # fmt: skip
     study = None
     if args.validity:
         from agents.validity import validity_study
@@ -124,6 +136,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"Linearization of {args.run} ({lin.algo.upper()}) at v = {lin.v:g} m/s")
     inside = "inside" if lin.v_in_training_range else "OUTSIDE"
     print(f"  training speeds:      {lin.v_range[0]:g}-{lin.v_range[1]:g} m/s ({inside})")
+    if lin.at == "equilibrium":
+        print(
+            f"  operating point:      the policy's equilibrium, dy_CG = {lin.point_dy:+.5f} m "
+            f"(settled after {lin.settle_time_s:.3g} s on a straight road)"
+        )
+    else:
+        print("  operating point:      zero history at the lane centre")
+    print(
+        "  J_eq vs J_zero:       ||J_eq - J_zero||/||J_zero|| = "
+        f"{_g(lin.jacobian_difference, '.3g')} "
+        f"(equilibrium dy = {_g(lin.equilibrium_dy, '+.5f')} m)"
+    )
     print(
         f"  trim:                 action {lin.trim_action:+.5f}, delta* = {lin.trim:+.6f} rad"
         f" ({math.degrees(lin.trim):+.4f} deg)"
@@ -163,9 +187,16 @@ def run(args: argparse.Namespace) -> int:
                                     ("left 5 m", s.terminated)) if f]  # fmt: skip
             print(
                 f"    {s.fraction:8.4g} x: dev dy_S {_g(s.deviation_dy_S, '.3%')}, "
-                f"delta {_g(s.deviation_delta, '.3%')}"
+                f"delta {_g(s.deviation_delta, '.3%')}; "
+                f"open loop {_g(s.open_loop_deviation, '.3%')}"
                 + (f" [{', '.join(flags)}]" if flags else "")
             )
+        a = study.amplification
+        print(
+            f"    loop amplification: max|S| {a.max_S:.3g} at {a.omega_S:.3g} rad/s, max|T| "
+            f"{a.max_T:.3g} at {a.omega_T:.3g} rad/s; X = {_g(a.step_change, '.3g')} "
+            f"(step), {_g(a.H_change, '.3g')} (|H|); case: {study.case}"
+        )
         sp = study.spread
         print(
             f"    Jacobian over a ball of {sp.radius:g} obs units: max ||J-J*||/||J*|| "
