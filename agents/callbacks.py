@@ -156,13 +156,24 @@ def evaluate_policy(
 
 class FixedSeedEvalCallback(BaseCallback):
     """Every ``eval_freq`` steps, evaluate the deterministic policy on the same seeds and keep
-    the best model (by mean reward) with its normalization statistics in ``best_dir``.
+    the best model with its normalization statistics in ``best_dir``.
+
+    Best: without ``audit``, the highest mean reward. With ``audit`` (margin-aware training,
+    a function returning the loop's worst values, :func:`agents.loop_training.audit_summary`),
+    the highest worst disk margin ``worst_disk_alpha`` among the evaluations that meet the
+    time-domain requirement (no lane departure and max peak |dy_S| <= ``dy_limit_m`` on the
+    evaluation episodes); while none meets it, the highest mean reward.
 
     Results are appended to ``log_path`` (CSV: steps, mean_reward, mean/max peak |dy_S|,
-    failures).
+    failures, and with ``audit`` its summary and ``meets_requirement``) and to TensorBoard.
     """
 
     FIELDS = ("steps", "mean_reward", "mean_peak_dy_S_m", "max_peak_dy_S_m", "failures")
+    AUDIT_FIELDS = (
+        "meets_requirement", "stable_points", "points", "worst_disk_alpha",
+        "worst_phase_margin_deg", "worst_gain_margin_up_db", "worst_gain_margin_down_db",
+        "least_damping", "worst_H_ratio",
+    )  # fmt: skip
 
     def __init__(
         self,
@@ -171,6 +182,8 @@ class FixedSeedEvalCallback(BaseCallback):
         eval_freq: int,
         best_dir: Path,
         log_path: Path,
+        audit: Callable[[], dict[str, float]] | None = None,
+        dy_limit_m: float = 0.15,
     ) -> None:
         super().__init__()
         self.make_env = make_env
@@ -178,23 +191,32 @@ class FixedSeedEvalCallback(BaseCallback):
         self.eval_freq = int(eval_freq)
         self.best_dir = Path(best_dir)
         self.log_path = Path(log_path)
-        self.best_reward = -np.inf
+        self.audit = audit
+        self.dy_limit_m = float(dy_limit_m)
+        self.fields = self.FIELDS + (self.AUDIT_FIELDS if audit is not None else ())
+        self.best_key: tuple[float, float] = (-np.inf, -np.inf)
         #: The log row (dict) of the best evaluation so far, or None.
         self.best_row: dict[str, float] | None = None
         self._next = 0
+
+    def _key(self, row: dict[str, float]) -> tuple[float, float]:
+        """Ranking: (requirement met, worst disk alpha) with ``audit``, else (0, reward)."""
+        if self.audit is None:
+            return (0.0, float(row["mean_reward"]))
+        meets = float(row["meets_requirement"])
+        return (meets, float(row["worst_disk_alpha"]) if meets else float(row["mean_reward"]))
 
     def _on_training_start(self) -> None:
         self._next = (int(self.model.num_timesteps) // self.eval_freq + 1) * self.eval_freq
         if self.log_path.exists():
             with self.log_path.open() as fh:
-                rows = list(csv.DictReader(fh))
+                rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
             if rows:
-                best = max(rows, key=lambda r: float(r["mean_reward"]))
-                self.best_reward = float(best["mean_reward"])
-                self.best_row = {k: float(v) for k, v in best.items()}
+                self.best_row = max(rows, key=self._key)
+                self.best_key = self._key(self.best_row)
         else:
             with self.log_path.open("w", newline="") as fh:
-                csv.writer(fh).writerow(self.FIELDS)
+                csv.writer(fh).writerow(self.fields)
 
     def evaluate(self) -> dict[str, float]:
         vecnorm = self.model.get_vec_normalize_env()
@@ -204,24 +226,30 @@ class FixedSeedEvalCallback(BaseCallback):
             action, _ = self.model.predict(o, deterministic=True)
             return action
 
-        return evaluate_policy(predict, self.make_env, self.seeds)
+        res = evaluate_policy(predict, self.make_env, self.seeds)
+        if self.audit is not None:
+            meets = res["failures"] == 0 and res["max_peak_dy_S_m"] <= self.dy_limit_m
+            res = {**res, "meets_requirement": float(meets), **self.audit()}
+        return res
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps < self._next:
             return True
         self._next += self.eval_freq
         res = self.evaluate()
+        row = {"steps": float(self.model.num_timesteps)} | {
+            k: float(res[k]) for k in self.fields[1:]
+        }
         with self.log_path.open("a", newline="") as fh:
-            csv.writer(fh).writerow(
-                [int(self.model.num_timesteps)] + [res[k] for k in self.FIELDS[1:]]
-            )
+            csv.writer(fh).writerow([int(row["steps"])] + [row[k] for k in self.fields[1:]])
         self.logger.record("eval/mean_reward", res["mean_reward"])
         self.logger.record("eval/max_peak_dy_S_m", res["max_peak_dy_S_m"])
-        if res["mean_reward"] > self.best_reward:
-            self.best_reward = res["mean_reward"]
-            self.best_row = {"steps": float(self.model.num_timesteps)} | {
-                k: float(res[k]) for k in self.FIELDS[1:]
-            }
+        if self.audit is not None:
+            for k in self.AUDIT_FIELDS:
+                self.logger.record(f"audit/{k}", float(res[k]))
+        key = self._key(row)
+        if key > self.best_key:
+            self.best_key, self.best_row = key, row
             self.best_dir.mkdir(parents=True, exist_ok=True)
             self.model.save(self.best_dir / ".model.zip")
             vecnorm = self.model.get_vec_normalize_env()

@@ -155,6 +155,10 @@ class TrainConfig:
         Scenario of the periodic evaluation (None: the training scenario).
     eval_env : dict
         Env kwargs of the evaluation, applied over ``env`` (which fixes the observation).
+    loop : dict
+        The loop loss of margin-aware training (:class:`agents.loop_loss.LoopSpec` fields;
+        empty: off). With it, the best model is chosen by the worst disk margin over the
+        loop's points among the evaluations that meet the time-domain requirement.
     """
 
     algo: str
@@ -169,6 +173,7 @@ class TrainConfig:
     eval_freq: int = 5000
     eval_scenario: str | None = None
     eval_env: dict[str, Any] = field(default_factory=dict)
+    loop: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -199,7 +204,9 @@ def resolve_config(
 ) -> TrainConfig:
     """Merge a preset with command-line values and validate the result."""
     base = load_preset(algo, scenario, preset)
-    unknown = sorted(set(base) - {"n_envs", "steps", "hyperparams", "env", "eval", "eval_freq"})
+    unknown = sorted(
+        set(base) - {"n_envs", "steps", "hyperparams", "env", "eval", "eval_freq", "loop"}
+    )
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
     hyper = {**(base.get("hyperparams") or {}), **(params or {})}
@@ -224,8 +231,15 @@ def resolve_config(
         raise ValueError(f"eval_freq must be >= 1, got {eval_freq}")
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
+    loop = dict(base.get("loop") or {})
+    if loop:
+        from .loop_loss import LoopSpec
+
+        if algo not in ("ppo", "sac"):
+            raise ValueError(f"preset {algo}/{preset}: the loop loss supports ppo and sac")
+        loop = LoopSpec.from_dict(loop).to_dict()  # validated, defaults filled in
     return TrainConfig(
         algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
         hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
-        eval_scenario=eval_scenario, eval_env=eval_env,
+        eval_scenario=eval_scenario, eval_env=eval_env, loop=loop,
     )  # fmt: skip

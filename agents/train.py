@@ -244,6 +244,25 @@ def _eval_env_factory(cfg: TrainConfig):
     return lambda: make_env(scenario, kwargs)
 
 
+def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
+    """Give ``model`` (LoopPPO / LoopSAC) its loop regularizer; return the audit function
+    of the evaluation callback (the loop's worst values at the current weights)."""
+    from lanekeep_env.params import SensorGeometry
+
+    from .loop_loss import LoopSpec
+    from .loop_training import LoopRegularizer, audit_summary
+
+    env = make_env(cfg.scenario, cfg.env)
+    u = env.unwrapped
+    reg = LoopRegularizer(
+        model, cfg.algo, LoopSpec.from_dict(cfg.loop), u.observation_builder,
+        SensorGeometry(d_s=u.scenario.d_s, d_t=u.scenario.d_t), u.delta_max, pretrain=pretrain,
+    )  # fmt: skip
+    env.close()
+    model.loop_regularizer = reg
+    return lambda: audit_summary(reg.metrics())
+
+
 def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Path, venv_raw):
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -325,7 +344,12 @@ def train(
     )
 
     out = Path(out)
-    cls = algo_class(cfg.algo)
+    if cfg.loop:
+        from .loop_training import loop_class
+
+        cls = loop_class(cfg.algo)
+    else:
+        cls = algo_class(cfg.algo)
     if cfg.steps <= 0:
         raise ValueError(f"--steps must be > 0, got {cfg.steps}")
     if resume:
@@ -401,9 +425,11 @@ def train(
     def elapsed() -> float:
         return wall_before + time.perf_counter() - t0
 
+    audit = _attach_loop(model, cfg, pretrain=ck is None) if cfg.loop else None
     evaluator = FixedSeedEvalCallback(
-        _eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv"
-    )
+        _eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv",
+        audit=audit,
+    )  # fmt: skip
     callbacks = [
         EpisodeLogCallback(out / "episodes.csv"),
         evaluator,

@@ -50,3 +50,47 @@ default:
     eval:   # best model chosen on the nominal case at v = 40 with abrupt mu steps
       scenario: nominal
       env: {mu_steps: [0, 2]}
+  robust:   # margin-aware: the reference structure plus the loop loss (agents/loop_loss.py)
+    # Same sensors, history, reward and evaluation as `reference`. After every PPO update,
+    # extra Adam steps on the actor's weights lower the loop loss: the linearization at the
+    # lane centre, closed around the 12 audit plants (v = 40 x mu 0.5..1 x 5/10 Hz, sampled
+    # as the env runs), pushed to spectral radius < 0.995, disk alpha >= 0.6, least damping
+    # >= 0.35, ||H|| <= 0.9 x bound (17), PM >= 42 deg and GM >= 7.5 dB (a little above the
+    # requirements, so that the worst point clears them). The Jacobian-consistency term keeps
+    # the policy near its linearization on the rollout's observations. The best model is the
+    # one with the highest worst disk margin among the evaluations meeting 0.15 m.
+    n_envs: 4
+    steps: !!float 1.0e6
+    eval_freq: 50000
+    hyperparams:
+      n_steps: 512
+      batch_size: 512
+      n_epochs: 10
+      learning_rate: !!float 3e-4
+      gamma: 0.99
+      gae_lambda: 0.95
+      ent_coef: 0.0
+      clip_range: 0.2
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
+    env:
+      v_range: [40.0, 40.0]
+      accel_prob: 0.0
+      observe: [dy_S, dy_T, r, rho_ref]
+      delta_max: 0.05
+      mu_steps: [0, 2]
+      reward_w_dy: 3.0
+      reward_w_jerk: 0.0
+    eval:
+      scenario: nominal
+      env: {mu_steps: [0, 2]}
+    loop:
+      v: [40.0]
+      mu: [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+      actuator_hz: [5.0, 10.0]
+      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
+                pm_min_deg: 42.0, gm_min_db: 7.5}
+      weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
+      steps: 2
+      learning_rate: !!float 3e-4
+      smoothness: 0.1
+      n_omega: 800

@@ -1,0 +1,182 @@
+"""The differentiable loop loss (agents/loop_loss.py) against the python-control audit,
+finite differences and a classical controller."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import control as ct
+import numpy as np
+import pytest
+import torch
+
+from agents.linearize import operating_observation
+from agents.loop_loss import (
+    LoopModel,
+    LoopSpec,
+    actor_forward,
+    loop_metrics,
+    loop_penalty,
+    policy_gain,
+)
+from agents.validity import reference_policy
+from lanekeep_env.controller import LTIController
+from lanekeep_env.params import SensorGeometry
+from studies.audit import audit_point
+
+V = 40.0
+#: PD on dy_S (history 1) with curvature feedforward, in observation units (see
+#: tests/test_linearize.py): stable at v = 40 m/s over mu 0.5-1, 5-10 Hz.
+W_PD = {"dy_S[k]": -0.5078125, "dy_S[k-1]": 0.5, "rho_ref[k]": 0.09375}
+ENV_PD = {"observe": ["dy_S", "v", "rho_ref"], "history": 1, "command_history": 1}
+SPEC = LoopSpec(v=(V,), mu=(0.5, 0.75, 1.0), actuator_hz=(5.0, 10.0), n_omega=3000)
+
+
+def _gain(policy) -> np.ndarray:
+    fn, kind = actor_forward(policy.model, "ppo")
+    o = operating_observation(policy, V)
+    K, _ = policy_gain(fn, kind, o, policy.obs_mean, policy.obs_var, policy.clip_obs,
+                       policy.epsilon, policy.delta_max)  # fmt: skip
+    return K
+
+
+def _model(policy) -> LoopModel:
+    return LoopModel(policy.builder, SensorGeometry(d_s=policy.d_s, d_t=policy.d_t), SPEC)
+
+
+def _as_audit(m) -> dict[str, float]:
+    f = lambda x: float(x.detach())  # noqa: E731
+    return {
+        "disk_margin_alpha": f(m["disk_alpha"]),
+        "phase_margin_deg": f(m["phase_margin_deg"]),
+        "gain_margin_db": 20 * math.log10(f(m["gain_margin_up"])),
+        "gain_margin_lower_db": (20 * math.log10(f(m["gain_margin_down"]))
+                                 if f(m["gain_margin_down"]) > 0 else -math.inf),
+        "min_damping": f(m["min_damping"]),
+        "H_ratio": f(m["H_ratio"]),
+    }  # fmt: skip
+
+
+def _audit_values(p) -> dict[str, float]:
+    return {
+        "disk_margin_alpha": p.disk_margin_alpha, "phase_margin_deg": p.phase_margin_deg,
+        "gain_margin_db": p.gain_margin_db, "gain_margin_lower_db": p.gain_margin_lower_db,
+        "min_damping": p.min_damping, "H_ratio": p.H_inf / p.H_bound,
+    }  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tanh_pd():
+    """The PD law behind a tanh unit: a nonlinear network whose Jacobian at o* is known."""
+    return reference_policy(W_PD, saturation=0.05, env=ENV_PD)
+
+
+def _known_pd(policy) -> LTIController:
+    """The same law as a classical discrete LTIController (its gains from the weights)."""
+    b = policy.builder
+    w = policy.model.policy.action_net.weight.detach().double().numpy()[0]
+    g = {nm: policy.delta_max * w[i] / b.scales[i] for i, nm in enumerate(b.names)}
+    K = ct.ss([[0.0]], [[1.0, 0.0]], [[g["dy_S[k-1]"]]], [[g["dy_S[k]"], g["rho_ref[k]"]]], 0.02)
+    return LTIController("pd_reference", ("dy_S", "rho_ref"), lambda v: K)
+
+
+def test_loss_metrics_equal_the_audit(tanh_pd):
+    """At every training plant: the loss's margins, damping and ||H|| equal the audit of the
+    same policy's linearization (python-control, lanekeep audit) within 1 %."""
+    from agents.policy import LearnedController
+
+    ctrl = LearnedController.__new__(LearnedController)
+    ctrl.policy, ctrl.name, ctrl.inputs = tanh_pd, "tanh_pd", tuple(tanh_pd.builder.signals)
+    ctrl._lti_cache = {}
+    ms = loop_metrics(_model(tanh_pd), _gain(tanh_pd))
+    assert len(ms) == len(SPEC.points)
+    for m in ms:
+        p = audit_point(ctrl, *m["point"], geometry=SensorGeometry(d_s=tanh_pd.d_s))
+        assert p.stable and m["stable"]
+        got, want = _as_audit(m), _audit_values(p)
+        for key, x in want.items():
+            if math.isinf(x):
+                assert math.isinf(got[key]), key
+            else:
+                assert got[key] == pytest.approx(x, rel=0.01), (m["point"], key)
+
+
+def test_exactly_linear_policy_loss_equals_the_classical_controllers_audit():
+    pol = reference_policy(W_PD, env=ENV_PD)
+    pd = _known_pd(pol)
+    ms = loop_metrics(_model(pol), _gain(pol))
+    loss, _ = loop_penalty(ms, SPEC)
+    rebuilt = []
+    for m in ms:
+        p = audit_point(pd, *m["point"])
+        got, want = _as_audit(m), _audit_values(p)
+        for key, x in want.items():
+            if math.isfinite(x):
+                assert got[key] == pytest.approx(x, rel=0.01), (m["point"], key)
+        rebuilt.append({
+            "point": m["point"], "stable": p.stable,
+            "spectral_radius": m["spectral_radius"].detach(),
+            "disk_alpha": torch.tensor(p.disk_margin_alpha),
+            "phase_margin_deg": torch.tensor(p.phase_margin_deg),
+            "gain_margin_up": torch.tensor(10 ** (p.gain_margin_db / 20)),
+            "gain_margin_down": torch.tensor(10 ** (p.gain_margin_lower_db / 20)),
+            "min_damping": torch.tensor(p.min_damping),
+            "H_ratio": torch.tensor(p.H_inf / p.H_bound),
+        })  # fmt: skip
+    from_audit, _ = loop_penalty(rebuilt, SPEC)
+    assert float(from_audit) > 0  # the targets are above this law: the penalty is active
+    assert float(loss.detach()) == pytest.approx(float(from_audit), rel=0.01)
+
+
+def test_loss_gradient_equals_finite_differences(tanh_pd):
+    """d loss / d weight by autograd against central differences (float64 copy)."""
+    pol = copy.copy(tanh_pd)
+    model = copy.deepcopy(tanh_pd.model)
+    model.policy.double()
+    for param in model.policy.parameters():
+        param.requires_grad_(True)
+    lm = _model(pol)
+    o = operating_observation(pol, V)
+    fn, kind = actor_forward(model, "ppo")
+
+    def loss() -> torch.Tensor:
+        K, _ = policy_gain(fn, kind, o, pol.obs_mean, pol.obs_var, pol.clip_obs, pol.epsilon,
+                           pol.delta_max, dtype=torch.float64)  # fmt: skip
+        return loop_penalty(loop_metrics(lm, K), SPEC)[0]
+
+    W = model.policy.mlp_extractor.policy_net[0].weight
+    A = model.policy.action_net.weight
+    model.policy.zero_grad()
+    loss().backward()
+    names = pol.builder.names
+    checks = [(W, (0, names.index(n))) for n in ("dy_S[k]", "dy_S[k-1]", "delta[k-1]")]
+    checks.append((A, (0, 0)))
+    h = 1e-6
+    for param, idx in checks:
+        g = float(param.grad[idx])
+        x0 = float(param.data[idx])
+        param.data[idx] = x0 + h
+        up = float(loss().detach())
+        param.data[idx] = x0 - h
+        down = float(loss().detach())
+        param.data[idx] = x0
+        fd = (up - down) / (2 * h)
+        assert abs(fd) > 1e-6  # the weight matters
+        assert g == pytest.approx(fd, rel=1e-4, abs=1e-8), idx
+
+
+def test_spec_validation():
+    with pytest.raises(ValueError, match="unknown key"):
+        LoopSpec.from_dict({"nope": 1})
+    with pytest.raises(ValueError, match="loop.targets"):
+        LoopSpec.from_dict({"targets": {"alpha": 0.5}})
+    with pytest.raises(ValueError, match="rho_max"):
+        LoopSpec.from_dict({"targets": {"rho_max": 1.2}})
+    with pytest.raises(ValueError, match="mu"):
+        LoopSpec.from_dict({"mu": [1.5]})
+    with pytest.raises(ValueError, match="loop.steps"):
+        LoopSpec.from_dict({"steps": -1})
+    d = LoopSpec.from_dict({"mu": 0.5, "targets": {"alpha_min": 0.7}}).to_dict()
+    assert d["mu"] == [0.5] and d["targets"]["alpha_min"] == 0.7
+    assert d["targets"]["zeta_min"] == LoopSpec().targets["zeta_min"]  # defaults kept
