@@ -169,13 +169,13 @@ def test_loss_gradient_equals_finite_differences(tanh_pd):
 def test_spec_validation():
     with pytest.raises(ValueError, match="unknown key"):
         LoopSpec.from_dict({"nope": 1})
-    with pytest.raises(ValueError, match="loop.targets"):
+    with pytest.raises(ValueError, match=r"loop\.targets"):
         LoopSpec.from_dict({"targets": {"alpha": 0.5}})
     with pytest.raises(ValueError, match="rho_max"):
         LoopSpec.from_dict({"targets": {"rho_max": 1.2}})
     with pytest.raises(ValueError, match="mu"):
         LoopSpec.from_dict({"mu": [1.5]})
-    with pytest.raises(ValueError, match="loop.steps"):
+    with pytest.raises(ValueError, match=r"loop\.steps"):
         LoopSpec.from_dict({"steps": -1})
     d = LoopSpec.from_dict({"mu": 0.5, "targets": {"alpha_min": 0.7}}).to_dict()
     assert d["mu"] == [0.5] and d["targets"]["alpha_min"] == 0.7
