@@ -31,8 +31,9 @@ Decay (the stability criterion)
     termination, lane margin 5 m), every sample is finite, ``A_last < A_first`` and
     ``A_last < decay_ratio * A_mid``, or ``A_last <= 1e-5 A_first`` (:data:`FLOOR`: the
     response is down at the rounding level of a float32 policy). Peak-to-peak, so that a
-    steady offset (a learned policy's trim) does not count as a non-decaying response. By ``T/2`` the faster modes have died out and the
-    slowest (the one that crosses at a margin) dominates both late windows, so the last
+    steady offset (a learned policy's trim) does not count as a non-decaying response. By
+    ``T/2`` the faster modes have died out and the slowest (the one that crosses at a
+    margin) dominates both late windows, so the last
     condition asks its growth rate to be below ``ln(decay_ratio) / (T/2)``: with
     ``decay_ratio = 0.99`` that bias is under 1e-3 1/s for the horizons here, and a limit
     cycle (an unstable linear loop bounded by a saturating policy) does not decay.
