@@ -128,3 +128,15 @@ def test_learned_run_directory_evaluates(tmp_path: Path):
                  event_time_range=(0.5, 3.0))  # fmt: skip
     assert r.controllers == [str(run), "lqg"]
     assert r.per_episode[str(run)][0].steps > 0
+
+
+def test_cli_env_kwargs_fix_the_speed(capsys):
+    """--env-kwargs as for `lanekeep train`: v_range:[40,40] evaluates at one speed."""
+    argv = ["evaluate", "lqg", "--episodes", "2", "--json", "--no-progress",
+            "--env-kwargs", "v_range:[40,40]"]  # fmt: skip
+    assert main(argv) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["scenario"]["v_range"] == [40.0, 40.0]
+    assert [r["v0"] for r in d["draws"]] == [40.0, 40.0]
+    assert main(["evaluate", "lqg", "--episodes", "1", "--env-kwargs", "nope:1"]) == 2
+    assert "nope" in capsys.readouterr().err

@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--cvar-alpha", dest="cvar_alpha", type=float, default=0.1,
         help="tail fraction of the CVaR, in (0, 1] (default 0.1: mean of the worst 10 %%)",
     )  # fmt: skip
+    p.add_argument(
+        "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        help="scenario fields over the preset, as for `lanekeep train` (e.g. v_range:[40,40])",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--out", metavar="DIR", default=None, help="write the report into DIR (new)")
@@ -43,6 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from agents.config import parse_overrides
     from studies.evaluate import evaluate
     from studies.evaluate_report import summary_table
     from studies.resolve import resolve_controller
@@ -55,10 +60,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    overrides = parse_overrides(args.env_kwargs, "--env-kwargs")
     controllers = [resolve_controller(spec) for spec in args.controllers]
     result = evaluate(
         controllers, args.scenario, args.episodes, args.seed,
-        cvar_alpha=args.cvar_alpha, progress=args.progress,
+        cvar_alpha=args.cvar_alpha, progress=args.progress, **overrides,
     )  # fmt: skip
     if args.out:
         from studies.evaluate_report import write_report
