@@ -90,6 +90,11 @@ class LoopSpec:
         Extra actor gradient steps on the loop loss after each SB3 update (0: off).
     every : int
         Take them after every ``every``-th update (SAC updates every env step).
+    start_steps : int
+        No loop steps before this many env steps: the RL objective alone first finds a
+        policy that stays in the lane, the loop loss then shapes its margins (the loss
+        applied from the first update kept PPO from learning to stay in the lane within
+        450k steps, seed 0).
     pretrain_steps : int
         Extra steps at the first update of a new run (after the first rollout, so that
         VecNormalize's statistics are those of real observations): a random actor's
@@ -122,6 +127,7 @@ class LoopSpec:
     coef: float = 1.0
     steps: int = 1
     every: int = 1
+    start_steps: int = 0
     pretrain_steps: int = 0
     smoothness: float = 0.0
     smoothness_samples: int = 256
@@ -157,7 +163,7 @@ class LoopSpec:
         check_positive("loop.damping_band_fraction", self.damping_band_fraction)
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:
             raise ValueError(f"loop.steps must be an integer >= 0, got {self.steps!r}")
-        for name in ("pretrain_steps", "smoothness_samples"):
+        for name in ("start_steps", "pretrain_steps", "smoothness_samples"):
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, int) or x < 0:
                 raise ValueError(f"loop.{name} must be an integer >= 0, got {x!r}")

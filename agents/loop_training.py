@@ -136,8 +136,11 @@ class LoopRegularizer:
         return raw[rng.choice(len(raw), size=k, replace=False)]
 
     def step(self) -> None:
-        """One round of extra actor steps (every ``spec.every`` calls; the first round of
-        a new run also takes ``spec.pretrain_steps``)."""
+        """One round of extra actor steps (from ``spec.start_steps`` env steps on, every
+        ``spec.every`` calls; the first round of a new run also takes
+        ``spec.pretrain_steps``)."""
+        if int(self.model.num_timesteps) < self.spec.start_steps:
+            return
         self._calls += 1
         n = self.spec.steps if (self._calls - 1) % self.spec.every == 0 else 0
         if self.pretrain_pending:

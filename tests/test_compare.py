@@ -71,6 +71,13 @@ def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
     assert data["evaluation"]["episodes"] == 2
     md = (out / "report.md").read_text()
     assert "![" in md and "lqg" in md and "At v = 40 m/s" in md and "- Trim:" in md
+    # linear audit vs measured: both controllers, both excitations, table and figure
+    assert "## Linear audit vs measured" in md and "margins_vs_linear.png" in names
+    pts = data["margins"]["points"]
+    assert {(p["controller"], p["excitation"]) for p in pts} == {
+        (c, e) for c in (str(linear_run), "lqg") for e in (0.01, 1.0)
+    }
+    assert all(p["verdict"] == "linear audit confirmed" for p in pts)  # both are linear
     # nothing is overwritten
     with pytest.raises(ValueError, match="--out"):
         write_comparison(cmp, out)

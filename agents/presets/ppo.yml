@@ -90,7 +90,8 @@ default:
       targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
                 pm_min_deg: 42.0, gm_min_db: 7.5}
       weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
-      steps: 2
-      learning_rate: !!float 3e-4
+      steps: 10
+      start_steps: 400000
+      learning_rate: !!float 1e-3
       smoothness: 0.1
       n_omega: 800
