@@ -103,7 +103,7 @@ def margins_target(controller) -> dict:
     pts = measure_margins([controller], [V], MU, HZ, (0.01, 1.0), progress=True)
     worst = 0.0
     for p in pts:
-        for k, r in p.ratio.items():
+        for r in p.ratio.values():
             if r is not None:
                 worst = max(worst, abs(r - 1.0))
     return {"worst_relative_difference": worst,
@@ -157,8 +157,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"validity: parting fraction {r['validity']['parting_fraction']}")
         if "margins" in r:
             m = r["margins"]
-            print(f"measured margins: worst relative difference {m['worst_relative_difference']:.3f}"
-                  f", confirmed {m['confirmed']}/{len(m['points'])}")
+            print(f"measured margins: worst relative difference "
+                  f"{m['worst_relative_difference']:.3f}, confirmed "
+                  f"{m['confirmed']}/{len(m['points'])}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "benchmark.json").write_text(
         json.dumps(results, indent=1, default=lambda x: None if isinstance(x, float)
