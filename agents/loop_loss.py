@@ -84,12 +84,22 @@ class LoopSpec:
     weights : dict
         Weight of each penalty (``stability``, ``disk``, ``damping``, ``H``, ``phase``,
         ``gain``), >= 0.
+    mode : str
+        ``"augment"``: the loop loss is added to the actor loss of SB3's own optimizer
+        steps (every ``every``-th step its gradient, times ``coef``, clipped to
+        ``grad_clip``, is added to the actor's gradient before the step: one optimizer, so
+        ``coef`` sets the trade-off between reward and margins). ``"steps"``: separate Adam
+        steps on the loop loss alone after each update (``steps``, ``learning_rate``; two
+        optimizers whose normalized steps fight, measured to lose against PPO's own).
     coef : float
-        Factor of the whole loop loss in each extra actor step.
+        Factor of the loop loss.
+    grad_clip : float
+        Largest norm of the loop loss's gradient added in ``augment`` mode.
     steps : int
-        Extra actor gradient steps on the loop loss after each SB3 update (0: off).
+        ``steps`` mode: extra actor gradient steps on the loop loss after each SB3 update.
     every : int
-        Take them after every ``every``-th update (SAC updates every env step).
+        ``augment``: every ``every``-th optimizer step; ``steps``: after every ``every``-th
+        update (SAC updates every env step).
     start_steps : int
         No loop steps before this many env steps: the RL objective alone first finds a
         policy that stays in the lane, the loop loss then shapes its margins (the loss
@@ -124,7 +134,9 @@ class LoopSpec:
     weights: Mapping[str, float] = field(default_factory=lambda: {
         "stability": 10.0, "disk": 1.0, "damping": 1.0, "H": 1.0, "phase": 1.0, "gain": 1.0,
     })  # fmt: skip
+    mode: str = "augment"
     coef: float = 1.0
+    grad_clip: float = 0.5
     steps: int = 1
     every: int = 1
     start_steps: int = 0
@@ -159,6 +171,9 @@ class LoopSpec:
         object.__setattr__(self, "targets", t)
         object.__setattr__(self, "weights", w)
         check_positive("loop.coef", self.coef)
+        check_positive("loop.grad_clip", self.grad_clip)
+        if self.mode not in ("augment", "steps"):
+            raise ValueError(f"loop.mode must be 'augment' or 'steps', got {self.mode!r}")
         check_positive("loop.learning_rate", self.learning_rate)
         check_positive("loop.damping_band_fraction", self.damping_band_fraction)
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:

@@ -1,10 +1,13 @@
 """Margin-aware training: the loop loss of :mod:`agents.loop_loss` in PPO and SAC.
 
-Mechanism: extra actor steps. After SB3's own update (every ``LoopSpec.every``-th call of
-``train()``), :class:`LoopRegularizer` takes ``LoopSpec.steps`` Adam steps on
-``coef * loop_penalty`` with respect to the actor's weights only (PPO: the policy MLP and
-the action head; SAC: the actor's MLP and mean head; the log-std, the critics and the
-value function are untouched). The loss is evaluated at the lane-centre operating point
+Mechanism (``LoopSpec.mode``): ``augment`` adds ``coef * loop_penalty`` to the actor loss of
+SB3's own optimizer steps (every ``every``-th step, by a thin wrapper of the actor's
+optimizer that adds the loop loss's gradient before the step; SB3 clips its own loss's
+gradient norm before that, the loop gradient is clipped separately to ``grad_clip``).
+``steps`` takes separate Adam steps on the loop loss after each SB3 update. Either acts on
+the actor's weights only (PPO: the policy MLP and the action head; SAC: the actor's MLP and
+mean head; the log-std, the critics and the value function are untouched). The loss is
+evaluated at the lane-centre operating point
 with the live VecNormalize statistics, so it acts on the deployed map.
 
 :class:`LoopPPO` and :class:`LoopSAC` are the SB3 classes with that hook; their saved
@@ -74,6 +77,7 @@ class LoopRegularizer:
                                                       builder.scales, strict=True)])  # fmt: skip
             self.models.append((LoopModel(builder, geometry, sub), o_star))
         self._calls = 0
+        self._samples_cache: np.ndarray | None = None
         #: Take ``spec.pretrain_steps`` at the next update (a new run, not a resumed one).
         self.pretrain_pending = bool(pretrain)
         self.last_terms: dict[str, float] = {}
@@ -135,6 +139,45 @@ class LoopRegularizer:
         k = min(len(raw), self.spec.smoothness_samples)
         return raw[rng.choice(len(raw), size=k, replace=False)]
 
+    def install(self) -> None:
+        """``augment`` mode: route the actor's optimizer steps through :meth:`augment`."""
+        if self.spec.mode != "augment":
+            return
+        pol = self.model.policy
+        owner = pol if self.algo == "ppo" else pol.actor
+        if not isinstance(owner.optimizer, _AugmentedOptimizer):
+            owner.optimizer = _AugmentedOptimizer(owner.optimizer, self)
+
+    def augment(self) -> None:
+        """Add ``coef * d loop / d weights`` (norm clipped) to the actor's gradients, every
+        ``spec.every``-th optimizer step from ``spec.start_steps`` env steps on."""
+        import torch
+
+        if int(self.model.num_timesteps) < self.spec.start_steps:
+            return
+        self._calls += 1
+        if (self._calls - 1) % self.spec.every:
+            return
+        loss, terms = self.loss(self._samples_cache)
+        grads = torch.autograd.grad(self.spec.coef * loss, self.params, allow_unused=True)
+        grads = [torch.zeros_like(p) if g is None else g for p, g in zip(self.params, grads,
+                                                                          strict=True)]
+        norm = torch.sqrt(sum((g.float() ** 2).sum() for g in grads))
+        scale = min(1.0, self.spec.grad_clip / (float(norm) + 1e-12))
+        for p, g in zip(self.params, grads, strict=True):
+            g = (g * scale).to(p.dtype)
+            p.grad = g if p.grad is None else p.grad + g
+        self.last_terms = {"total": float(loss.detach()), "grad_norm": float(norm), **terms}
+
+    def after_update(self) -> None:
+        """After an SB3 update: log; ``steps`` mode: the extra actor steps."""
+        if self.spec.mode == "steps":
+            self.step()
+        else:
+            self._samples_cache = self._samples()
+        for k, v in self.last_terms.items():
+            self.model.logger.record(f"loop/{k}", v)
+
     def step(self) -> None:
         """One round of extra actor steps (from ``spec.start_steps`` env steps on, every
         ``spec.every`` calls; the first round of a new run also takes
@@ -158,8 +201,6 @@ class LoopRegularizer:
             self.opt.step()
             self.last_terms = {"total": float(loss.detach()), **terms}
         self.model.policy.set_training_mode(was_training)
-        for k, v in self.last_terms.items():
-            self.model.logger.record(f"loop/{k}", v)
 
 
 def audit_summary(metrics) -> dict[str, float]:
@@ -188,6 +229,21 @@ def audit_summary(metrics) -> dict[str, float]:
     return worst
 
 
+class _AugmentedOptimizer:
+    """An SB3 optimizer whose ``step`` first adds the loop loss's gradient (every other
+    attribute, ``zero_grad``, ``state_dict``, ``param_groups``, is the wrapped optimizer's)."""
+
+    def __init__(self, inner, reg: LoopRegularizer) -> None:
+        self.inner, self.reg = inner, reg
+
+    def step(self, closure=None):
+        self.reg.augment()
+        return self.inner.step(closure)
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+
 class LoopPPO(PPO):
     """PPO with the loop loss's extra actor steps after each update."""
 
@@ -196,7 +252,7 @@ class LoopPPO(PPO):
     def train(self) -> None:
         super().train()
         if self.loop_regularizer is not None:
-            self.loop_regularizer.step()
+            self.loop_regularizer.after_update()
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "loop_regularizer"]
@@ -210,7 +266,7 @@ class LoopSAC(SAC):
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         super().train(gradient_steps, batch_size)
         if self.loop_regularizer is not None:
-            self.loop_regularizer.step()
+            self.loop_regularizer.after_update()
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "loop_regularizer"]

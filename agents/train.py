@@ -260,6 +260,7 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
     )  # fmt: skip
     env.close()
     model.loop_regularizer = reg
+    reg.install()
     return lambda: audit_summary(reg.metrics())
 
 
@@ -335,6 +336,8 @@ def train(
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
+
+    from lanekeep_env.serialize import jsonify
 
     from .callbacks import (
         CheckpointCallback,
@@ -482,6 +485,6 @@ def train(
         "best_eval": evaluator.best_row,
     }  # fmt: skip
     tmp_summary = out / ".summary.json"
-    tmp_summary.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp_summary.write_text(json.dumps(jsonify(summary), indent=2) + "\n")  # inf -> null
     tmp_summary.replace(out / "summary.json")
     return TrainResult(out, summary)

@@ -91,10 +91,10 @@ def validity_target(controller, audit: dict) -> dict:
     from agents.validity import validity_study
 
     worst = min(audit["per_point"], key=lambda p: p["disk_margin_alpha"] or 0.0)
-    st = validity_study(controller.policy, V, mu=worst["mu"], bandwidth_hz=worst["actuator_hz"])
-    d = st.to_json() if hasattr(st, "to_json") else {}
+    lin = controller.linearization(V)
+    st = validity_study(controller.policy, lin, mu=worst["mu"], bandwidth_hz=worst["actuator_hz"])
     return {"point": [V, worst["mu"], worst["actuator_hz"]],
-            "parting_fraction": getattr(st, "parting_fraction", None), "study": d}  # fmt: skip
+            "parting_fraction": st.parting_fraction, "verdict": st.verdict()}  # fmt: skip
 
 
 def margins_target(controller) -> dict:
@@ -154,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
               f" damping >= {a['least_damping']:.3f} (>= car D_p at {a['damping_at_least_car']}),"
               f" ||H||/bound <= {a['worst_H_ratio']:.3f}, every verdict at {a['all_verdicts']}")
         if "validity" in r:
-            print(f"validity: parting fraction {r['validity']['parting_fraction']}")
+            print(f"validity: closed loop parts at {r['validity']['parting_fraction']} x the "
+                  f"nominal step; {r['validity']['verdict']}")
         if "margins" in r:
             m = r["margins"]
             print(f"measured margins: worst relative difference "

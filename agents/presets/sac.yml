@@ -51,3 +51,43 @@ default:
     eval:
       scenario: nominal
       env: {mu_steps: [0, 2]}
+  robust:   # margin-aware: the SAC reference plus the loop loss (see ppo.yml, robust)
+    # SAC updates after every vector step, so the loop steps run every 25th update.
+    n_envs: 4
+    steps: !!float 1.5e5
+    eval_freq: 10000
+    hyperparams:
+      learning_rate: !!float 1e-3
+      buffer_size: 200000
+      learning_starts: 1000
+      batch_size: 256
+      gamma: 0.99
+      tau: 0.02
+      train_freq: 1
+      gradient_steps: 2
+      ent_coef: auto_0.001
+      use_sde: true
+      use_sde_at_warmup: true
+      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0}
+    env:
+      v_range: [40.0, 40.0]
+      accel_prob: 0.0
+      observe: [dy_S, dy_T, r, rho_ref]
+      delta_max: 0.05
+      mu_steps: [0, 2]
+      reward_w_dy: 3.0
+      reward_w_jerk: 0.0
+    eval:
+      scenario: nominal
+      env: {mu_steps: [0, 2]}
+    loop:
+      v: [40.0]
+      mu: [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+      actuator_hz: [5.0, 10.0]
+      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
+                pm_min_deg: 42.0, gm_min_db: 7.5}
+      steps: 5
+      every: 25
+      learning_rate: !!float 3e-4
+      smoothness: 0.1
+      n_omega: 800
