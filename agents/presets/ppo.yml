@@ -50,15 +50,21 @@ default:
     eval:   # best model chosen on the nominal case at v = 40 with abrupt mu steps
       scenario: nominal
       env: {mu_steps: [0, 2]}
-  robust:   # margin-aware: the reference structure plus the loop loss (agents/loop_loss.py)
-    # Same sensors, history, reward and evaluation as `reference`. After every PPO update,
-    # extra Adam steps on the actor's weights lower the loop loss: the linearization at the
-    # lane centre, closed around the 12 audit plants (v = 40 x mu 0.5..1 x 5/10 Hz, sampled
-    # as the env runs), pushed to spectral radius < 0.995, disk alpha >= 0.6, least damping
-    # >= 0.35, ||H|| <= 0.9 x bound (17), PM >= 42 deg and GM >= 7.5 dB (a little above the
-    # requirements, so that the worst point clears them). The Jacobian-consistency term keeps
-    # the policy near its linearization on the rollout's observations. The best model is the
-    # one with the highest worst disk margin among the evaluations meeting 0.15 m.
+  robust:   # margin-aware: the reference sensors and reward plus the loop loss (agents/loop_loss.py)
+    # The actor is linear in the (normalized) observation, a = W o + b: the audited
+    # linearization is then the policy itself up to its action clip, and the loop loss shapes
+    # W directly; the critic stays a 64-64 MLP. The loop loss (mode augment) is added to the
+    # actor loss of every 4th PPO gradient step, its gradient clipped to norm 0.5 (coef 10
+    # makes it reach that clip whenever a target is missed): the linearization closed around
+    # the 12 audit plants (v = 40 x mu 0.5..1 x 5/10 Hz, sampled as the env runs) is pushed to
+    # spectral radius < 0.995, disk alpha >= 0.6, least damping >= 0.35, ||H|| <= 0.9 x bound
+    # (17), PM >= 42 deg, GM >= 7.5 dB (a little above the requirements). The best model is
+    # the one with the highest worst disk margin among the evaluations meeting 0.15 m.
+    # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` with separate
+    # Adam steps on the loop loss (2 x 3e-4 per update: worst alpha 0.06-0.31; 10 x 1e-3: no
+    # longer learns to stay in the lane; from 400k steps on: forgets it), and with the loss
+    # in the actor loss plus a Jacobian-consistency term (alpha 0.78 at 350k steps, then the
+    # network moved away from its linearization: alpha 0.2, PM < 0 at 750k).
     n_envs: 4
     steps: !!float 1.0e6
     eval_freq: 50000
@@ -71,7 +77,7 @@ default:
       gae_lambda: 0.95
       ent_coef: 0.0
       clip_range: 0.2
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
+      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
@@ -90,8 +96,10 @@ default:
       targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
                 pm_min_deg: 42.0, gm_min_db: 7.5}
       weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
+      mode: augment
+      coef: 10.0
+      grad_clip: 0.5
+      every: 4
       steps: 10
-      start_steps: 400000
       learning_rate: !!float 1e-3
-      smoothness: 0.1
       n_omega: 800
