@@ -160,9 +160,11 @@ class FixedSeedEvalCallback(BaseCallback):
 
     Best: without ``audit``, the highest mean reward. With ``audit`` (margin-aware training,
     a function returning the loop's worst values, :func:`agents.loop_training.audit_summary`),
-    the highest worst disk margin ``worst_disk_alpha`` among the evaluations that meet the
-    time-domain requirement (no lane departure and max peak |dy_S| <= ``dy_limit_m`` on the
-    evaluation episodes); while none meets it, the highest mean reward.
+    among the evaluations that meet the time-domain requirement (no lane departure and max
+    peak |dy_S| <= ``dy_limit_m`` on the evaluation episodes) those that also meet the loop
+    requirements (``meets_loop_requirements``) first, then the highest worst disk margin
+    ``worst_disk_alpha``; while none meets the time-domain requirement, the highest mean
+    reward. With ``audit`` the final model of a run is a candidate too (:meth:`offer`).
 
     Results are appended to ``log_path`` (CSV: steps, mean_reward, mean/max peak |dy_S|,
     failures, and with ``audit`` its summary and ``meets_requirement``) and to TensorBoard.
@@ -170,9 +172,9 @@ class FixedSeedEvalCallback(BaseCallback):
 
     FIELDS = ("steps", "mean_reward", "mean_peak_dy_S_m", "max_peak_dy_S_m", "failures")
     AUDIT_FIELDS = (
-        "meets_requirement", "stable_points", "points", "worst_disk_alpha",
-        "worst_phase_margin_deg", "worst_gain_margin_up_db", "worst_gain_margin_down_db",
-        "least_damping", "worst_H_ratio",
+        "meets_requirement", "meets_loop_requirements", "stable_points", "points",
+        "worst_disk_alpha", "worst_phase_margin_deg", "worst_gain_margin_up_db",
+        "worst_gain_margin_down_db", "least_damping", "worst_H_ratio",
     )  # fmt: skip
 
     def __init__(
@@ -194,17 +196,21 @@ class FixedSeedEvalCallback(BaseCallback):
         self.audit = audit
         self.dy_limit_m = float(dy_limit_m)
         self.fields = self.FIELDS + (self.AUDIT_FIELDS if audit is not None else ())
-        self.best_key: tuple[float, float] = (-np.inf, -np.inf)
+        self.best_key: tuple[float, float, float] = (-np.inf, -np.inf, -np.inf)
         #: The log row (dict) of the best evaluation so far, or None.
         self.best_row: dict[str, float] | None = None
         self._next = 0
 
-    def _key(self, row: dict[str, float]) -> tuple[float, float]:
-        """Ranking: (requirement met, worst disk alpha) with ``audit``, else (0, reward)."""
+    def _key(self, row: dict[str, float]) -> tuple[float, float, float]:
+        """Ranking: with ``audit``, (time-domain requirement met, loop requirements met,
+        worst disk alpha; the mean reward while the first is not met); else the reward."""
         if self.audit is None:
-            return (0.0, float(row["mean_reward"]))
-        meets = float(row["meets_requirement"])
-        return (meets, float(row["worst_disk_alpha"]) if meets else float(row["mean_reward"]))
+            return (0.0, 0.0, float(row["mean_reward"]))
+        env = float(row["meets_requirement"])
+        if not env:
+            return (0.0, 0.0, float(row["mean_reward"]))
+        return (env, float(row.get("meets_loop_requirements", 0.0)),
+                float(row["worst_disk_alpha"]))  # fmt: skip
 
     def _on_training_start(self) -> None:
         self._next = (int(self.model.num_timesteps) // self.eval_freq + 1) * self.eval_freq
@@ -247,6 +253,15 @@ class FixedSeedEvalCallback(BaseCallback):
         if self.audit is not None:
             for k in self.AUDIT_FIELDS:
                 self.logger.record(f"audit/{k}", float(res[k]))
+        self.offer(res)
+        return True
+
+    def offer(self, res: dict[str, float]) -> bool:
+        """Make the current model the best one if ``res`` (its evaluation) ranks higher;
+        True if it did. The final model of a run is offered too."""
+        row = {"steps": float(self.model.num_timesteps)} | {
+            k: float(res[k]) for k in self.fields[1:]
+        }
         key = self._key(row)
         if key > self.best_key:
             self.best_key, self.best_row = key, row
@@ -257,7 +272,8 @@ class FixedSeedEvalCallback(BaseCallback):
                 vecnorm.save(str(self.best_dir / ".vecnormalize.pkl"))
                 (self.best_dir / ".vecnormalize.pkl").replace(self.best_dir / "vecnormalize.pkl")
             (self.best_dir / ".model.zip").replace(self.best_dir / "model.zip")
-        return True
+            return True
+        return False
 
 
 class CheckpointCallback(BaseCallback):

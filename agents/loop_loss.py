@@ -117,6 +117,12 @@ class LoopSpec:
         Observations drawn for that term per step.
     learning_rate : float
         Adam step size of those steps.
+    requirements : dict
+        The requirement levels of the checkpoint choice (:func:`agents.loop_training.meets`):
+        every point stable, worst phase margin >= ``pm_min_deg``, gain margins >=
+        ``gm_min_db`` up and down, disk alpha >= ``alpha_min``, least damping >= ``zeta_min``,
+        ``||H|| / bound <= H_ratio_max`` (defaults: the musts of the margin-aware training,
+        PM 35 deg, GM 6 dB, alpha 0.5, damping 0.3, ||H|| <= bound (17)).
     n_omega : int
         Frequency grid points (log-spaced from 1e-3 rad/s to the Nyquist frequency).
     damping_band_fraction : float
@@ -133,6 +139,10 @@ class LoopSpec:
     })  # fmt: skip
     weights: Mapping[str, float] = field(default_factory=lambda: {
         "stability": 10.0, "disk": 1.0, "damping": 1.0, "H": 1.0, "phase": 1.0, "gain": 1.0,
+    })  # fmt: skip
+    requirements: Mapping[str, float] = field(default_factory=lambda: {
+        "alpha_min": 0.5, "zeta_min": 0.3, "H_ratio_max": 1.0, "pm_min_deg": 35.0,
+        "gm_min_db": 6.0,
     })  # fmt: skip
     mode: str = "augment"
     coef: float = 1.0
@@ -162,6 +172,17 @@ class LoopSpec:
             for k, x in table.items():
                 if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
                     raise ValueError(f"loop.{name}.{k} must be a finite number >= 0, got {x!r}")
+        req_keys = ("alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db")
+        unknown = sorted(set(self.requirements) - set(req_keys))
+        if unknown:
+            raise ValueError(f"loop.requirements: unknown key(s) {unknown}; allowed: "
+                             f"{list(req_keys)}")  # fmt: skip
+        req = {**LoopSpec.__dataclass_fields__["requirements"].default_factory(),
+               **self.requirements}  # fmt: skip
+        for k, x in req.items():
+            if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
+                raise ValueError(f"loop.requirements.{k} must be a finite number >= 0, got {x!r}")
+        object.__setattr__(self, "requirements", req)
         t = {**LoopSpec.__dataclass_fields__["targets"].default_factory(), **self.targets}
         w = {**LoopSpec.__dataclass_fields__["weights"].default_factory(), **self.weights}
         if not 0 < t["rho_max"] < 1:

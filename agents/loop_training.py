@@ -26,7 +26,7 @@ from lanekeep_env.params import SensorGeometry
 
 from .loop_loss import LoopModel, LoopSpec, actor_forward, loop_metrics, loop_penalty, policy_gain
 
-__all__ = ["LoopPPO", "LoopRegularizer", "LoopSAC", "audit_summary", "loop_class"]
+__all__ = ["LoopPPO", "LoopRegularizer", "LoopSAC", "audit_summary", "loop_class", "meets"]
 
 
 def _actor_parameters(model, algo: str) -> list:
@@ -201,6 +201,21 @@ class LoopRegularizer:
             self.opt.step()
             self.last_terms = {"total": float(loss.detach()), **terms}
         self.model.policy.set_training_mode(was_training)
+
+
+def meets(summary: dict[str, float], requirements: dict[str, float]) -> bool:
+    """Whether the worst values of :func:`audit_summary` meet ``requirements``
+    (:attr:`agents.loop_loss.LoopSpec.requirements`)."""
+    r = requirements
+    return bool(
+        summary["stable_points"] == summary["points"]
+        and summary["worst_phase_margin_deg"] >= r["pm_min_deg"]
+        and summary["worst_gain_margin_up_db"] >= r["gm_min_db"]
+        and summary["worst_gain_margin_down_db"] <= -r["gm_min_db"]
+        and summary["worst_disk_alpha"] >= r["alpha_min"]
+        and summary["least_damping"] >= r["zeta_min"]
+        and summary["worst_H_ratio"] <= r["H_ratio_max"]
+    )
 
 
 def audit_summary(metrics) -> dict[str, float]:

@@ -250,7 +250,7 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
     from lanekeep_env.params import SensorGeometry
 
     from .loop_loss import LoopSpec
-    from .loop_training import LoopRegularizer, audit_summary
+    from .loop_training import LoopRegularizer, audit_summary, meets
 
     env = make_env(cfg.scenario, cfg.env)
     u = env.unwrapped
@@ -261,7 +261,12 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
     env.close()
     model.loop_regularizer = reg
     reg.install()
-    return lambda: audit_summary(reg.metrics())
+
+    def audit() -> dict[str, float]:
+        summary = audit_summary(reg.metrics())
+        return {**summary, "meets_loop_requirements": float(meets(summary, reg.spec.requirements))}
+
+    return audit
 
 
 def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Path, venv_raw):
@@ -471,6 +476,8 @@ def train(
     (out / ".model.zip").replace(out / "model.zip")
     (out / ".vecnormalize.pkl").replace(out / "vecnormalize.pkl")
     final_eval = evaluator.evaluate()
+    if audit is not None:  # margin-aware: the final model competes for best/ too
+        evaluator.offer(final_eval)
     if not (out / "best" / "model.zip").exists():
         (out / "best").mkdir(exist_ok=True)
         shutil.copy2(out / "model.zip", out / "best" / "model.zip")

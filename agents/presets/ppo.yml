@@ -57,9 +57,11 @@ default:
     # actor loss of every 4th PPO gradient step, its gradient clipped to norm 0.5 (coef 10
     # makes it reach that clip whenever a target is missed): the linearization closed around
     # the 12 audit plants (v = 40 x mu 0.5..1 x 5/10 Hz, sampled as the env runs) is pushed to
-    # spectral radius < 0.995, disk alpha >= 0.6, least damping >= 0.35, ||H|| <= 0.9 x bound
-    # (17), PM >= 42 deg, GM >= 7.5 dB (a little above the requirements). The best model is
-    # the one with the highest worst disk margin among the evaluations meeting 0.15 m.
+    # spectral radius < 0.995, disk alpha >= 0.6, least damping >= 0.35, ||H|| <= 0.7 x bound
+    # (17), PM >= 42 deg, GM >= 7.5 dB (above the requirements; with ||H|| <= 0.9 x bound
+    # the chosen model missed PM 35 deg by 0.9 deg and the bound by 3 %, seed 0). The best
+    # model: among the evaluations meeting 0.15 m, those meeting the loop requirements
+    # first, then the highest worst disk margin.
     # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` with separate
     # Adam steps on the loop loss (2 x 3e-4 per update: worst alpha 0.06-0.31; 10 x 1e-3: no
     # longer learns to stay in the lane; from 400k steps on: forgets it), and with the loss
@@ -93,7 +95,7 @@ default:
       v: [40.0]
       mu: [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
       actuator_hz: [5.0, 10.0]
-      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
+      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.7,
                 pm_min_deg: 42.0, gm_min_db: 7.5}
       weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
       mode: augment
