@@ -62,16 +62,17 @@ def test_bad_loop_config_names_the_key():
 
 @pytest.mark.slow
 def test_loop_loss_raises_the_worst_disk_margin(tmp_path):
-    """Same seed, same steps (150k, the reference PPO structure, 4 envs): the run with the
-    loop loss from the first update ends with a larger worst disk margin (python-control
-    audit of the final models at v = 40, mu 0.5 and 1, 5 Hz) than the run without it."""
-    loop = {**LOOP, "steps": 10}
+    """The robust preset (linear actor) with and without its loop loss, same seed, same
+    steps (400k): the run with the loss ends with a larger worst disk margin (python-control
+    audit of the final models at v = 40, mu 0.5 and 1, 5 and 10 Hz)."""
     alphas = {}
-    for name, spec in (("plain", None), ("loop", loop)):
-        cfg = resolve_config(algo="ppo", scenario="train", preset="reference", steps=150_000,
-                             seed=0, eval_episodes=1, eval_freq=75_000)  # fmt: skip
-        cfg = dataclasses.replace(cfg, loop=LoopSpec.from_dict(spec).to_dict() if spec else {})
+    for name in ("plain", "loop"):
+        cfg = resolve_config(algo="ppo", scenario="train", preset="robust", steps=400_000,
+                             seed=0, eval_episodes=1, eval_freq=200_000)  # fmt: skip
+        if name == "plain":
+            cfg = dataclasses.replace(cfg, loop={})
         train(cfg, tmp_path / name, progress=False)
-        g = audit_grid(LearnedController(tmp_path / name, "final"), [40.0], [0.5, 1.0], [5.0])
+        g = audit_grid(LearnedController(tmp_path / name, "final"), [40.0], [0.5, 1.0],
+                       [5.0, 10.0])  # fmt: skip
         alphas[name] = min(p.disk_margin_alpha for p in g.points)
     assert alphas["loop"] > alphas["plain"] + 0.05, alphas
