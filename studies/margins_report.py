@@ -55,6 +55,7 @@ def margins_plot(points: Sequence[MarginPoint]):
     """Measured against predicted margins, one panel per margin, one marker per controller
     (filled: smallest excitation, open: the others); the diagonal is agreement."""
     import matplotlib.pyplot as plt
+    from matplotlib import ticker
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     names = sorted({p.controller for p in points})
@@ -86,6 +87,10 @@ def margins_plot(points: Sequence[MarginPoint]):
             ax.set_yscale("log")
             ax.set_xlim(lo, hi)
             ax.set_ylim(lo, hi)
+            for axis in (ax.xaxis, ax.yaxis):  # plain numbers at 1, 2, 5 x 10^k
+                axis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+                axis.set_major_formatter(ticker.FormatStrFormatter("%.3g"))
+                axis.set_minor_formatter(ticker.NullFormatter())
         ax.set_xlabel(f"linear audit: {label}")
         ax.set_ylabel(f"measured: {label}")
         ax.grid(True, which="both", alpha=0.3)
