@@ -62,6 +62,9 @@ default:
     # the chosen model missed PM 35 deg by 0.9 deg and the bound by 3 %, seed 0). The best
     # model: among the evaluations meeting 0.15 m, those meeting the loop requirements
     # first, then the highest worst disk margin.
+    # delta_max 0.1 rad (reference: 0.05): with 0.05 the policy's steering clip was reached
+    # from 0.7 x the nominal curvature step on and its linearization held only up to 0.78 x;
+    # log_std_init -2.7 keeps the exploration noise in radians as with 0.05 and -2.0.
     # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` with separate
     # Adam steps on the loop loss (2 x 3e-4 per update: worst alpha 0.06-0.31; 10 x 1e-3: no
     # longer learns to stay in the lane; from 400k steps on: forgets it), and with the loss
@@ -79,12 +82,12 @@ default:
       gae_lambda: 0.95
       ent_coef: 0.0
       clip_range: 0.2
-      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
+      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.7}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
       observe: [dy_S, dy_T, r, rho_ref]
-      delta_max: 0.05
+      delta_max: 0.1
       mu_steps: [0, 2]
       reward_w_dy: 3.0
       reward_w_jerk: 0.0
