@@ -131,13 +131,16 @@ class LoopRegularizer:
         buf = buf if buf is not None else getattr(self.model, "replay_buffer", None)
         if buf is None:
             return None
-        obs = np.asarray(buf.observations)
-        obs = obs.reshape(-1, obs.shape[-1])
-        vn = self.model.get_vec_normalize_env()
-        raw = vn.unnormalize_obs(obs) if vn is not None else obs  # buffers hold normalized obs
+        obs = buf.observations  # (buffer size, n_envs, dim), a view
+        flat = obs.reshape(-1, obs.shape[-1])
+        filled = (buf.buffer_size if getattr(buf, "full", False) else buf.pos) * obs.shape[1]
+        if filled == 0:
+            return None
         rng = np.random.default_rng(self._calls)
-        k = min(len(raw), self.spec.smoothness_samples)
-        return raw[rng.choice(len(raw), size=k, replace=False)]
+        k = min(filled, self.spec.smoothness_samples)
+        picked = flat[rng.choice(filled, size=k, replace=False)]
+        vn = self.model.get_vec_normalize_env()
+        return vn.unnormalize_obs(picked) if vn is not None else picked  # buffers: normalized
 
     def install(self) -> None:
         """``augment`` mode: route the actor's optimizer steps through :meth:`augment`."""
@@ -173,7 +176,7 @@ class LoopRegularizer:
         """After an SB3 update: log; ``steps`` mode: the extra actor steps."""
         if self.spec.mode == "steps":
             self.step()
-        else:
+        elif self.spec.smoothness > 0:
             self._samples_cache = self._samples()
         for k, v in self.last_terms.items():
             self.model.logger.record(f"loop/{k}", v)

@@ -52,7 +52,8 @@ default:
       scenario: nominal
       env: {mu_steps: [0, 2]}
   robust:   # margin-aware: the SAC reference plus the loop loss (see ppo.yml, robust)
-    # SAC updates after every vector step, so the loop steps run every 25th update.
+    # The loop loss is added to every 25th actor step (SAC takes 2 per vector step).
+    # Not yet measured against the targets.
     n_envs: 4
     steps: !!float 1.5e5
     eval_freq: 10000
@@ -86,8 +87,8 @@ default:
       actuator_hz: [5.0, 10.0]
       targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
                 pm_min_deg: 42.0, gm_min_db: 7.5}
-      steps: 5
+      mode: augment
+      coef: 10.0
+      grad_clip: 0.5
       every: 25
-      learning_rate: !!float 3e-4
-      smoothness: 0.1
       n_omega: 800
