@@ -54,6 +54,13 @@ def _fmt(x, unit: str = "") -> str:
     return "none" if x is None else f"{x:.4g}{unit}"
 
 
+def _gm(x) -> str:
+    """A gain margin factor with its dB value (the audit's gain_margin_db)."""
+    import math
+
+    return "none" if x is None else f"{x:.4g} ({20 * math.log10(x):+.2f} dB)"
+
+
 def table(points) -> str:
     """The side-by-side table (Markdown) of measured and linear margins."""
     head = (
@@ -69,8 +76,8 @@ def table(points) -> str:
         stab = "" if p.stable_measured else " (unstable at k = 1)"
         rows.append(
             f"| {p.controller} | {p.v:g} | {p.mu:g} | {p.actuator_hz:g} | {p.excitation:g} "
-            f"| {_fmt(m.gain_margin_up)} / {_fmt(lin.gain_margin_up)} "
-            f"| {_fmt(m.gain_margin_down)} / {_fmt(lin.gain_margin_down)} "
+            f"| {_gm(m.gain_margin_up)} / {_gm(lin.gain_margin_up)} "
+            f"| {_gm(m.gain_margin_down)} / {_gm(lin.gain_margin_down)} "
             f"| {_fmt(m.delay_margin_s)} / {_fmt(lin.delay_margin_s)} | {ratios} "
             f"| {p.verdict}{stab} |"
         )
