@@ -108,3 +108,45 @@ default:
       steps: 10
       learning_rate: !!float 1e-3
       n_omega: 800
+  robust_speed:   # the robust preset over v = 20-40 m/s with the speed observed
+    # Same as robust, trained on v in [20, 40] m/s with v observed (a linear actor cannot
+    # schedule its gains on v: one law must meet the loop targets at every speed), the loop
+    # loss over v = 20, 30, 40 x mu 0.5, 0.75, 1 x 5/10 Hz, every 6th actor step.
+    n_envs: 4
+    steps: !!float 1.0e6
+    eval_freq: 50000
+    hyperparams:
+      n_steps: 512
+      batch_size: 512
+      n_epochs: 10
+      learning_rate: !!float 3e-4
+      gamma: 0.99
+      gae_lambda: 0.95
+      ent_coef: 0.0
+      clip_range: 0.2
+      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.7}
+    env:
+      v_range: [20.0, 40.0]
+      accel_prob: 0.0
+      observe: [dy_S, dy_T, r, v, rho_ref]
+      delta_max: 0.1
+      mu_steps: [0, 2]
+      reward_w_dy: 3.0
+      reward_w_jerk: 0.0
+    eval:
+      scenario: nominal
+      env: {mu_steps: [0, 2]}
+    loop:
+      v: [20.0, 30.0, 40.0]
+      mu: [0.5, 0.75, 1.0]
+      actuator_hz: [5.0, 10.0]
+      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.7,
+                pm_min_deg: 42.0, gm_min_db: 7.5}
+      weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
+      mode: augment
+      coef: 10.0
+      grad_clip: 0.5
+      every: 6
+      steps: 10
+      learning_rate: !!float 1e-3
+      n_omega: 800
