@@ -238,11 +238,9 @@ class LoopSpec:
 
 def _freqresp(A, B, C, D, dt: float, omega: np.ndarray) -> np.ndarray:
     """``C (zI - A)^-1 B + D`` at ``z = exp(j omega dt)``: (n_omega, outputs, inputs)."""
-    z = np.exp(1j * omega * dt)
-    n = A.shape[0]
-    Bz = np.broadcast_to(B, (len(z), *B.shape))
-    X = np.linalg.solve(z[:, None, None] * np.eye(n) - A[None], Bz)
-    return C[None] @ X + D[None]
+    from studies.audit import _freqresp as freqresp
+
+    return freqresp(ct.ss(A, B, C, D, dt), omega)
 
 
 class LoopModel:

@@ -35,7 +35,7 @@ import numpy as np
 
 from .params import SensorGeometry
 
-__all__ = ["SIGNALS", "BatchAct", "Controller", "LTIController", "check_command"]
+__all__ = ["SIGNALS", "BatchAct", "Controller", "LTIController", "check_command", "sampled"]
 
 #: A batched policy step: measurements by signal name, arrays (n,) -> commands (n,) [rad].
 BatchAct = Callable[[Mapping[str, np.ndarray]], np.ndarray]
@@ -49,6 +49,14 @@ SIGNALS: dict[str, str] = {
     "v": "speed [m/s]",
     "rho_ref": "curvature preview: road curvature at the CG's position [1/m]",
 }
+
+
+def sampled(sys: ct.StateSpace, dt: float, method: str = "tustin") -> ct.StateSpace:
+    """A continuous form (dt 0 or None) sampled at ``dt`` [s] by ``ct.sample_system`` with
+    ``method``, keeping the signal names."""
+    d = ct.sample_system(ct.ss(sys.A, sys.B, sys.C, sys.D, 0), dt, method=method)
+    return ct.ss(d.A, d.B, d.C, d.D, dt, inputs=list(sys.input_labels),
+                 outputs=list(sys.output_labels), name=sys.name)  # fmt: skip
 
 
 def check_command(delta: float, name: str = "delta") -> float:
@@ -115,11 +123,7 @@ class Controller(ABC):
         """
         sys = ct.ss(self.lti(v))
         if sys.dt is None or sys.dt == 0:
-            d = ct.sample_system(
-                ct.ss(sys.A, sys.B, sys.C, sys.D, 0), dt, method=self.method
-            )
-            return ct.ss(d.A, d.B, d.C, d.D, dt, inputs=list(sys.input_labels),
-                         outputs=list(sys.output_labels), name=sys.name)  # fmt: skip
+            return sampled(sys, dt, self.method)
         if not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
             raise ValueError(
                 f"dt: controller {self.name} is discrete with dt={sys.dt}, env dt={dt}"

@@ -91,7 +91,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from lanekeep_env.analysis import pole_pair
-from lanekeep_env.controller import Controller
+from lanekeep_env.controller import Controller, sampled
 from lanekeep_env.params import (
     ActuatorParams,
     SensorGeometry,
@@ -403,12 +403,11 @@ def controller_form(
     K = ct.ss(controller.lti(v) if K is None else K)
     if K.dt is True:
         raise ValueError(f"controller {controller.name}: LTI form needs a numeric dt, got True")
-    labels = {"inputs": list(K.input_labels), "outputs": list(K.output_labels)}
     if not K.dt:  # None (a static gain) or 0: continuous
-        K = ct.ss(K.A, K.B, K.C, K.D, 0, **labels)
         if st.control_dt > 0:
-            d = ct.sample_system(K, st.control_dt, method=getattr(controller, "method", "tustin"))
-            K = ct.ss(d.A, d.B, d.C, d.D, st.control_dt, **labels)
+            return sampled(K, st.control_dt, controller.method)
+        labels = {"inputs": list(K.input_labels), "outputs": list(K.output_labels)}
+        K = ct.ss(K.A, K.B, K.C, K.D, 0, **labels)
     return K
 
 
