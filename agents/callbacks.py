@@ -1,7 +1,7 @@
 """Training callbacks, one job each: progress bar, episode log, fixed-seed evaluation.
 
-All of them read the env's ``info["dy_S"]`` (true lateral displacement at the sensor [m]) to
-track the per-episode peak |dy_S|, the number the nominal requirement bounds (0.15 m).
+All of them report the per-episode peak |dy_S| (true lateral displacement at the sensor
+[m], the env's ``info["dy_S"]``), the number the nominal requirement bounds (0.15 m).
 """
 
 from __future__ import annotations
@@ -20,34 +20,27 @@ __all__ = [
     "FixedSeedEvalCallback",
     "ProgressCallback",
     "evaluate_policy",
+    "evaluate_policy_batched",
 ]
 
 
-class _EpisodeTracker:
-    """Per-env episode return, length and peak |dy_S| from the rollout locals.
+def _finished(dones, infos) -> list[tuple[float, int, float]]:
+    """(raw return, length [steps], peak |dy_S| [m]) of the episodes that ended this step.
 
-    The return and length are the raw ones of SB3's ``Monitor`` (``info["episode"]`` at the
-    end of an episode): the ``rewards`` of the rollout are VecNormalize-scaled.
+    From the episode records ``info["episode"]`` of the training envs
+    (:func:`agents.run_dir.make_training_env`: SB3's ``Monitor`` record plus
+    ``peak_dy_S_m``); the ``rewards`` of the rollout are VecNormalize-scaled.
     """
-
-    def __init__(self) -> None:
-        self.peak: np.ndarray | None = None
-
-    def update(self, dones, infos) -> list[tuple[float, int, float]]:
-        if self.peak is None:
-            self.peak = np.zeros(len(infos))
-        finished = []
-        for i, info in enumerate(infos):
-            dy = info.get("dy_S")
-            if dy is not None:
-                self.peak[i] = max(self.peak[i], abs(float(dy)))
-            if dones[i]:
-                ep = info.get("episode")
-                if ep is None:
-                    raise RuntimeError("training envs must be wrapped in a Monitor")
-                finished.append((float(ep["r"]), int(ep["l"]), float(self.peak[i])))
-                self.peak[i] = 0.0
-        return finished
+    finished = []
+    for i in np.flatnonzero(dones).tolist():
+        ep = infos[i].get("episode")
+        if ep is None or "peak_dy_S_m" not in ep:
+            raise RuntimeError(
+                "training envs must give episode records with peak_dy_S_m "
+                "(agents.run_dir.make_training_env)"
+            )
+        finished.append((float(ep["r"]), int(ep["l"]), float(ep["peak_dy_S_m"])))
+    return finished
 
 
 class ProgressCallback(BaseCallback):
@@ -57,7 +50,6 @@ class ProgressCallback(BaseCallback):
     def __init__(self, total_steps: int, window: int = 20) -> None:
         super().__init__()
         self.total_steps = int(total_steps)
-        self._tracker = _EpisodeTracker()
         self._recent: deque[tuple[float, float]] = deque(maxlen=window)
         self._bar = None
 
@@ -70,7 +62,7 @@ class ProgressCallback(BaseCallback):
         )  # fmt: skip
 
     def _on_step(self) -> bool:
-        done = self._tracker.update(self.locals["dones"], self.locals["infos"])
+        done = _finished(self.locals["dones"], self.locals["infos"])
         self._recent.extend(done)
         if self._bar is not None:
             if done and self._recent:
@@ -100,7 +92,6 @@ class EpisodeLogCallback(BaseCallback):
     def __init__(self, path: Path) -> None:
         super().__init__()
         self.path = Path(path)
-        self._tracker = _EpisodeTracker()
 
     def _on_training_start(self) -> None:
         if not self.path.exists():
@@ -108,7 +99,7 @@ class EpisodeLogCallback(BaseCallback):
                 csv.writer(fh).writerow(self.FIELDS)
 
     def _on_step(self) -> bool:
-        done = self._tracker.update(self.locals["dones"], self.locals["infos"])
+        done = _finished(self.locals["dones"], self.locals["infos"])
         if done:
             with self.path.open("a", newline="") as fh:
                 w = csv.writer(fh)
@@ -145,13 +136,50 @@ def evaluate_policy(
             peaks.append(peak)
     finally:
         env.close()
+    return _evaluation(rewards, peaks, fails)
+
+
+def _evaluation(rewards, peaks, failures: int) -> dict[str, float]:
+    """The evaluation's numbers from the episodes' rewards and peak |dy_S| [m]."""
     return {
         "mean_reward": float(np.mean(rewards)),
         "mean_peak_dy_S_m": float(np.mean(peaks)),
         "max_peak_dy_S_m": float(np.max(peaks)),
-        "failures": int(fails),
-        "episodes": len(seeds),
+        "failures": int(failures),
+        "episodes": len(rewards),
     }
+
+
+def evaluate_policy_batched(
+    predict: Callable[[np.ndarray], np.ndarray],
+    make_vec_env: Callable[[int], object],
+    seeds: list[int],
+) -> dict[str, float]:
+    """:func:`evaluate_policy` with the episodes run side by side in one vector env.
+
+    ``make_vec_env(n)`` returns a gymnasium ``VectorEnv`` of ``n`` envs whose
+    ``reset(seed=[s_0, ...])`` gives env ``i`` the episode of a single env reset with
+    ``s_i`` (:class:`lanekeep_env.vector_env.LaneKeepVectorEnv`); ``predict`` maps a batch of
+    raw observations to a batch of actions. Each env counts until its first episode ends.
+    The episodes, and so the result, are those of :func:`evaluate_policy` up to the float
+    rounding of a batched network forward (about 1e-7 in an action).
+    """
+    n = len(seeds)
+    venv = make_vec_env(n)
+    try:
+        obs, info = venv.reset(seed=[int(s) for s in seeds])
+        total = np.zeros(n)
+        peak = np.abs(np.asarray(info["dy_S"], dtype=float))
+        running, failed = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+        while running.any():
+            obs, r, terminated, truncated, info = venv.step(predict(obs))
+            total[running] += r[running]
+            np.maximum(peak, np.abs(info["dy_S"]), out=peak, where=running)
+            failed |= running & terminated
+            running &= ~(terminated | truncated)
+    finally:
+        venv.close()
+    return _evaluation(total, peak, int(failed.sum()))
 
 
 class FixedSeedEvalCallback(BaseCallback):
@@ -161,11 +189,15 @@ class FixedSeedEvalCallback(BaseCallback):
     Best: without ``audit``, the highest mean reward. With ``audit`` (margin-aware training,
     a function returning the loop's worst values, :func:`agents.loop_training.audit_summary`),
     among the evaluations that meet the time-domain requirement (no lane departure and max
-    peak |dy_S| <= ``dy_limit_m`` on the evaluation episodes) those that also meet the loop
+    peak |dy_S| <= ``dy_limit_m`` on the evaluation episodes; default None: the evaluation
+    env's own scenario limit, :attr:`lanekeep_env.scenarios.Scenario.pass_limit_m`) those
+    that also meet the loop
     requirements (``meets_loop_requirements``) first, then the highest worst disk margin
     ``worst_disk_alpha``; while none meets the time-domain requirement, the highest mean
     reward. With ``audit`` the final model of a run is a candidate too (:meth:`offer`).
 
+    The episodes run one after the other in ``make_env()`` (:func:`evaluate_policy`), or
+    side by side in ``make_vec_env(len(seeds))`` if given (:func:`evaluate_policy_batched`).
     Results are appended to ``log_path`` (CSV: steps, mean_reward, mean/max peak |dy_S|,
     failures, and with ``audit`` its summary and ``meets_requirement``) and to TensorBoard.
     """
@@ -185,21 +217,33 @@ class FixedSeedEvalCallback(BaseCallback):
         best_dir: Path,
         log_path: Path,
         audit: Callable[[], dict[str, float]] | None = None,
-        dy_limit_m: float = 0.15,
+        dy_limit_m: float | None = None,
+        make_vec_env: Callable[[int], object] | None = None,
     ) -> None:
         super().__init__()
         self.make_env = make_env
+        self.make_vec_env = make_vec_env
         self.seeds = list(seeds)
         self.eval_freq = int(eval_freq)
         self.best_dir = Path(best_dir)
         self.log_path = Path(log_path)
         self.audit = audit
-        self.dy_limit_m = float(dy_limit_m)
+        self.dy_limit_m = None if dy_limit_m is None else float(dy_limit_m)
         self.fields = self.FIELDS + (self.AUDIT_FIELDS if audit is not None else ())
         self.best_key: tuple[float, float, float] = (-np.inf, -np.inf, -np.inf)
         #: The log row (dict) of the best evaluation so far, or None.
         self.best_row: dict[str, float] | None = None
         self._next = 0
+
+    def pass_limit_m(self) -> float:
+        """``dy_limit_m``, or the evaluation env's scenario pass limit [m] (read once)."""
+        if self.dy_limit_m is None:
+            env = self.make_env()
+            try:
+                self.dy_limit_m = float(env.unwrapped.scenario.pass_limit_m)
+            finally:
+                env.close()
+        return self.dy_limit_m
 
     def _key(self, row: dict[str, float]) -> tuple[float, float, float]:
         """Ranking: with ``audit``, (time-domain requirement met, loop requirements met,
@@ -232,9 +276,12 @@ class FixedSeedEvalCallback(BaseCallback):
             action, _ = self.model.predict(o, deterministic=True)
             return action
 
-        res = evaluate_policy(predict, self.make_env, self.seeds)
+        if self.make_vec_env is not None:
+            res = evaluate_policy_batched(predict, self.make_vec_env, self.seeds)
+        else:
+            res = evaluate_policy(predict, self.make_env, self.seeds)
         if self.audit is not None:
-            meets = res["failures"] == 0 and res["max_peak_dy_S_m"] <= self.dy_limit_m
+            meets = res["failures"] == 0 and res["max_peak_dy_S_m"] <= self.pass_limit_m()
             res = {**res, "meets_requirement": float(meets), **self.audit()}
         return res
 

@@ -3,7 +3,8 @@
 Preset files live in ``agents/presets/<algo>.yml``, keyed by scenario with a ``default``
 fallback (rl-zoo3 style). Each scenario maps preset names to::
 
-    {n_envs: int, steps: int, hyperparams: {...SB3 kwargs...}, env: {...env kwargs...},
+    {n_envs: int, vec_env: batched | dummy, steps: int, hyperparams: {...SB3 kwargs...},
+     env: {...env kwargs...},
      eval: {scenario: str, env: {...}}}   # optional: where the periodic evaluation runs
 
 Overrides come as ``key:value`` strings (``learning_rate:1e-3``, ``policy_kwargs:{net_arch:
@@ -14,6 +15,7 @@ SB3 algorithm's constructor) is an error that names it.
 from __future__ import annotations
 
 import inspect
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from typing import Any
@@ -23,6 +25,7 @@ import yaml
 __all__ = [
     "ACTIVATIONS",
     "ALGOS",
+    "VEC_ENVS",
     "TrainConfig",
     "algo_class",
     "load_preset",
@@ -32,6 +35,10 @@ __all__ = [
 
 #: Supported algorithms.
 ALGOS = ("ppo", "sac", "td3")
+
+#: Backends of the training envs (:func:`agents.run_dir.make_training_env`): the compiled
+#: batch of :class:`lanekeep_env.sb3_vec_env.SB3VecEnv`, or a ``DummyVecEnv`` of single envs.
+VEC_ENVS = ("batched", "dummy")
 
 #: Names allowed for ``policy_kwargs.activation_fn`` in presets and overrides (YAML holds
 #: the name; :func:`sb3_hyperparams` gives SB3 the torch class).
@@ -93,11 +100,22 @@ def parse_overrides(items: list[str] | None, what: str) -> dict[str, Any]:
     return out
 
 
-def sb3_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
+def sb3_hyperparams(
+    hyperparams: dict[str, Any], observe: Sequence[str] | None = None
+) -> dict[str, Any]:
     """The keyword arguments for the SB3 constructor: ``policy_kwargs.activation_fn`` given
-    by name (:data:`ACTIVATIONS`) becomes the torch module class."""
+    by name (:data:`ACTIVATIONS`) becomes the torch module class, and
+    ``policy_kwargs.features_extractor_class`` given by name (:data:`agents.scheduled.
+    EXTRACTORS`) the extractor class, resolved against ``observe`` (the env's observed
+    signals)."""
     out = dict(hyperparams)
     pk = out.get("policy_kwargs")
+    if isinstance(pk, dict) and isinstance(pk.get("features_extractor_class"), str):
+        from .scheduled import resolve_extractor
+
+        if observe is None:
+            raise ValueError("sb3_hyperparams: a named features extractor needs observe")
+        pk = out["policy_kwargs"] = resolve_extractor(pk, observe)
     if isinstance(pk, dict) and isinstance(pk.get("activation_fn"), str):
         import torch.nn as nn
 
@@ -143,6 +161,9 @@ class TrainConfig:
         Seed of every random draw (env, network init, exploration, evaluation).
     n_envs : int
         Parallel training envs, >= 1.
+    vec_env : str
+        Backend of the training envs, one of :data:`VEC_ENVS` (the same trajectories for
+        a seed; ``batched`` is the faster). Saved runs without the key used ``dummy``.
     hyperparams : dict
         Keyword arguments of the SB3 algorithm.
     env : dict
@@ -174,6 +195,7 @@ class TrainConfig:
     eval_scenario: str | None = None
     eval_env: dict[str, Any] = field(default_factory=dict)
     loop: dict[str, Any] = field(default_factory=dict)
+    vec_env: str = "batched"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -184,7 +206,7 @@ class TrainConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"config: unknown key(s) {unknown}; allowed: {sorted(known)}")
-        return cls(**data)
+        return cls(**{"vec_env": "dummy", **data})  # runs saved before vec_env: dummy
 
 
 def resolve_config(
@@ -195,6 +217,7 @@ def resolve_config(
     steps: int | None = None,
     seed: int = 0,
     n_envs: int | None = None,
+    vec_env: str | None = None,
     params: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     eval_episodes: int = 5,
@@ -205,7 +228,8 @@ def resolve_config(
     """Merge a preset with command-line values and validate the result."""
     base = load_preset(algo, scenario, preset)
     unknown = sorted(
-        set(base) - {"n_envs", "steps", "hyperparams", "env", "eval", "eval_freq", "loop"}
+        set(base)
+        - {"n_envs", "vec_env", "steps", "hyperparams", "env", "eval", "eval_freq", "loop"}
     )
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
@@ -223,6 +247,9 @@ def resolve_config(
     n_envs = int(n_envs if n_envs is not None else base.get("n_envs", 1))
     if n_envs < 1:
         raise ValueError(f"--n-envs must be >= 1, got {n_envs}")
+    vec_env = vec_env if vec_env is not None else base.get("vec_env", "batched")
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"--vec-env must be one of {', '.join(VEC_ENVS)}, got {vec_env!r}")
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     if eval_freq is None:
@@ -241,5 +268,5 @@ def resolve_config(
     return TrainConfig(
         algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
         hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
-        eval_scenario=eval_scenario, eval_env=eval_env, loop=loop,
+        eval_scenario=eval_scenario, eval_env=eval_env, loop=loop, vec_env=vec_env,
     )  # fmt: skip

@@ -82,13 +82,13 @@ import copy
 import dataclasses
 import json
 import math
-import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import control as ct
 import numpy as np
 
+from lanekeep_env.loop_analysis import build_closed_loop, dc_gain, is_stable
 from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive, check_v
 from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.serialize import jsonify as _jsonify
@@ -641,7 +641,8 @@ def discrete_plant(
 
 
 def closed_loop(controller: ct.StateSpace, plant: ct.StateSpace) -> ct.StateSpace:
-    """Close ``delta = K y`` around the discrete plant (``ct.interconnect`` by signal name).
+    """Close ``delta = K y`` around the discrete plant: the loop-analysis core's closed loop
+    (:func:`lanekeep_env.loop_analysis.build_closed_loop`), outputs ``dy_S`` and ``delta``.
 
     Parameters
     ----------
@@ -654,31 +655,11 @@ def closed_loop(controller: ct.StateSpace, plant: ct.StateSpace) -> ct.StateSpac
     -------
     StateSpace
         Inputs ``rho_ref`` [1/m] (and ``trim`` if the controller has it), outputs ``dy_S``
-        [m] and ``delta`` [rad].
+        [m] and ``delta`` [rad]; states: the plant's, then the controller's.
     """
-    inputs = ["rho_ref"] + (["trim"] if "trim" in controller.input_labels else [])
-    K = ct.ss(controller, name="controller")
-    P = ct.ss(plant, name="plant")
-    with warnings.catch_warnings():  # the plant's other outputs are unused on purpose
-        warnings.filterwarnings("ignore", message="Unused output", category=UserWarning)
-        return ct.interconnect(
-            [P, K], inplist=inputs, inputs=inputs, outlist=["plant.dy_S", "controller.delta"],
-            outputs=["dy_S", "delta"], name="closed_loop",
-        )  # fmt: skip
-
-
-def _is_stable(sys: ct.StateSpace) -> bool:
-    p = np.linalg.eigvals(sys.A) if sys.nstates else np.array([])
-    return bool(np.all(np.abs(p) < 1.0))
-
-
-def _dc(sys: ct.StateSpace, j: int) -> float:
-    """DC gain z = 1 of a discrete single-output system from input ``j``."""
-    n = sys.nstates
-    if n == 0:
-        return float(sys.D[0, j])
-    x = np.linalg.solve(np.eye(n) - sys.A, sys.B[:, j])
-    return float(sys.C[0] @ x + sys.D[0, j])
+    T = build_closed_loop(ct.ss(controller), plant).T
+    return ct.ss(T.A, T.B, T.C[[0, 2]], T.D[[0, 2]], T.dt, inputs=list(T.input_labels),
+                 outputs=["dy_S", "delta"], name="closed_loop")  # fmt: skip
 
 
 def quiet_env(policy, n_steps: int, *, rate_limit: bool = False):
@@ -898,17 +879,17 @@ def trim_offset(
         dc_disp = math.inf
         formula = 0.0
     else:
-        dc_disp = sum(_dc(K, j) for j in disp)
+        dc_disp = sum(dc_gain(K, 0, j) for j in disp)
         # the trim's own DC gain through the command history (delta_0 without history)
         aff = lin.affine_controller()
-        dc_trim = _dc(aff, list(aff.input_labels).index("trim"))
+        dc_trim = dc_gain(aff, 0, list(aff.input_labels).index("trim"))
         formula = -dc_trim / dc_disp if dc_disp != 0.0 else math.nan
         if lin.affine_trim == 0.0:
             formula = 0.0
     P = discrete_plant(lin.v, mu, bandwidth_hz, lin.dt, lin.geometry)
     cl = closed_loop(lin.affine_controller(), P)
-    stable = _is_stable(cl)
-    offset = _dc(cl, list(cl.input_labels).index("trim")) if stable else math.nan
+    stable = is_stable(np.linalg.eigvals(cl.A), cl.dt)
+    offset = dc_gain(cl, 0, list(cl.input_labels).index("trim")) if stable else math.nan
     return TrimOffset(
         offset_dy_S=offset,
         offset_formula=formula,

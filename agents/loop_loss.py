@@ -21,7 +21,7 @@ Training plants
     ``rho_ref`` and ``v``) and to ``rho_ref`` (``rho_ref`` itself: 1).
 Loop
     ``L = -sum_s C_s P_s`` over the observed signals, broken at the steering command (the
-    audit's loop, :func:`studies.audit.build_closed_loop`); ``S = 1 / (1 + L)``.
+    audit's loop, :func:`lanekeep_env.loop_analysis.build_closed_loop`); ``S = 1 / (1 + L)``.
     ``H = dy_S / rho_ref = P_dyS,rho + P_dyS,delta (sum_s C_s P_s,rho) / (1 + L)``: the
     curvature response with the curvature-preview feedforward included.
 Metrics (per point, all torch scalars; the audit's definitions)
@@ -52,21 +52,51 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from lanekeep_env.loop_analysis import FEEDBACK_INPUTS, freqresp
 from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive, check_v
 from lanekeep_env.plant import PLANT_OUTPUTS, lateral_plant_ss
+from lanekeep_env.requirements import REQUIREMENTS
 
 __all__ = [
     "LoopModel",
     "LoopSpec",
     "actor_forward",
+    "default_requirements",
+    "default_targets",
     "loop_metrics",
     "loop_penalty",
     "policy_gain",
 ]
 
-_FEEDBACK = ("dy_S", "dy_T", "r")
 _TARGET_KEYS = ("rho_max", "alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db")
 _WEIGHT_KEYS = ("stability", "disk", "damping", "H", "phase", "gain")
+#: Least closed-loop damping the training asks [-]: a fixed stand-in for the audit's
+#: speed-dependent requirement (the open-loop car's D_p of eq. 22, ``Requirements`` notes).
+ZETA_MIN = 0.3
+#: Headroom of the default training targets over the requirements (the loss aims a little
+#: beyond what the checkpoint choice demands): [deg], [dB], [-], [-], [-].
+TARGET_HEADROOM = {"pm_min_deg": 3.0, "gm_min_db": 0.5, "alpha_min": 0.05, "zeta_min": 0.02,
+                   "H_ratio_max": -0.05}  # fmt: skip
+
+
+def default_requirements() -> dict[str, float]:
+    """The musts of the margin-aware training, from
+    :data:`~lanekeep_env.requirements.REQUIREMENTS`: PM, GM and disk margin as there,
+    ``||H|| <= bound (17)`` and damping :data:`ZETA_MIN`."""
+    return {
+        "alpha_min": REQUIREMENTS.disk_alpha_min,
+        "zeta_min": ZETA_MIN,
+        "H_ratio_max": 1.0,
+        "pm_min_deg": REQUIREMENTS.phase_margin_min_deg,
+        "gm_min_db": REQUIREMENTS.gain_margin_min_db,
+    }
+
+
+def default_targets() -> dict[str, float]:
+    """The default training targets: :func:`default_requirements` plus
+    :data:`TARGET_HEADROOM`, and the spectral-radius bound ``rho_max`` 0.995."""
+    req = default_requirements()
+    return {"rho_max": 0.995, **{k: req[k] + TARGET_HEADROOM[k] for k in req}}
 
 
 @dataclass(frozen=True)
@@ -121,29 +151,26 @@ class LoopSpec:
         The requirement levels of the checkpoint choice (:func:`agents.loop_training.meets`):
         every point stable, worst phase margin >= ``pm_min_deg``, gain margins >=
         ``gm_min_db`` up and down, disk alpha >= ``alpha_min``, least damping >= ``zeta_min``,
-        ``||H|| / bound <= H_ratio_max`` (defaults: the musts of the margin-aware training,
-        PM 35 deg, GM 6 dB, alpha 0.5, damping 0.3, ||H|| <= bound (17)).
+        ``||H|| / bound <= H_ratio_max`` (defaults: :func:`default_requirements`, the
+        PM, GM and disk margin of ``REQUIREMENTS``, damping :data:`ZETA_MIN`,
+        ||H|| <= bound (17)).
+        The default ``targets`` are these plus :data:`TARGET_HEADROOM`
+        (:func:`default_targets`).
     n_omega : int
         Frequency grid points (log-spaced from 1e-3 rad/s to the Nyquist frequency).
     damping_band_fraction : float
         Poles up to this fraction of the actuator bandwidth count for the damping (the
-        audit's ``AuditThresholds.damping_band_fraction``).
+        audit's, ``Requirements.damping_band_fraction``).
     """
 
     v: tuple[float, ...] = (40.0,)
     mu: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
     actuator_hz: tuple[float, ...] = (5.0, 10.0)
-    targets: Mapping[str, float] = field(default_factory=lambda: {
-        "rho_max": 0.995, "alpha_min": 0.55, "zeta_min": 0.32, "H_ratio_max": 0.95,
-        "pm_min_deg": 38.0, "gm_min_db": 6.5,
-    })  # fmt: skip
+    targets: Mapping[str, float] = field(default_factory=default_targets)
     weights: Mapping[str, float] = field(default_factory=lambda: {
         "stability": 10.0, "disk": 1.0, "damping": 1.0, "H": 1.0, "phase": 1.0, "gain": 1.0,
     })  # fmt: skip
-    requirements: Mapping[str, float] = field(default_factory=lambda: {
-        "alpha_min": 0.5, "zeta_min": 0.3, "H_ratio_max": 1.0, "pm_min_deg": 35.0,
-        "gm_min_db": 6.0,
-    })  # fmt: skip
+    requirements: Mapping[str, float] = field(default_factory=default_requirements)
     mode: str = "augment"
     coef: float = 1.0
     grad_clip: float = 0.5
@@ -155,7 +182,7 @@ class LoopSpec:
     smoothness_samples: int = 256
     learning_rate: float = 3e-4
     n_omega: int = 1500
-    damping_band_fraction: float = 0.5
+    damping_band_fraction: float = REQUIREMENTS.damping_band_fraction
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v", tuple(check_v(x) for x in self.v))
@@ -177,13 +204,12 @@ class LoopSpec:
         if unknown:
             raise ValueError(f"loop.requirements: unknown key(s) {unknown}; allowed: "
                              f"{list(req_keys)}")  # fmt: skip
-        req = {**LoopSpec.__dataclass_fields__["requirements"].default_factory(),
-               **self.requirements}  # fmt: skip
+        req = {**default_requirements(), **self.requirements}
         for k, x in req.items():
             if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
                 raise ValueError(f"loop.requirements.{k} must be a finite number >= 0, got {x!r}")
         object.__setattr__(self, "requirements", req)
-        t = {**LoopSpec.__dataclass_fields__["targets"].default_factory(), **self.targets}
+        t = {**default_targets(), **self.targets}
         w = {**LoopSpec.__dataclass_fields__["weights"].default_factory(), **self.weights}
         if not 0 < t["rho_max"] < 1:
             raise ValueError(f"loop.targets.rho_max must lie in (0, 1), got {t['rho_max']}")
@@ -238,8 +264,6 @@ class LoopSpec:
 
 def _freqresp(A, B, C, D, dt: float, omega: np.ndarray) -> np.ndarray:
     """``C (zI - A)^-1 B + D`` at ``z = exp(j omega dt)``: (n_omega, outputs, inputs)."""
-    from studies.audit import _freqresp as freqresp
-
     return freqresp(ct.ss(A, B, C, D, dt), omega)
 
 
@@ -291,7 +315,7 @@ class LoopModel:
             Pr = np.zeros((len(self.omega), S), complex)
             Cs = np.zeros((S, P.nstates))
             for j, s in enumerate(sig):
-                if s in _FEEDBACK:
+                if s in FEEDBACK_INPUTS:
                     Pd[:, j], Pr[:, j] = Pf[:, out[s], 0], Pf[:, out[s], 1]
                     Cs[j] = P.C[out[s]]
                 elif s == "rho_ref":
@@ -303,7 +327,7 @@ class LoopModel:
                 "dyS_r": torch.as_tensor(Pf[:, out["dy_S"], 1], dtype=c128),
                 "Ap": torch.as_tensor(P.A, dtype=f64), "Bd": torch.as_tensor(P.B[:, :1], dtype=f64),
                 "Cs": torch.as_tensor(Cs, dtype=f64),
-                "bound": 0.15 / (0.2 * 9.81 / v**2),
+                "bound": REQUIREMENTS.bound17(v),
                 "band": spec.damping_band_fraction * 2 * math.pi * hz,
             })  # fmt: skip
 

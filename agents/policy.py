@@ -23,30 +23,15 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
-import yaml
 
 from lanekeep_env.controller import Controller, check_command
 from lanekeep_env.observation import ObservationBuilder
 from lanekeep_env.params import SensorGeometry
 
 from .config import TrainConfig, algo_class
+from .run_dir import load_run_config, make_env
 
-__all__ = ["DeployedPolicy", "LearnedController", "load_deployed", "load_run_config"]
-
-
-def load_run_config(run_dir: Path) -> TrainConfig:
-    """The ``config.yml`` of a run directory (clear errors for missing or corrupt files)."""
-    run_dir = Path(run_dir)
-    path = run_dir / "config.yml"
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"run directory {run_dir} does not exist")
-    if not path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a run directory: no config.yml")
-    try:
-        data = yaml.safe_load(path.read_text())
-        return TrainConfig.from_dict(data)
-    except (yaml.YAMLError, TypeError, ValueError) as exc:
-        raise ValueError(f"corrupt run config {path}: {exc}") from None
+__all__ = ["DeployedPolicy", "LearnedController", "load_deployed"]
 
 
 @dataclass
@@ -107,8 +92,6 @@ class DeployedPolicy:
 def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
     """Load the deployed policy of a run: ``which`` is ``"best"`` or ``"final"``."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    from .train import make_env
 
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)

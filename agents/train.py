@@ -1,18 +1,8 @@
 """``lanekeep train``: train an SB3 steering policy on LaneKeep-v0 and write a run directory.
 
-Run directory layout (everything needed to rebuild the deployed policy)::
-
-    config.yml          resolved TrainConfig (algo, scenario, preset, steps, seed, ...)
-    args.yml            the command-line arguments; command.txt the command line
-    versions.json       python and package versions, git commit
-    model.zip           final model            vecnormalize.pkl  its observation statistics
-    best/model.zip      best model by fixed-seed evaluation, best/vecnormalize.pkl
-    checkpoints/        periodic model, replay buffer (off-policy) and VecNormalize
-    episodes.csv        every training episode: steps, reward, peak |dy_S|
-    eval.csv            every evaluation: steps, mean reward, peak |dy_S|, failures
-    training_curve.png  the two curves above
-    tb/                 TensorBoard logs
-    summary.json        totals, wall time, final and best evaluation
+The run directory's layout, config, versions and envs are :mod:`agents.run_dir`'s. The
+training envs are ``TrainConfig.n_envs`` envs of the backend ``TrainConfig.vec_env``
+(default the compiled batch), with VecNormalize on top.
 
 The deployed policy is: VecNormalize (obs_rms, clip_obs) -> deterministic actor -> action in
 [-1, 1] (SB3 clips/unscales to the Box) -> the env scales it to delta.
@@ -22,16 +12,12 @@ from __future__ import annotations
 
 import contextlib
 import json
-import platform
-import re
 import shutil
 import signal
-import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -39,62 +25,20 @@ import numpy as np
 import yaml
 
 from .config import TrainConfig, algo_class, sb3_hyperparams
+from .run_dir import (
+    checkpoint_file,
+    eval_env_factory,
+    eval_vec_env_factory,
+    latest_checkpoint,
+    load_run_config,
+    make_env,
+    make_training_env,
+    versions,
+)
 
-__all__ = ["ENV_ID", "TrainResult", "latest_checkpoint", "make_env", "train"]
+__all__ = ["TrainResult", "train"]
 
-ENV_ID = "lanekeep/LaneKeep-v0"
 _OFF_POLICY = {"sac", "td3"}
-_CKPT = re.compile(r"model_(\d+)_steps\.zip$")
-
-
-def make_env(scenario: str, env_kwargs: dict[str, Any]):
-    """One LaneKeep-v0 env (a ValueError names a bad env kwarg)."""
-    import gymnasium as gym
-
-    import lanekeep_env  # noqa: F401  (registers the env)
-
-    return gym.make(ENV_ID, scenario=scenario, **env_kwargs)
-
-
-def _vec_env(cfg: TrainConfig):
-    from stable_baselines3.common.env_util import make_vec_env
-
-    return make_vec_env(lambda: make_env(cfg.scenario, cfg.env), n_envs=cfg.n_envs, seed=cfg.seed)
-
-
-def _versions() -> dict[str, Any]:
-    pkgs = ["lanekeep", "numpy", "scipy", "control", "gymnasium", "stable_baselines3", "torch"]
-    out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
-    for p in pkgs:
-        try:
-            out[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            out[p] = None
-    root = Path(__file__).resolve().parents[1]
-    try:
-        git = ["git", "-C", str(root)]
-        out["git_commit"] = subprocess.run(
-            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-        status = subprocess.run(
-            [*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, check=True, timeout=10,
-        ).stdout  # fmt: skip
-        out["git_dirty"] = bool(status.strip())
-    except (OSError, subprocess.SubprocessError):
-        out["git_commit"] = None
-        out["git_dirty"] = None
-    return out
-
-
-def latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
-    """(steps, path) of the newest ``checkpoints/model_<steps>_steps.zip``, or None."""
-    found = []
-    for p in (Path(run_dir) / "checkpoints").glob("model_*_steps.zip"):
-        m = _CKPT.search(p.name)
-        if m:
-            found.append((int(m.group(1)), p))
-    return max(found) if found else None
 
 
 def _save_checkpoint(model, run_dir: Path, wall_time_s: float) -> Path:
@@ -103,21 +47,25 @@ def _save_checkpoint(model, run_dir: Path, wall_time_s: float) -> Path:
     Every file is written under a temporary name and renamed; the model file is renamed last,
     so its presence marks a complete checkpoint.
     """
-    ck = run_dir / "checkpoints"
-    ck.mkdir(exist_ok=True)
     n = int(model.num_timesteps)
-    tmp = ck / f".model_{n}_steps.zip"
-    model.save(tmp)
+    final = checkpoint_file(run_dir, "model", n)
+    final.parent.mkdir(exist_ok=True)
+
+    def tmp(path: Path) -> Path:
+        return path.with_name("." + path.name)
+
+    model.save(tmp(final))
     vn = model.get_vec_normalize_env()
     if vn is not None:
-        vn.save(str(ck / f".vecnormalize_{n}_steps.pkl"))
-        (ck / f".vecnormalize_{n}_steps.pkl").replace(ck / f"vecnormalize_{n}_steps.pkl")
+        path = checkpoint_file(run_dir, "vecnormalize", n)
+        vn.save(str(tmp(path)))
+        tmp(path).replace(path)
     if getattr(model, "replay_buffer", None) is not None:
-        model.save_replay_buffer(ck / f".replay_buffer_{n}_steps.pkl")
-        (ck / f".replay_buffer_{n}_steps.pkl").replace(ck / f"replay_buffer_{n}_steps.pkl")
-    (ck / f"state_{n}_steps.json").write_text(json.dumps({"wall_time_s": wall_time_s}) + "\n")
-    final = ck / f"model_{n}_steps.zip"
-    tmp.replace(final)
+        path = checkpoint_file(run_dir, "replay_buffer", n)
+        model.save_replay_buffer(tmp(path))
+        tmp(path).replace(path)
+    checkpoint_file(run_dir, "state", n).write_text(json.dumps({"wall_time_s": wall_time_s}) + "\n")
+    tmp(final).replace(final)
     return final
 
 
@@ -238,10 +186,11 @@ def _first_missing(path: Path) -> Path | None:
     return missing
 
 
-def _eval_env_factory(cfg: TrainConfig):
-    scenario = cfg.eval_scenario or cfg.scenario
-    kwargs = {**cfg.env, **cfg.eval_env}
-    return lambda: make_env(scenario, kwargs)
+def _observed(cfg: TrainConfig) -> tuple[str, ...]:
+    """The signals the training env observes (its scenario with the env kwargs)."""
+    from lanekeep_env.scenarios import get_scenario
+
+    return get_scenario(cfg.scenario, **cfg.env).observe
 
 
 def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
@@ -272,13 +221,12 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
 def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Path, venv_raw):
     from stable_baselines3.common.vec_env import VecNormalize
 
-    ck = out / "checkpoints"
     try:
-        venv = VecNormalize.load(str(ck / f"vecnormalize_{steps_done}_steps.pkl"), venv_raw)
+        venv = VecNormalize.load(str(checkpoint_file(out, "vecnormalize", steps_done)), venv_raw)
         model = cls.load(path, env=venv, device="cpu")
         if cfg.algo in _OFF_POLICY:
-            model.load_replay_buffer(ck / f"replay_buffer_{steps_done}_steps.pkl")
-        state = json.loads((ck / f"state_{steps_done}_steps.json").read_text())
+            model.load_replay_buffer(checkpoint_file(out, "replay_buffer", steps_done))
+        state = json.loads(checkpoint_file(out, "state", steps_done).read_text())
         wall = float(state["wall_time_s"])
     except Exception as exc:  # a truncated, missing or foreign file
         raise ValueError(
@@ -361,8 +309,6 @@ def train(
     if cfg.steps <= 0:
         raise ValueError(f"--steps must be > 0, got {cfg.steps}")
     if resume:
-        from .policy import load_run_config
-
         saved = load_run_config(out)
         if saved.to_dict() | {"steps": cfg.steps} != cfg.to_dict():
             raise ValueError(
@@ -375,11 +321,11 @@ def train(
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     make_env(cfg.scenario, cfg.env).close()  # validates the env kwargs before writing anything
-    _eval_env_factory(cfg)().close()
+    eval_env_factory(cfg)().close()
 
     ck = latest_checkpoint(out) if resume else None
     wall_before = 0.0
-    venv_raw = _vec_env(cfg)
+    venv_raw = make_training_env(cfg)
     if ck is not None:
         model, wall_before = _load_checkpoint(cls, cfg, out, *ck, venv_raw)
         steps_done = ck[0]
@@ -395,7 +341,7 @@ def train(
                 seed=cfg.seed,
                 device="cpu",
                 verbose=0,
-                **sb3_hyperparams(cfg.hyperparams),
+                **sb3_hyperparams(cfg.hyperparams, _observed(cfg)),
             )
         except (AssertionError, TypeError, ValueError) as exc:
             raise ValueError(f"--params: {cfg.algo} rejects the hyperparameters: {exc}") from None
@@ -416,7 +362,7 @@ def train(
             _write_yaml(tmp / "config.yml", cfg.to_dict())
             _write_yaml(tmp / "args.yml", args or {})
             (tmp / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
-            (tmp / "versions.json").write_text(json.dumps(_versions(), indent=2) + "\n")
+            (tmp / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
             tmp.rename(out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -435,8 +381,8 @@ def train(
 
     audit = _attach_loop(model, cfg, pretrain=ck is None) if cfg.loop else None
     evaluator = FixedSeedEvalCallback(
-        _eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv",
-        audit=audit,
+        eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv",
+        audit=audit, make_vec_env=eval_vec_env_factory(cfg),
     )  # fmt: skip
     callbacks = [
         EpisodeLogCallback(out / "episodes.csv"),
@@ -485,7 +431,7 @@ def train(
     _plot_curve(out)
     summary = {
         "algo": cfg.algo, "scenario": cfg.scenario, "preset": cfg.preset, "seed": cfg.seed,
-        "steps": int(model.num_timesteps), "n_envs": cfg.n_envs,
+        "steps": int(model.num_timesteps), "n_envs": cfg.n_envs, "vec_env": cfg.vec_env,
         "wall_time_s": round(wall, 3),
         "eval_scenario": cfg.eval_scenario or cfg.scenario, "eval_seeds": eval_seeds,
         "final_eval": final_eval,

@@ -37,8 +37,9 @@ Open-loop (controller) fidelity
     the policy is its linearization there. The *open-loop parting amplitude* is the
     smallest ``f`` with ``e_ol > threshold``, searched like the closed-loop one.
 Loop amplification
-    ``L`` the SISO loop broken at the steering command (:func:`studies.audit.build_closed_loop`,
-    the loop of the audit and its margins), ``S = 1/(1+L)``, ``T = L/(1+L)``; ``max|S|`` and
+    ``L`` the SISO loop broken at the steering command
+    (:func:`lanekeep_env.loop_analysis.build_closed_loop`, the loop of the audit and its
+    margins), ``S = 1/(1+L)``, ``T = L/(1+L)``; ``max|S|`` and
     ``max|T|`` over ``0 < omega < pi/dt`` (the audit's grid, refined at the peak). A
     relative change ``eps`` of the policy's law (``delta_pol = (1 + eps) delta_lin``: an
     open-loop error of ``eps``) adds the error ``e = eps delta`` to the command, which
@@ -86,23 +87,23 @@ Jacobian spread
     ``lipschitz_bound``, the product of the layers' spectral norms times the largest
     VecNormalize gain (a global upper bound, activations 1-Lipschitz).
 
-:func:`reference_policy` builds policies with known weights (exactly linear, or a linear
-law saturated by ``tanh``) as real SB3 models, to verify the pipeline; :class:`AffinePolicy`
-runs the affine law ``a* + J (o - o*)`` of a linearization in the env.
+:class:`AffinePolicy` runs the affine law ``a* + J (o - o*)`` of a linearization in the
+env. The tests verify the pipeline on policies with known weights (``tests/known_policies.py``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import control as ct
 import numpy as np
 
+from lanekeep_env.loop_analysis import AnalysisSettings, build_closed_loop, freqresp, is_stable
 from lanekeep_env.params import ActuatorParams, check_mu, check_positive, check_v
+from lanekeep_env.requirements import REQUIREMENTS
 
 from .linearize import (
     Linearization,
@@ -134,13 +135,11 @@ __all__ = [
     "loop_amplification",
     "open_loop_deviation",
     "policy_step_response",
-    "reference_policy",
-    "save_run",
     "validity_study",
 ]
 
-#: Gravity [m/s^2] of the nominal step 0.2 g / v^2 (eq. 10).
-G = 9.81
+#: Gravity [m/s^2] of the nominal step 0.2 g / v^2 (eq. 10), ``REQUIREMENTS.g``.
+G = REQUIREMENTS.g
 #: Default step amplitudes, fractions of the nominal step.
 FRACTIONS: tuple[float, ...] = (0.01, 0.1, 1.0, 2.0)
 #: Open-loop deviation above which the controller is not its linearization (10 %, the
@@ -154,7 +153,7 @@ CASES: tuple[str, ...] = ("nonlinear", "fragile", "trustworthy")
 
 
 def _nominal_rho(v: float) -> float:
-    return 0.2 * G / v**2
+    return REQUIREMENTS.rho_ref_max(v)
 
 
 # ---------------------------------------------------------------------------------------
@@ -418,12 +417,11 @@ def compare_step(
 def linear_loop(lin: Linearization, mu: float = 1.0, bandwidth_hz: float = 10.0):
     """The audit's loop of ``lin.controller`` at ``(lin.v, mu, bandwidth_hz)``.
 
-    :func:`studies.audit.build_closed_loop` around :func:`agents.linearize.discrete_plant`
-    (ZOH at ``lin.dt``, the run's sensor geometry), as :func:`studies.audit.closed_loop_at`
-    builds it for a learned controller. Returns a :class:`studies.audit.ClosedLoop`.
+    :func:`lanekeep_env.loop_analysis.build_closed_loop` around
+    :func:`agents.linearize.discrete_plant` (ZOH at ``lin.dt``, the run's sensor geometry),
+    as :func:`lanekeep_env.loop_analysis.closed_loop_at` builds it for a learned
+    controller. Returns a :class:`lanekeep_env.loop_analysis.ClosedLoop`.
     """
-    from studies.audit import build_closed_loop
-
     mu = check_mu(mu)
     bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
     return build_closed_loop(
@@ -432,14 +430,11 @@ def linear_loop(lin: Linearization, mu: float = 1.0, bandwidth_hz: float = 10.0)
 
 
 def _fresp(A, B, C, D, dt: float, omega: np.ndarray) -> np.ndarray:
-    """SISO ``C (zI - A)^-1 B + D`` at ``z = exp(j omega dt)`` (``s = j omega`` if dt = 0)."""
-    z = np.exp(1j * omega * dt) if dt else 1j * omega
+    """SISO ``C (zI - A)^-1 B + D`` at ``z = exp(j omega dt)`` (``s = j omega`` if dt = 0):
+    the core's :func:`~lanekeep_env.loop_analysis.freqresp`."""
     n = A.shape[0]
-    if n == 0:
-        return np.full(omega.shape, complex(D.reshape(-1)[0]))
-    M = z[:, None, None] * np.eye(n) - A[None]
-    x = np.linalg.solve(M, np.broadcast_to(B.reshape(n, 1), (len(omega), n, 1)))[..., 0]
-    return x @ C.reshape(-1) + complex(D.reshape(-1)[0])
+    sys = ct.ss(A, np.reshape(B, (n, 1)), np.reshape(C, (1, n)), np.reshape(D, (1, 1)), dt)
+    return freqresp(sys, np.atleast_1d(np.asarray(omega, dtype=float)))[:, 0, 0]
 
 
 def _peak(f, omega: np.ndarray) -> tuple[float, float]:
@@ -527,9 +522,9 @@ def loop_amplification(
 
     Parameters
     ----------
-    cl : studies.audit.ClosedLoop
-        The loop (:func:`linear_loop`, :func:`studies.audit.closed_loop_at`), discrete or
-        continuous.
+    cl : lanekeep_env.loop_analysis.ClosedLoop
+        The loop (:func:`linear_loop`, :func:`lanekeep_env.loop_analysis.closed_loop_at`),
+        discrete or continuous.
     command_state : ndarray, optional
         ``B_{o delta}`` of the controller (:attr:`Linearization.command_state`): the
         perturbed quantity is the policy's law, whose output also enters its command
@@ -544,14 +539,12 @@ def loop_amplification(
     -------
     LoopAmplification
     """
-    from studies.audit import AuditSettings
-
     step_time = check_positive("step_time", step_time)
     duration = check_positive("duration", duration)
     if step_time >= duration:
         raise ValueError(f"step_time must lie in (0, duration), got {step_time}")
     dt = float(cl.dt or 0.0)
-    w = AuditSettings().omega(dt) if omega is None else np.asarray(omega, dtype=float)
+    w = AnalysisSettings().omega(dt) if omega is None else np.asarray(omega, dtype=float)
     if w.ndim != 1 or w.size == 0 or np.any(~np.isfinite(w)) or np.any(w <= 0):
         raise ValueError("omega must be a non-empty 1-D grid of frequencies > 0 [rad/s]")
     L = cl.L
@@ -569,7 +562,7 @@ def loop_amplification(
     max_S, w_S = _peak(lambda x: 1.0 / (1.0 + Lf(x)), w)
     max_T, w_T = _peak(lambda x: Lf(x) / (1.0 + Lf(x)), w)
     poles = np.linalg.eigvals(A) if A.size else np.zeros(0)
-    stable = bool(np.all(np.abs(poles) < 1.0) if dt else np.all(poles.real < 0.0))
+    stable = is_stable(poles, dt)
     if not stable:
         inf = math.inf
         return LoopAmplification(
@@ -1119,128 +1112,3 @@ class AffinePolicy:
         """The command [rad] the env applies: ``delta_max clip(a, -1, 1)``."""
         a = float(self.action(obs)[0])
         return self.delta_max * min(1.0, max(-1.0, a))
-
-
-def reference_policy(
-    weights: Mapping[str, float],
-    *,
-    bias: float = 0.0,
-    saturation: float | None = None,
-    env: Mapping[str, Any] | None = None,
-    scenario: str = "nominal",
-):
-    """A PPO :class:`~agents.policy.DeployedPolicy` whose deterministic action is known.
-
-    With VecNormalize mean 0, variance 1 and epsilon 0 the network input is the env
-    observation ``o`` itself, and the action is
-
-    - ``a = w . o + bias`` (``saturation=None``: no hidden layer, the action net is one
-      ``Linear``), or
-    - ``a = s tanh(w . o / s) + bias`` (``saturation=s``: one ``tanh`` hidden unit),
-
-    both clipped to [-1, 1] by SB3. ``weights`` maps observation entry names (e.g.
-    ``"dy_S[k]"``) to ``w``; others are 0. Weights are stored in float32 (the exact values
-    used are those of :attr:`model.policy`).
-
-    Parameters
-    ----------
-    weights : mapping
-        Entry name -> weight [1 per observation unit].
-    bias : float
-        Action bias (a trim of ``delta_max * bias`` [rad]).
-    saturation : float, optional
-        ``s`` > 0 of the tanh law.
-    env : mapping, optional
-        Env kwargs (e.g. ``{"observe": ["dy_S"], "history": 1, "command_history": 0}``).
-    scenario : str
-        Env scenario preset.
-    """
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from .config import TrainConfig
-    from .policy import DeployedPolicy
-    from .train import make_env
-
-    env_kw = dict(env or {})
-    e = make_env(scenario, env_kw)
-    u = e.unwrapped
-    names = list(u.observation_builder.names)
-    unknown = sorted(set(weights) - set(names))
-    if unknown:
-        raise ValueError(f"weights: unknown observation entries {unknown}; known: {names}")
-    w = np.array([float(weights.get(nm, 0.0)) for nm in names])
-    net = [] if saturation is None else [1]
-    if saturation is not None:
-        check_positive("saturation", saturation)
-    model = PPO(
-        "MlpPolicy", DummyVecEnv([lambda: e]), n_steps=64, batch_size=64, seed=0, device="cpu",
-        policy_kwargs={"net_arch": {"pi": net, "vf": [8]}}, verbose=0,
-    )  # fmt: skip
-    pol = model.policy
-    with torch.no_grad():
-        if saturation is None:
-            pol.action_net.weight.copy_(torch.as_tensor(w[None], dtype=torch.float32))
-            pol.action_net.bias.fill_(float(bias))
-        else:
-            lin0 = pol.mlp_extractor.policy_net[0]
-            lin0.weight.copy_(torch.as_tensor(w[None] / saturation, dtype=torch.float32))
-            lin0.bias.zero_()
-            pol.action_net.weight.fill_(float(saturation))
-            pol.action_net.bias.fill_(float(bias))
-    b = u.observation_builder
-    from lanekeep_env.observation import ObservationBuilder
-
-    cfg = TrainConfig(
-        algo="ppo", scenario=scenario, preset="reference_policy", steps=1, seed=0, n_envs=1,
-        env=env_kw,
-    )  # fmt: skip
-    return DeployedPolicy(
-        model=model,
-        obs_mean=np.zeros(b.dim),
-        obs_var=np.ones(b.dim),
-        clip_obs=10.0,
-        epsilon=0.0,
-        builder=ObservationBuilder(b.signals, b.history, b.command_history, b.delta_max, b.dt),
-        delta_max=float(u.delta_max),
-        dt=float(u.dt),
-        config=cfg,
-    )
-
-
-def save_run(policy, out: Path) -> Path:
-    """Write ``policy`` as a minimal run directory (config.yml, model, VecNormalize, best/).
-
-    ``out`` must not exist; files are written to a temporary sibling and renamed.
-    """
-    import shutil
-
-    import yaml
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    from .train import make_env
-
-    out = Path(out)
-    if out.exists():
-        raise ValueError(f"out: {out} exists")
-    tmp = out.with_name(out.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    cfg = policy.config
-    try:
-        (tmp / "best").mkdir(parents=True)
-        (tmp / "config.yml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
-        vn = VecNormalize(
-            DummyVecEnv([lambda: make_env(cfg.scenario, cfg.env)]), norm_obs=True,
-            norm_reward=False, clip_obs=policy.clip_obs, epsilon=policy.epsilon,
-        )  # fmt: skip
-        vn.obs_rms.mean = np.asarray(policy.obs_mean, dtype=np.float64).copy()
-        vn.obs_rms.var = np.asarray(policy.obs_var, dtype=np.float64).copy()
-        for d in (tmp, tmp / "best"):
-            policy.model.save(d / "model.zip")
-            vn.save(str(d / "vecnormalize.pkl"))
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out

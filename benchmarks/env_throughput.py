@@ -3,7 +3,12 @@
 Run from the repository root::
 
     .venv/bin/python benchmarks/env_throughput.py [--seconds 3] [--repeats 3]
-        [--batch-sizes 1 16 256 1024 4096 16384] [--threads 2]
+        [--batch-sizes 1 16 256 1024 4096 16384] [--threads 2] [--training-envs 4 64]
+
+The last lines time the training envs of ``lanekeep train`` (``--training-envs``, the
+reference PPO preset's env) with VecNormalize on top, through SB3's ``VecEnv`` interface:
+``dummy`` (a ``DummyVecEnv`` of gymnasium-made single envs, how training ran before) and
+``batched`` (the compiled batch through :class:`lanekeep_env.sb3_vec_env.SB3VecEnv`).
 
 Everything runs in one process on the same machine, one after the other. Random actions
 are drawn beforehand from a seeded generator (uniform in the action space) for every env,
@@ -74,8 +79,15 @@ def _vector_rate(
         scenario=scenario, threads=threads,
     )  # fmt: skip
     venv.reset(seed=0)
-    rng = np.random.default_rng(1)
-    actions = rng.uniform(-1, 1, (16, num_envs, 1)).astype(np.float32)
+    rates = _batched_rate(venv, num_envs, seconds, repeats)
+    venv.close()
+    return rates
+
+
+def _batched_rate(venv, num_envs: int, seconds: float, repeats: int):
+    """Median env steps/s, steps per CPU-second and CPU share of ``venv.step`` (``num_envs``
+    envs, reset before) over ``repeats`` runs of about ``seconds`` (after a warm-up)."""
+    actions = np.random.default_rng(1).uniform(-1, 1, (16, num_envs, 1)).astype(np.float32)
     rates, cpu_rates, cpus = [], [], []
     for phase in range(repeats + 1):  # warm-up, then the measurements
         steps, t0, c0 = 0, time.perf_counter(), time.process_time()
@@ -91,8 +103,25 @@ def _vector_rate(
             rates.append(steps * num_envs / dt)
             cpu_rates.append(steps * num_envs / cpu)
             cpus.append(cpu / dt)
-    venv.close()
     return float(np.median(rates)), float(np.median(cpu_rates)), float(np.median(cpus))
+
+
+def _training_rate(backend: str, num_envs: int, seconds: float, repeats: int):
+    """Median env steps/s, steps per CPU-second and CPU share of the training envs of ``lanekeep
+    train`` (:func:`agents.run_dir.make_training_env`, reference PPO preset) with
+    VecNormalize on top, stepped through the SB3 ``VecEnv`` interface."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.config import resolve_config
+    from agents.run_dir import make_training_env
+
+    cfg = resolve_config(algo="ppo", scenario="train", preset="reference", n_envs=num_envs,
+                         vec_env=backend)  # fmt: skip
+    venv = VecNormalize(make_training_env(cfg))
+    venv.reset()
+    rates = _batched_rate(venv, num_envs, seconds, repeats)
+    venv.close()
+    return rates
 
 
 def _report(label: str, rate: float, cpu_rate: float, cpu: float | None = None) -> None:
@@ -110,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [1, 16, 256, 1024, 4096, 16384]
     p.add_argument("--batch-sizes", type=int, nargs="+", default=sizes, help="vector batch sizes")
     p.add_argument("--skip-highway", action="store_true", help="do not time highway-env")
+    p.add_argument(
+        "--training-envs", type=int, nargs="*", default=[4, 64],
+        help="numbers of training envs timed as lanekeep train builds them (dummy, batched)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     rng = np.random.default_rng(0)
     results: dict[str, tuple[float, float]] = {}  # label -> (steps/s, steps/CPU-s)
@@ -150,6 +183,13 @@ def main(argv: list[str] | None = None) -> int:
         _report(f"LaneKeepVectorEnv N={n}", r, rc, cpu)
         if r > best:
             best_n, best, best_cpu = n, r, rc
+
+    for n in args.training_envs:  # the VecEnv of lanekeep train, VecNormalize on top
+        for backend in ("dummy", "batched"):
+            label = f"train VecEnv {backend} N={n}"
+            r, rc, cpu = _training_rate(backend, n, args.seconds, args.repeats)
+            results[label] = (r, rc)
+            _report(label, r, rc, cpu)
 
     single, cp = results["LaneKeep-v0 (gymnasium.make)"], results["CartPole-v1 (gymnasium.make)"]
     print("\nratios (wall / CPU-normalised)")

@@ -1,4 +1,4 @@
-"""The classical designs of section 4 (plus LQG) as registered :class:`Controller` objects.
+"""The classical designs of section 4 (plus LQG): the table :data:`DESIGNS` of controllers.
 
 | name           | sensors                       | geometry       | design                         |
 |----------------|-------------------------------|----------------|--------------------------------|
@@ -12,21 +12,30 @@
 | lqg            | dy_S, dy_T, r, rho_ref (+ v)  | 1.96 / 2.84 m  | LQR + Kalman, re-solved at v   |
 
 Gains left open by the paper, k(v), are scheduled by :mod:`classical.schedule`: the largest
-gain with closed-loop stability, phase margin >= 35 deg and gain margin >= 2 at
-mu in {0.5, 1} and actuator bandwidth in {5, 10} Hz, tuned at v = 10, 15, ..., 40 m/s.
-(35 deg rather than 45 deg: with a 5 Hz actuator and integral action the virtual
-look-ahead structures here cannot reach 45 deg at every v -- measured, see the report.)
+gain with closed-loop stability and enough margin by the project's one definition
+(:meth:`lanekeep_env.loop_analysis.LoopMargins.meets` against
+:data:`lanekeep_env.requirements.REQUIREMENTS`: phase margin >= 35 deg, gain margins
++-6 dB) in the loop as it runs (sampled at the env's 0.02 s, Tustin, as the audit analyses
+it) at mu in {0.5, 1} and actuator bandwidth in {5, 10} Hz, tuned at v = 10, 15, ..., 40
+m/s. A design that cannot reach the requirement is scheduled below it by a stated offset,
+:data:`SCHEDULE_PM_OFFSET_DEG`, and fails the audit's ``phase_margin`` verdict there:
+zeromod, 10 deg below (25 deg; measured: no admissible gain at 35 deg for v >= 15 m/s).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 from functools import cache, lru_cache
+from types import MappingProxyType
+from typing import NamedTuple
 
 import control as ct
 
 from lanekeep_env.controller import LTIController
 from lanekeep_env.params import ActuatorParams, SensorGeometry
 from lanekeep_env.plant import PLANT_STATES, lateral_plant_ss
+from lanekeep_env.requirements import REQUIREMENTS, Requirements
 
 from . import dual_roles as dr
 from .compensators import lead, pidmtn
@@ -37,7 +46,6 @@ from .lqg import (
     scheduled_weights,
     steady_state_feedforward,
 )
-from .registry import register
 from .schedule import GainSchedule
 from .virtual_lookahead import (
     add_feedforward,
@@ -48,18 +56,30 @@ from .virtual_lookahead import (
 )
 from .zero_modification import optimal_K_T, zeromod_lti
 
-__all__ = ["DESIGN_NAMES", "SCHEDULE_CRITERION"]
+__all__ = ["DESIGNS", "DESIGN_NAMES", "SCHEDULE_PM_OFFSET_DEG", "Design", "schedule_requirements"]
 
-#: Criterion for scheduled gains (see the module docstring).
-SCHEDULE_CRITERION = {"pm_min_deg": 35.0, "gm_min": 2.0}
-#: Per-design criteria: zeromod cannot reach 35 deg at v >= 25 m/s (measured: no admissible
-#: gain at 30 deg either), so it is scheduled for 25 deg.
-_CRITERIA = {
-    "vla1": SCHEDULE_CRITERION,
-    "vla2": SCHEDULE_CRITERION,
-    "vla3": SCHEDULE_CRITERION,
-    "zeromod": {"pm_min_deg": 25.0, "gm_min": 2.0},
-}
+#: Phase margin [deg] at which each scheduled design is tuned, relative to the requirement
+#: ``REQUIREMENTS.phase_margin_min_deg``: 0 = the requirement itself. zeromod cannot reach
+#: it (measured, sampled loop: no admissible gain at 35 deg at any v = 15, 20, ..., 40 m/s),
+#: so it is tuned 10 deg below and the audit reports its phase-margin failures (30 of 84
+#: default points pass).
+SCHEDULE_PM_OFFSET_DEG: Mapping[str, float] = MappingProxyType(
+    {"vla1": 0.0, "vla2": 0.0, "vla3": 0.0, "zeromod": -10.0}
+)
+
+
+def schedule_requirements(name: str) -> Requirements:
+    """The requirements the gain of scheduled design ``name`` is tuned for:
+    :data:`~lanekeep_env.requirements.REQUIREMENTS` with the phase margin moved by
+    :data:`SCHEDULE_PM_OFFSET_DEG`."""
+    if name not in SCHEDULE_PM_OFFSET_DEG:
+        raise ValueError(
+            f"name: {name!r} is not a scheduled design; known: {sorted(SCHEDULE_PM_OFFSET_DEG)}"
+        )
+    pm = REQUIREMENTS.phase_margin_min_deg + SCHEDULE_PM_OFFSET_DEG[name]
+    return replace(REQUIREMENTS, phase_margin_min_deg=pm)
+
+
 LOOKDOWN = SensorGeometry()  # d_S = 1.96 m front bumper, d_T = 2.84 m tail
 D_V = 25.0  # virtual look-ahead [m] of vla1-3: chosen so that Method II meets the criterion
 T_I = 10.0  # integral time of C_0 [s]: 1/T_I a decade+ below cross-over (~1.5-4 rad/s)
@@ -128,7 +148,18 @@ _UNITS = {"vla1": _vla1_unit, "vla2": _vla2_unit, "vla3": _vla3_unit, "zeromod":
 @cache
 def schedule(name: str) -> GainSchedule:
     """The tuned gain schedule k(v) of a scheduled design (pure function, cached)."""
-    return GainSchedule.tune(_factory(_UNITS[name], LOOKDOWN), **_CRITERIA[name])
+    return GainSchedule.tune(
+        _factory(_UNITS[name], LOOKDOWN), requirements=schedule_requirements(name)
+    )
+
+
+def _schedule_source(name: str) -> str:
+    r = schedule_requirements(name)
+    return (
+        f"largest gain, sampled loop stable with PM >= {r.phase_margin_min_deg:g} deg "
+        f"(requirement {SCHEDULE_PM_OFFSET_DEG[name]:+g} deg), GM +-{r.gain_margin_min_db:g} dB "
+        "at mu 0.5, 1 and 5, 10 Hz"
+    )
 
 
 def curvature_feedforward(v: float) -> ct.TransferFunction:
@@ -150,7 +181,7 @@ def y_v_reference(v: float) -> float:
     return float(Nx[_STATE["dy_CG"], 0] + D_V * Nx[_STATE["dpsi"], 0])
 
 
-def _scheduled(name: str, inputs, description: str, params: dict, sources: dict):
+def _scheduled(name: str, inputs, params: dict, sources: dict):
     unit = _UNITS[name]
 
     def lti(v: float) -> ct.StateSpace:
@@ -165,12 +196,12 @@ def _scheduled(name: str, inputs, description: str, params: dict, sources: dict)
         name,
         (*inputs, "v"),
         lti,
-        description=description,
+        description=_description(name),
         required_geometry=LOOKDOWN,
         parameters={**params, "k(v) speeds [m/s]": "10..40 step 5"},
         sources={
             **sources,
-            "k(v)": f"largest gain meeting {_CRITERIA[name]} at mu 0.5, 1 and 5, 10 Hz",
+            "k(v)": _schedule_source(name),
         },
     )
 
@@ -180,7 +211,7 @@ def _case1() -> LTIController:
         "case1",
         ("dy_S",),
         lambda v: -ct.ss(dr.case1_tf()),
-        description="Case I (4.1): P control C = 0.03 rad/m with true look-ahead d_S = 16.9 m",
+        description=_description("case1"),
         required_geometry=SensorGeometry(d_s=dr.CASE1_D_S),
         parameters={"d_S [m]": dr.CASE1_D_S, "C [rad/m]": dr.CASE1_GAIN},
         sources={"d_S": "paper 4.1, Fig. 12 left", "C": "paper 4.1 (v = 40; used at all v)"},
@@ -192,7 +223,7 @@ def _case1_lookdown() -> LTIController:
         "case1_lookdown",
         ("dy_S",),
         lambda v: -ct.ss(dr.case1_tf()),
-        description="Case I's P control C = 0.03 rad/m at look-down d_S = 1.96 m (fails at speed)",
+        description=_description("case1_lookdown"),
         required_geometry=LOOKDOWN,
         parameters={"d_S [m]": LOOKDOWN.d_s, "C [rad/m]": dr.CASE1_GAIN},
         sources={"d_S": "front bumper, params.SensorGeometry", "C": "paper 4.1"},
@@ -206,7 +237,7 @@ def _case2() -> LTIController:
         "case2",
         ("dy_S",),
         lambda v: -ct.ss(dr.case2_tf(p)),
-        description="Case II (4.1): PIDmTn 0.03 L(50) PI roll-off at d_S = 5.8 m (~d_S0)",
+        description=_description("case2"),
         required_geometry=SensorGeometry(d_s=dr.CASE2_D_S),
         parameters={
             "d_S [m]": dr.CASE2_D_S,
@@ -229,7 +260,6 @@ def _case2() -> LTIController:
 def _vla1() -> LTIController:
     return _scheduled(
         "vla1", ("dy_S", "r", "rho_ref"),
-        "virtual look-ahead Method I (eq. 25): gyro + curvature preview, d_v = 25 m",
         {"d_v [m]": D_V, "omega_h [rad/s]": OMEGA_H, "T_I [s]": T_I, "T_f [s]": T_F},
         {"d_v": "chosen (see designs.py)", "omega_h": "a decade below cross-over"},
     )  # fmt: skip
@@ -238,7 +268,6 @@ def _vla1() -> LTIController:
 def _vla2() -> LTIController:
     return _scheduled(
         "vla2", ("dy_S", "dy_T"),
-        "virtual look-ahead Method II (eq. 26, 29): front + tail sensors, d_v = 25 m",
         {"d_v [m]": D_V, "T_I [s]": T_I, "T_f [s]": T_F},
         {"d_v": "chosen (see designs.py)", "C_S, C_T": "eq. (29)"},
     )  # fmt: skip
@@ -248,7 +277,6 @@ def _vla3() -> LTIController:
     k_f = heading_kalman_gain(GYRO_PSD, HEADING_PSD)
     return _scheduled(
         "vla3", ("dy_S", "dy_T", "r", "rho_ref"),
-        "virtual look-ahead Method III: Kalman fusion of gyro and tail-sensor heading",
         {"d_v [m]": D_V, "K_f [rad/s]": k_f, "T_I [s]": T_I, "T_f [s]": T_F},
         {"K_f": "ct.lqe, gyro 0.002 rad/s/sqrt(Hz), sensors 1 cm (assumptions)"},
     )  # fmt: skip
@@ -257,7 +285,6 @@ def _vla3() -> LTIController:
 def _zeromod() -> LTIController:
     return _scheduled(
         "zeromod", ("dy_S", "dy_T"),
-        "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)",
         {"T_S [s]": ZM_T_S, "T_T [s]": ZM_T_T, "lead": "L(50) on 1-6 rad/s, 3 sections"},
         {"K_T(v)": "zero_modification.optimal_K_T criterion", "T_S, T_T": "chosen"},
     )  # fmt: skip
@@ -269,7 +296,7 @@ def _lqg() -> LTIController:
         "lqg",
         ("dy_S", "dy_T", "r", "rho_ref", "v"),
         lambda v: lqg_lti(v, scheduled_weights(v, base), LOOKDOWN),
-        description="LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward",
+        description=_description("lqg"),
         required_geometry=LOOKDOWN,
         parameters={
             **base.__dict__,
@@ -283,17 +310,40 @@ def _lqg() -> LTIController:
     )
 
 
-_DESIGNS = {
-    "case1": _case1,
-    "case1_lookdown": _case1_lookdown,
-    "case2": _case2,
-    "vla1": _vla1,
-    "vla2": _vla2,
-    "vla3": _vla3,
-    "zeromod": _zeromod,
-    "lqg": _lqg,
-}
-DESIGN_NAMES = tuple(_DESIGNS)
+class Design(NamedTuple):
+    """One row of :data:`DESIGNS`."""
 
-for _name, _f in _DESIGNS.items():
-    register(_name, _f)
+    factory: Callable[[], LTIController]
+    """Builds the controller (cheap: gains are tuned lazily, on the first ``lti(v)``)."""
+    description: str
+    """One line for listings (``lanekeep controllers``); the controller's ``describe()``."""
+
+
+#: The designs' table, name -> (factory, description), read by :mod:`classical.registry`.
+#: Read-only and built at import, so reloading this module rebuilds it; a new design is
+#: one row here.
+DESIGNS: Mapping[str, Design] = MappingProxyType({
+    "case1": Design(
+        _case1, "Case I (4.1): P control C = 0.03 rad/m with true look-ahead d_S = 16.9 m"),
+    "case1_lookdown": Design(
+        _case1_lookdown,
+        "Case I's P control C = 0.03 rad/m at look-down d_S = 1.96 m (fails at speed)"),
+    "case2": Design(
+        _case2, "Case II (4.1): PIDmTn 0.03 L(50) PI roll-off at d_S = 5.8 m (~d_S0)"),
+    "vla1": Design(
+        _vla1, "virtual look-ahead Method I (eq. 25): gyro + curvature preview, d_v = 25 m"),
+    "vla2": Design(
+        _vla2, "virtual look-ahead Method II (eq. 26, 29): front + tail sensors, d_v = 25 m"),
+    "vla3": Design(
+        _vla3, "virtual look-ahead Method III: Kalman fusion of gyro and tail-sensor heading"),
+    "zeromod": Design(
+        _zeromod, "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)"),
+    "lqg": Design(
+        _lqg, "LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward"),
+})  # fmt: skip
+DESIGN_NAMES = tuple(DESIGNS)
+
+
+def _description(name: str) -> str:
+    """The table's description of design ``name`` (the one source of that line)."""
+    return DESIGNS[name].description

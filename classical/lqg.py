@@ -43,6 +43,7 @@ import numpy as np
 
 from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive
 from lanekeep_env.plant import lateral_plant_ss
+from lanekeep_env.signals import signal
 
 __all__ = [
     "LQG_SCHEDULE",
@@ -52,6 +53,9 @@ __all__ = [
     "steady_state_feedforward",
 ]
 
+#: The Kalman filter's measurements (a design choice, with the intensities sigma_y, sigma_y,
+#: sigma_r): signals of the table :mod:`lanekeep_env.signals`, each the plant output
+#: ``Signal.source``.
 _MEAS = ("dy_S", "dy_T", "r")
 
 
@@ -111,16 +115,19 @@ class LQGWeights:
         check_mu(self.mu_design)
 
 
-#: Weight schedule over speed [m/s] -> (r_u, q_i, q_psi, q_y, actuator_hz, mu_design); the
-#: other weights are the :class:`LQGWeights` defaults. Criterion: at each speed, the
-#: candidate minimising the worst-case ratio ||H||_inf / bound (17) over mu in
-#: {0.5, 0.75, 1} and actuators {5, 10} Hz subject to closed-loop stability, PM >= 35 deg
-#: and |GM| >= 6.5 dB at all those points. Candidates: r_u in {0.003, 0.01, 0.03, 0.1},
-#: q_i in {0.1, 1}, q_psi in {0.1, 0.5}, actuator_hz in {5, 7}, mu_design in
-#: {0.5, 0.6, 0.75} with q_y = 1; then at v >= 30 m/s (where the bound was not met) a finer
-#: set r_u in {0.006, 0.01, 0.015}, q_i in {1, 3, 10}, q_y in {1, 3}, actuator_hz in
-#: {7, 8.5}, mu_design in {0.55, 0.6}, q_psi = 0.1. Worst ratios found: 0.55, 0.52, 0.70,
-#: 0.79, 0.82, 0.97, 1.07 at v = 10 ... 40 (bound not met at 40 m/s by 7 %).
+#: Weight schedule over speed [m/s] -> (r_u, q_i, q_psi, q_y, actuator_hz, mu_design); the other
+#: weights are the :class:`LQGWeights` defaults. Criterion: at each speed, the candidate
+#: minimising the worst-case ratio ||H||_inf / bound (17) over mu in {0.5, 0.75, 1} and actuators
+#: {5, 10} Hz subject to closed-loop stability, PM >= 35 deg and |GM| >= 6.5 dB at all those
+#: points, on the continuous loop (the requirement's PM,
+#: ``lanekeep_env.requirements.REQUIREMENTS``, and its GM + 0.5 dB; a stored search, not re-run).
+#: Sampled as it runs the PM is lower: worst 32.3 deg, and the audit's ``phase_margin`` verdict
+#: fails at 4 of its 84 default points (mu 0.5, 5 Hz, v >= 25). Candidates: r_u in {0.003, 0.01,
+#: 0.03, 0.1}, q_i in {0.1, 1}, q_psi in {0.1, 0.5}, actuator_hz in {5, 7}, mu_design in {0.5,
+#: 0.6, 0.75} with q_y = 1; then at v >= 30 m/s (where the bound was not met) a finer set r_u in
+#: {0.006, 0.01, 0.015}, q_i in {1, 3, 10}, q_y in {1, 3}, actuator_hz in {7, 8.5}, mu_design in
+#: {0.55, 0.6}, q_psi = 0.1. Worst ratios found: 0.55, 0.52, 0.70, 0.79, 0.82, 0.97, 1.07 at v =
+#: 10 ... 40 (bound not met at 40 m/s by 7 %).
 LQG_SCHEDULE: dict[float, tuple[float, float, float, float, float, float]] = {
     10.0: (0.1, 0.1, 0.5, 1.0, 7.0, 0.6),
     15.0: (0.1, 0.1, 0.1, 1.0, 7.0, 0.6),
@@ -187,7 +194,7 @@ def lqg_lti(
     Bd = P.B[:, [0]]
     Br = P.B[:, [1]]
     out = list(P.output_labels)
-    Cy = P.C[[out.index(s) for s in _MEAS]]
+    Cy = P.C[[out.index(signal(s).source) for s in _MEAS]]
     c_s = P.C[[out.index("dy_S")]]
     c_psi = P.C[[out.index("dpsi")]]
     n = A.shape[0]

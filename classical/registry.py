@@ -1,42 +1,44 @@
 """Registry of named controllers (``lanekeep controllers``).
 
-Each entry is a factory ``() -> Controller``; :func:`get_controller` builds one by name.
-Designs register themselves here from their own modules (see ``_FACTORIES``).
+The registry reads the designs' table, :data:`classical.designs.DESIGNS` (name -> factory,
+description), and keeps no state of its own: there is nothing to register, and reloading
+either module (``importlib.reload``) is harmless. A new design is one row of that table.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 from lanekeep_env.controller import Controller
 
-__all__ = ["get_controller", "list_controllers", "register"]
+if TYPE_CHECKING:
+    from .designs import Design
 
-_FACTORIES: dict[str, Callable[[], Controller]] = {}
-
-
-def register(name: str, factory: Callable[[], Controller]) -> None:
-    """Add a controller factory under ``name`` (names are unique)."""
-    if name in _FACTORIES:
-        raise ValueError(f"controller name {name!r} is already registered")
-    _FACTORIES[name] = factory
+__all__ = ["get_controller", "list_controllers"]
 
 
-def _load_designs() -> None:
-    """Import the design modules so that they register (idempotent)."""
-    # Each design module calls register(...) at import; list them here.
-    import classical.designs  # noqa: F401
+def _table() -> Mapping[str, Design]:
+    """The designs' table as it is now (looked up on every call, so a reload is seen)."""
+    from . import designs  # on first use, so that importing the registry stays cheap
+
+    return designs.DESIGNS
 
 
 def list_controllers() -> dict[str, str]:
-    """Registered names with a one-line description each."""
-    _load_designs()
-    return {name: f().describe() for name, f in sorted(_FACTORIES.items())}
+    """The controller names, sorted, each with its one-line description."""
+    return {name: row.description for name, row in sorted(_table().items())}
 
 
 def get_controller(name: str) -> Controller:
-    """Build the controller registered as ``name``; a ``ValueError`` lists the known names."""
-    _load_designs()
-    if name not in _FACTORIES:
-        raise ValueError(f"unknown controller {name!r}; known: {', '.join(sorted(_FACTORIES))}")
-    return _FACTORIES[name]()
+    """Build the controller named ``name``.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not in the table; the message lists the known names.
+    """
+    table = _table()
+    if name not in table:
+        raise ValueError(f"unknown controller {name!r}; known: {', '.join(sorted(table))}")
+    return table[name].factory()

@@ -34,21 +34,18 @@ import control as ct
 import numpy as np
 
 from .params import SensorGeometry
+from .signals import SignalNames
 
 __all__ = ["SIGNALS", "BatchAct", "Controller", "LTIController", "check_command", "sampled"]
 
 #: A batched policy step: measurements by signal name, arrays (n,) -> commands (n,) [rad].
 BatchAct = Callable[[Mapping[str, np.ndarray]], np.ndarray]
 
-#: Measured signals a controller may read, with units. ``v`` is a scheduling variable: it
-#: is read by the policy but does not appear as an input of the LTI form at fixed v.
-SIGNALS: dict[str, str] = {
-    "dy_S": "lateral displacement at the front sensor S, d_S ahead of the CG [m]",
-    "dy_T": "lateral displacement at the tail sensor T, d_T behind the CG [m]",
-    "r": "yaw rate from a gyro [rad/s]",
-    "v": "speed [m/s]",
-    "rho_ref": "curvature preview: road curvature at the CG's position [1/m]",
-}
+#: Measured signals a controller may read, name -> description with unit: a live view of
+#: the table :mod:`lanekeep_env.signals`. ``v`` is a scheduling variable: it is read by the
+#: policy but does not appear as an input of the LTI form at fixed v.
+SIGNALS: Mapping[str, str] = SignalNames()
+_SCHEDULING = SignalNames("scheduling")
 
 
 def sampled(sys: ct.StateSpace, dt: float, method: str = "tustin") -> ct.StateSpace:
@@ -95,8 +92,9 @@ class Controller(ABC):
 
     @property
     def lti_inputs(self) -> tuple[str, ...]:
-        """Inputs of the LTI form: :attr:`inputs` without the scheduling variable ``v``."""
-        return tuple(s for s in self.inputs if s != "v")
+        """Inputs of the LTI form: :attr:`inputs` without the scheduling variables (``v``;
+        role ``"scheduling"`` in the table :mod:`lanekeep_env.signals`)."""
+        return tuple(s for s in self.inputs if s not in _SCHEDULING)
 
     @abstractmethod
     def lti(self, v: float) -> ct.StateSpace:

@@ -28,21 +28,15 @@ raises ``ValueError``.
 
 Observation Space
 -----------------
-``Box(-1000, 1000, (dim,), float32)`` built by :class:`lanekeep_env.observation.ObservationBuilder`
+``Box(-1000, 1000, (dim,), float32)``, defined by
+:class:`lanekeep_env.observation.ObservationBuilder`
 (``env.unwrapped.observation_builder``): for each observed signal (``Scenario.observe``,
 default ``dy_S, r, v, rho_ref``) the current and ``history`` past noisy measurements,
-then the ``command_history`` past commands, each as ``(raw - offset) / scale``:
+then the ``command_history`` past commands, each as ``(raw - offset) / scale``: the offsets
+and scales of the signal table :mod:`lanekeep_env.signals` (entries ``<name>[k-i]``), and
+offset 0, scale ``delta_max`` for the past commands ``delta[k-i]`` [rad], i = 1..H_u:
 
-=====  ====================  ========  =======  ======  ===================================
-Num    Observation           Unit      Offset   Scale   Note
-=====  ====================  ========  =======  ======  ===================================
-.      ``dy_S[k-i]``         m         0        0.15    displacement at S (d_S ahead of CG)
-.      ``dy_T[k-i]``         m         0        0.15    displacement at T (d_T behind CG)
-.      ``r[k-i]``            rad/s     0        0.2     yaw rate (gyro)
-.      ``v[k-i]``            m/s       25       15      speed
-.      ``rho_ref[k-i]``      1/m       0        0.005   curvature preview at the CG
-.      ``delta[k-i]``        rad       0        delta_max  past commands, i = 1..H_u
-=====  ====================  ========  =======  ======  ===================================
+{signal_table}
 
 Order: all signals at lag 0, then all at lag 1, ..., lag ``history``, then the commands;
 ``observation_builder.names`` lists the entries, ``.linear_map()`` is the exact linear
@@ -85,8 +79,9 @@ Info
 Each step and at reset, the true signals ``dy_S, dy_T, dy_CG, dpsi, r, beta, ay_S``
 [m, rad, rad/s, m/s^2], ``delta`` (applied command), ``delta_cmd`` (before the rate
 limit), ``delta_f`` (front-wheel angle) [rad], ``mu``, ``rho_ref`` [1/m], ``v`` [m/s],
-``t`` [s], and ``info["measured"]``: the noisy measurements of all signals of
-:data:`lanekeep_env.controller.SIGNALS` by name (what a classical controller reads).
+``t`` [s] (the rows :data:`lanekeep_env.kernel.INFO`), and ``info["measured"]``: the noisy
+measurements of all signals of the table :mod:`lanekeep_env.signals` by name (what a
+classical controller reads).
 
 Implementation: one step is one call of the compiled kernel of :mod:`lanekeep_env.kernel`
 (numba) with N = 1, the kernel the vector env runs with N envs; episodes and noise come
@@ -107,19 +102,21 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
-from .discretize import N_STATES, STEP_OUTPUTS
-from .kernel import O_MEAS, O_REW, Batch
+from .discretize import N_STATES
+from .kernel import INFO, O_MEAS, O_REW, Batch
 from .observation import ObservationBuilder
 from .params import check_mu, check_positive, check_v
+from .plant import PLANT_STATES
 from .scenarios import Episode, Scenario, get_scenario
-from .sensors import MEASURED
+from .signals import rst_table
 
 __all__ = ["OBS_BOUND", "LaneKeepEnv", "apply_episode_options", "initial_state"]
+__doc__ = __doc__.replace(
+    "{signal_table}", rst_table(("name", "unit", "offset", "scale", "description")))  # fmt: skip
 
 #: Bound of the observation box (normalized units).
 OBS_BOUND = 1000.0
-_INFO = (*STEP_OUTPUTS, "delta", "delta_cmd", "mu", "rho_ref", "v", "t")
-_DYCG = 3  # state index of dy_CG (PLANT_STATES)
+_DYCG = PLANT_STATES.index("dy_CG")
 
 
 def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Episode:
@@ -216,10 +213,10 @@ class LaneKeepEnv(gym.Env):
         self._np_random, self._np_random_seed = value, -1
         self._rng_live = False
 
-    def _info(self, out: np.ndarray) -> dict[str, Any]:
-        vals = out.ravel().tolist()
-        info = dict(zip(_INFO, vals[:O_MEAS], strict=True))
-        info["measured"] = dict(zip(MEASURED, vals[O_MEAS:O_REW], strict=True))
+    def _info(self, vals: list[float]) -> dict[str, Any]:
+        """The info of one output block (``vals``: its rows): :data:`INFO`, measurements."""
+        info = dict(zip(INFO, vals))  # noqa: B905  (the first len(INFO) rows)
+        info["measured"] = dict(zip(self._batch.measured, vals[O_MEAS:]))  # noqa: B905
         return info
 
     # ------------------------------------------------------------------ gym API
@@ -233,7 +230,7 @@ class LaneKeepEnv(gym.Env):
         fn = (lambda i, ep: apply_episode_options(ep, options)) if options else None
         obs, out, _ = self._batch.reset(self._row0, fn)
         self.episode = self._batch.episode(0)
-        self._last = info = self._info(out)
+        self._last = info = self._info(out.ravel().tolist())
         if self._renderer is not None:
             self._renderer.reset()
         if self.render_mode == "human":
@@ -258,11 +255,9 @@ class LaneKeepEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action!r}")
         self._a[0] = a
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
-        _, out, done, _ = self._batch.step(self._a, outputs=(obs, self._out, self._done))
+        _, out, done = self._batch.step(self._a, outputs=(obs, self._out, self._done))
         vals = out.ravel().tolist()
-        info = dict(zip(_INFO, vals[:O_MEAS], strict=True))
-        info["measured"] = dict(zip(MEASURED, vals[O_MEAS:O_REW], strict=True))
-        self._last = info
+        self._last = info = self._info(vals)
         if self._renderer is not None:
             self._renderer.record(info)
         if self.render_mode == "human":

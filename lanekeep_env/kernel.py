@@ -1,44 +1,49 @@
-"""The compiled step of N lane-keeping envs, shared by the single and the vector env.
+"""The compiled step of N lane-keeping envs: the one implementation of the env step.
 
 One numba kernel advances every env of a batch by one step in a single pass per env:
 the angle and rate limits of the command, the exact ZOH step ``x <- [Phi Gamma] [x; delta;
 rho_ref]`` (the state rows of :func:`lanekeep_env.discretize.step_matrix` without their
 structural zeros, 41 of 63 entries, taken from a table of the distinct ``(v, mu,
 bandwidth)`` matrices, not one copy per env: :func:`pack_step`), the outputs ``y = C x``
-(D = 0: copies of states, ``dy_CG +- d dpsi``, three terms for ``ay_S``), the event walk of
-:class:`~lanekeep_env.scenarios.EpisodeCursor` (curvature and mu steps, speed ramp), the
-reward (:func:`lanekeep_env.reward.step_reward`, same arithmetic), the noisy measurements
-(:mod:`lanekeep_env.sensors`), the observation shift register
-(:class:`~lanekeep_env.observation.ObservationBuilder`, same arithmetic), termination
-(lane departure of the point ``d_lane`` ahead of the CG: ``|dy_CG + d_lane dpsi| >
-lane_margin``, from the new state), truncation and, for the vector env, the autoreset.
-:class:`LaneKeepEnv` runs it with N = 1, :class:`LaneKeepVectorEnv` with N envs (threads
-over envs for large N), so the two are identical by construction.
+(D = 0: copies of states, ``dy_CG +- d dpsi``, three terms for ``ay_S``), the event walk
+(curvature and mu steps, speed ramp), the reward (:mod:`lanekeep_env.reward`), the noisy
+measurements of the signal table (:mod:`lanekeep_env.signals`, noise as in
+:mod:`lanekeep_env.sensors`), the observation shift register (defined by
+:class:`~lanekeep_env.observation.ObservationBuilder`), termination (lane departure of
+the point ``d_lane`` ahead of the CG: ``|dy_CG + d_lane dpsi| > lane_margin``, from the
+new state), truncation and, for the vector env, the autoreset. Episodes are drawn here
+too (:func:`sample_into`). :class:`LaneKeepEnv` runs it with N = 1,
+:class:`LaneKeepVectorEnv` with N envs (threads over envs for large N), so the two are
+identical by construction. The plain-Python references the tests hold it against are in
+``tests/reference_env.py``.
 
 Random numbers. Each env owns a PCG64 stream (numpy's ``PCG64`` bit generator, the
 generator of gymnasium's ``seeding.np_random``), advanced in the kernel: its 128-bit state
 is held in :attr:`Batch.rng` and stepped with numpy's algorithm (XSL-RR output,
 ``next_double = (next_uint64 >> 11) 2^-53``), so the kernel draws exactly what numpy would.
-An episode draws, as :func:`~lanekeep_env.scenarios.sample_episode`, ``n_uniforms``
-doubles (:func:`sample_into` is a port of it, tested equal), then its noise: the 16-bit
-table indices of :func:`~lanekeep_env.sensors.draw_noise_indices` are the quarters of
-successive raw draws, lowest first, in blocks of :func:`~lanekeep_env.sensors.block_rows`
-rows. They are drawn as needed instead of a whole block at reset; at the next reset (or
-at the end of a block) the stream is jumped (PCG64 ``advance``) past the unused raws of
-the block. The numbers are thus the same as drawing each block at once: a seed gives the
-same episodes and noise as ``sample_episode`` followed by ``draw_noise_indices`` per block.
+An episode draws ``n_uniforms`` doubles, then its noise: 16-bit table indices, the
+quarters of successive raw draws, lowest first, in blocks of
+:func:`~lanekeep_env.sensors.block_rows` samples of the M measured signals. They are
+drawn as needed instead of a whole block at reset; at the next reset (or at the end of a
+block) the stream is jumped (PCG64 ``advance``) past the unused raws of the block. The
+numbers are thus the same as drawing each block at once with numpy (``random`` and
+``random_raw`` of the env's generator). The port of PCG64 is kept, rather than numpy
+drawing the blocks and the kernel consuming them, because the blocks are drawn lazily
+per env: drawing a whole 1024-row block per env at each reset would cost more than the
+episodes use (about 80 rows with random actions); a block-drawing variant was not
+measured.
 
-Layout: per env one row of :attr:`Batch.f` (float64), :attr:`Batch.i` (int64) and
-:attr:`Batch.rng` (uint64) (column constants ``F_*``, ``I_*``, ``U_*``); the event tables
-:attr:`Batch.et` (steps) / :attr:`Batch.ex` (values), curvature events in columns
-``[0, wr)``, mu events in ``[wr, wr + wm)``, each padded with :data:`NEVER`. The per-step
-outputs go to a fresh block (:data:`OUT_ROWS` x N) whose rows are the info arrays.
+Layout: the columns of the per-env rows and of the constants are named in declarative
+tables (:data:`F_LAYOUT`, :data:`I_LAYOUT`, :data:`U_LAYOUT`, :data:`CF_FIELDS`,
+:data:`CI_LAYOUT`); the column constants ``F_*``, ``I_*``, ``U_*``, ``C_*``, ``K_*`` are
+looked up in them by name (numba reads them as compile-time constants). See
+:class:`Batch` for the rows. The per-step outputs go to a fresh block whose rows are
+:data:`INFO`, the reward (:data:`O_REW`) and the measurements (from :data:`O_MEAS`).
 
-Speed (``benchmarks/env_throughput.py``): the step of an env is one pass without calls
-that take arrays (a numba call costs two atomic reference counts per array argument,
-which were most of the time), over a packed record of 48 doubles per distinct matrix
-(384 bytes instead of the 1080 of the full 15 x 9 stacked map, so that the table of a
-preset stays in the L2 cache), with the five noise draws in registers.
+Speed (``benchmarks/env_throughput.py``): the step of an env is one pass over a packed
+record of 48 doubles per distinct matrix (384 bytes instead of the 1080 of the full 15 x
+9 stacked map, so that the table of a preset stays in the L2 cache); the single env's
+step is dominated by the call (numba checks and unboxes each array argument).
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -48,24 +53,25 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numba import njit
 
+from . import signals
 from .discretize import N_STATES, STEP_OUTPUTS, output_matrix, step_matrix
+from .plant import PLANT_STATES
 from .reward import ACC_REF, DY_REF, JERK_REF, RATE_REF
 from .road import A_REF_MAX, ROAD_TYPES
 from .scenarios import Episode, Scenario
-from .sensors import MEASURED, NOISE_TABLE, block_rows, noise_std
+from .sensors import NOISE_TABLE, block_rows
 
 __all__ = [
+    "INFO",
     "MODE_NEXT_STEP",
     "MODE_NONE",
-    "MODE_SAME_STEP",
     "NEVER",
-    "OUT_ROWS",
     "O_MEAS",
     "O_REW",
     "Batch",
@@ -75,18 +81,39 @@ __all__ = [
 #: Step of a padding event (never reached).
 NEVER = 1 << 62
 #: Autoreset modes of :meth:`Batch.step`.
-MODE_NONE, MODE_NEXT_STEP, MODE_SAME_STEP = 0, 1, 2
-_DYCG = 3  # state index of dy_CG
+MODE_NONE, MODE_NEXT_STEP = 0, 1
+
+
+def _cols(layout: tuple[str, ...], *names: str) -> tuple[int, ...]:
+    """Column numbers of ``names`` in ``layout`` (the kernel's column constants)."""
+    return tuple(layout.index(n) for n in names)
+
 
 # ---------------------------------------------------------------- per-env columns
-F_DELTA, F_CMD, F_AY, F_V, F_MU, F_RHO = 7, 8, 9, 10, 11, 12  # 0..6: plant state
-F_V0, F_MU0, F_ACCEL, F_BW, F_DY0 = 13, 14, 15, 16, 17
-NF = 18
-I_K, I_IR, I_IMU, I_NEXT, I_ASTART, I_AEND, I_MAT, I_ROAD = 0, 1, 2, 3, 4, 5, 6, 7
-I_Q, I_NLEFT, I_PEND, I_DONE = 8, 9, 10, 11  # noise quarter in block, quarters buffered
-NI = 12
-U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = 0, 1, 2, 3, 4
-NU = 5
+#: Columns of a row of :attr:`Batch.f` (float64): the plant state (PLANT_STATES), the
+#: applied and commanded steering angle [rad], the last ay_S [m/s^2], the current v [m/s],
+#: mu and rho_ref [1/m], then the episode's v0, mu0, accel [m/s^2], bandwidth [Hz], dy0 [m].
+F_LAYOUT = (*PLANT_STATES, "delta", "cmd", "ay", "v", "mu", "rho",
+            "v0", "mu0", "accel", "bw", "dy0")  # fmt: skip
+F_DELTA, F_CMD, F_AY, F_V, F_MU, F_RHO = _cols(F_LAYOUT, "delta", "cmd", "ay", "v", "mu", "rho")
+F_V0, F_MU0, F_ACCEL, F_BW, F_DY0 = _cols(F_LAYOUT, "v0", "mu0", "accel", "bw", "dy0")
+_DYCG = F_LAYOUT.index("dy_CG")
+NF = len(F_LAYOUT)
+#: Columns of a row of :attr:`Batch.i` (int64): step k, next curvature / mu event, step
+#: of the next event, start / end step of the speed ramp, matrix index, road code, noise
+#: quarter in the block, quarters buffered, pending matrix lookup, episode done.
+I_LAYOUT = ("k", "ir", "imu", "next", "astart", "aend", "mat", "road",
+            "q", "nleft", "pend", "done")  # fmt: skip
+I_K, I_IR, I_IMU, I_NEXT, I_ASTART, I_AEND = _cols(
+    I_LAYOUT, "k", "ir", "imu", "next", "astart", "aend")  # fmt: skip
+I_MAT, I_ROAD, I_Q, I_NLEFT, I_PEND, I_DONE = _cols(
+    I_LAYOUT, "mat", "road", "q", "nleft", "pend", "done")  # fmt: skip
+NI = len(I_LAYOUT)
+#: Columns of a row of :attr:`Batch.rng` (uint64): PCG64 state and increment (high, low
+#: words), the raw draw whose 16-bit quarters are being used.
+U_LAYOUT = ("state_hi", "state_lo", "inc_hi", "inc_lo", "buf")
+U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = _cols(U_LAYOUT, *U_LAYOUT)
+NU = len(U_LAYOUT)
 PEND_MATRIX, PEND_FIRST = 1, 2  # missing matrix for the next step / at reset
 
 # ---------------------------------------------------------------- packed step record
@@ -97,28 +124,100 @@ PACK_COLS = ((0, 1, 4, 5, 6, 7), (0, 1, 4, 5, 6, 7), (0, 1, 2, 4, 5, 6, 7, 8),
 P_AY = sum(len(c) for c in PACK_COLS)  # 41: then the C row of ay_S at beta, r, delta_f
 NP = 48  # record length (6 cache lines)
 
-#: Rows of the output block: STEP_OUTPUTS, then these, then MEASURED, then the reward.
+# ---------------------------------------------------------------- output block
+#: Episode quantities of the info, after the STEP_OUTPUTS: applied and commanded
+#: steering angle [rad], mu, rho_ref [1/m], v [m/s], t [s].
 INFO_SCALARS = ("delta", "delta_cmd", "mu", "rho_ref", "v", "t")
-O_MEAS = len(STEP_OUTPUTS) + len(INFO_SCALARS)  # 14
-O_REW = O_MEAS + len(MEASURED)  # 19
-OUT_ROWS = O_REW + 1
-#: MEASURED order assumed by :func:`_measure`.
-assert tuple(MEASURED) == ("dy_S", "dy_T", "r", "v", "rho_ref")
+#: Rows of the output block that are the info entries of a step (true values), by name.
+INFO = (*STEP_OUTPUTS, *INFO_SCALARS)
+#: Row of the reward; the measurements (:func:`lanekeep_env.signals.measured`, table
+#: order) follow it: ``O_MEAS + M`` rows in all for ``M`` signals (:attr:`Batch.out_rows`).
+O_REW = len(INFO)
+O_MEAS = O_REW + 1
+_O_INFO = dict(zip(INFO, range(len(INFO)), strict=True))
+(O_DELTA, O_CMD, O_MU, O_RHO, O_V, O_T) = _cols(INFO, *INFO_SCALARS)
+(O_DYS, O_DYT, O_DYCG, O_DPSI, O_R, O_BETA, O_AY, O_DELTAF) = _cols(INFO, *STEP_OUTPUTS)
 
 # ---------------------------------------------------------------- constant tables
-C_DMAX, C_RATE, C_DT, C_MARGIN = 0, 1, 2, 3
-C_WDY, C_WACC, C_WJERK, C_WRATE, C_IDY, C_IACC, C_IJERK, C_IRATE = 4, 5, 6, 7, 8, 9, 10, 11
-C_STD = 12  # 5 entries
-C_DINV = 17
-C_VLO, C_VHI, C_VGRID, C_MULO, C_MUHI, C_MUGRID, C_BWLO, C_BWHI, C_BWGRID = range(18, 27)
-C_APROB, C_ALO, C_AHI, C_EVLO, C_EVHI, C_DY0MAX, C_CSCALE, C_AREF = range(27, 35)
-C_VBLO, C_VBHI, C_VRGRID, C_DLANE, C_DS, C_DTAIL = 35, 36, 37, 38, 39, 40
-C_END = 41  # then: obs offsets (S), obs 1/scales (S), draw tables, noise table
-K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = range(9)
-K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = range(9, 19)
-K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_NOISE, K_OBSOFF, K_OBSINV = range(19, 28)
-K_END = 28  # then: road codes (NROADS), observed indices into MEASURED (S)
-_ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = (ROAD_TYPES.index(r) for r in ROAD_TYPES)
+#: The scalar constants of a scenario, :attr:`Batch.cf` (float64) by name: how each is
+#: computed. Variable-length parts follow (their offsets are entries of ``CI_LAYOUT``).
+CF_FIELDS: tuple[tuple[str, Callable[[Scenario], float]], ...] = (
+    ("dmax", lambda sc: sc.delta_max),
+    ("rate", lambda sc: sc.delta_rate_max * sc.dt),  # [rad per step]
+    ("dt", lambda sc: sc.dt),
+    ("margin", lambda sc: sc.lane_margin),
+    ("w_dy", lambda sc: sc.reward_w_dy),
+    ("w_acc", lambda sc: sc.reward_w_acc),
+    ("w_jerk", lambda sc: sc.reward_w_jerk),
+    ("w_rate", lambda sc: sc.reward_w_rate),
+    ("inv_dy", lambda sc: 1.0 / DY_REF),
+    ("inv_acc", lambda sc: 1.0 / ACC_REF),
+    ("inv_jerk", lambda sc: 1.0 / JERK_REF),
+    ("inv_rate", lambda sc: 1.0 / RATE_REF),
+    ("inv_dmax", lambda sc: 1.0 / sc.delta_max),
+    ("v_lo", lambda sc: sc.v_range[0]),
+    ("v_hi", lambda sc: sc.v_range[1]),
+    ("v_grid", lambda sc: sc.v_grid),
+    ("mu_lo", lambda sc: sc.mu_range[0]),
+    ("mu_hi", lambda sc: sc.mu_range[1]),
+    ("mu_grid", lambda sc: sc.mu_grid),
+    ("bw_lo", lambda sc: sc.bandwidth_hz_range[0]),
+    ("bw_hi", lambda sc: sc.bandwidth_hz_range[1]),
+    ("bw_grid", lambda sc: sc.bandwidth_grid_hz),
+    ("accel_prob", lambda sc: sc.accel_prob),
+    ("accel_lo", lambda sc: sc.accel_range[0]),
+    ("accel_hi", lambda sc: sc.accel_range[1]),
+    ("event_lo", lambda sc: sc.event_time_range[0]),
+    ("event_hi", lambda sc: sc.event_time_range[1]),
+    ("dy0_max", lambda sc: sc.dy0_max),
+    ("curve_scale", lambda sc: sc.curve_scale),
+    ("a_ref", lambda sc: A_REF_MAX),
+    ("vb_lo", lambda sc: max(sc.v_bounds[0], sc.v_ramp_grid)),
+    ("vb_hi", lambda sc: sc.v_bounds[1]),
+    ("v_ramp_grid", lambda sc: sc.v_ramp_grid),
+    ("d_lane", lambda sc: sc.d_lane),
+    ("d_s", lambda sc: sc.d_s),
+    ("d_t", lambda sc: sc.d_t),
+)
+CF_LAYOUT = tuple(name for name, _ in CF_FIELDS)
+C_DMAX, C_RATE, C_DT, C_MARGIN = _cols(CF_LAYOUT, "dmax", "rate", "dt", "margin")
+C_WDY, C_WACC, C_WJERK, C_WRATE = _cols(CF_LAYOUT, "w_dy", "w_acc", "w_jerk", "w_rate")
+C_IDY, C_IACC, C_IJERK, C_IRATE, C_DINV = _cols(
+    CF_LAYOUT, "inv_dy", "inv_acc", "inv_jerk", "inv_rate", "inv_dmax")  # fmt: skip
+C_VLO, C_VHI, C_VGRID, C_MULO, C_MUHI, C_MUGRID, C_BWLO, C_BWHI, C_BWGRID = _cols(
+    CF_LAYOUT, "v_lo", "v_hi", "v_grid", "mu_lo", "mu_hi", "mu_grid", "bw_lo", "bw_hi",
+    "bw_grid")  # fmt: skip
+C_APROB, C_ALO, C_AHI, C_EVLO, C_EVHI, C_DY0MAX, C_CSCALE, C_AREF = _cols(
+    CF_LAYOUT, "accel_prob", "accel_lo", "accel_hi", "event_lo", "event_hi", "dy0_max",
+    "curve_scale", "a_ref")  # fmt: skip
+C_VBLO, C_VBHI, C_VRGRID, C_DLANE, C_DS, C_DTAIL = _cols(
+    CF_LAYOUT, "vb_lo", "vb_hi", "v_ramp_grid", "d_lane", "d_s", "d_t")  # fmt: skip
+#: The integer constants of a scenario, :attr:`Batch.ci` (int64) by name: episode steps,
+#: noise quarters and raw draws per block, uniforms per episode, event counts, speed-ramp
+#: steps, the observation's sizes (S signals, H, H_u, measurement part, dim), the event
+#: table widths, the grid sizes and table offsets of v, mu and bandwidth, the measured
+#: signals M, then the offsets of the variable parts: noise stds (M, in ``cf``), noise
+#: table (``cf``), observation offsets and inverse scales (S, ``cf``), road codes
+#: (``ci``), info rows of the measured sources (M, ``ci``), measured index of each
+#: observed signal (S, ``ci``).
+CI_LAYOUT = (
+    "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo", "curve_hi",
+    "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr", "wm",
+    "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M",
+    "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src", "at_obs_sig",
+)  # fmt: skip
+K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = _cols(
+    CI_LAYOUT, "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo",
+    "curve_hi")  # fmt: skip
+K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = _cols(
+    CI_LAYOUT, "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr",
+    "wm")  # fmt: skip
+K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_M = _cols(
+    CI_LAYOUT, "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M")  # fmt: skip
+K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG = _cols(
+    CI_LAYOUT, "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src",
+    "at_obs_sig")  # fmt: skip
+_ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = _cols(ROAD_TYPES, "straight", "steps", "reversal")
 _TAB_MAX = 1 << 20  # largest precomputed grid table of a drawn value
 
 # ---------------------------------------------------------------- PCG64 (numpy's)
@@ -186,17 +285,6 @@ def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
 
 
 @njit(cache=True, inline="always")
-def _noise5(q, nl, buf, sh, sl, ih, il, nqb):
-    """The five noise indices of one sample (MEASURED order) and the new stream position."""
-    n0, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-    n1, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-    n2, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-    n3, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-    n4, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-    return n0, n1, n2, n3, n4, q, nl, buf, sh, sl
-
-
-@njit(cache=True, inline="always")
 def _next64(U, i):
     """:func:`_pcg_next` of env ``i``'s stream."""
     h, lo, out = _pcg_next(U[i, U_SHI], U[i, U_SLO], U[i, U_IHI], U[i, U_ILO])
@@ -236,33 +324,33 @@ def _hash(v, mu, bw, mask):
 
 
 @njit(cache=True)
-def _find(HK, HV, v, mu, bw):
-    """Table index of the key ``(v, mu, bw)``, -1 if absent (open addressing)."""
-    mask = HV.shape[0] - 1
+def _find(H, v, mu, bw):
+    """Table index of the key ``(v, mu, bw)``, -1 if absent (open addressing on the rows
+    ``(v, mu, bw, index)`` of ``H``, NaN v: an empty slot)."""
+    mask = H.shape[0] - 1
     h = _hash(v, mu, bw, mask)
     while True:
-        kv = HK[h, 0]
+        kv = H[h, 0]
         if kv != kv:  # NaN: empty slot
             return -1
-        if kv == v and HK[h, 1] == mu and HK[h, 2] == bw:
-            return HV[h]
+        if kv == v and H[h, 1] == mu and H[h, 2] == bw:
+            return np.int64(H[h, 3])
         h = (h + 1) & mask
 
 
 @njit(cache=True)
-def _insert(HK, HV, v, mu, bw, idx):
-    mask = HV.shape[0] - 1
+def _insert(H, v, mu, bw, idx):
+    mask = H.shape[0] - 1
     h = _hash(v, mu, bw, mask)
-    while HK[h, 0] == HK[h, 0]:
+    while H[h, 0] == H[h, 0]:
         h = (h + 1) & mask
-    HK[h, 0], HK[h, 1], HK[h, 2] = v, mu, bw
-    HV[h] = idx
+    H[h, 0], H[h, 1], H[h, 2], H[h, 3] = v, mu, bw, idx
 
 
 @njit(cache=True)
-def _lookup(i, F, I, HK, HV):
+def _lookup(i, F, I, H):
     """Set env ``i``'s matrix index for its current (v, mu, bw); False if not tabled."""
-    m = _find(HK, HV, F[i, F_V], F[i, F_MU], F[i, F_BW])
+    m = _find(H, F[i, F_V], F[i, F_MU], F[i, F_BW])
     if m < 0:
         return False
     I[i, I_MAT] = m
@@ -272,7 +360,7 @@ def _lookup(i, F, I, HK, HV):
 # ---------------------------------------------------------------- episodes
 @njit(cache=True, inline="always")
 def _draw_value(CF, lo, hi, grid, n, tab, u):
-    """``scenarios._draw``: uniform on ``[lo, hi]``, quantized to ``grid``."""
+    """A drawn value: uniform on ``[lo, hi]``, quantized to ``grid`` (``m`` in 0..n)."""
     if hi == lo:
         return lo
     if grid <= 0.0:
@@ -289,8 +377,9 @@ def _step_of(t, dt, last):
 
 
 @njit(cache=True)
-def sample_into(i, F, I, U, ET, EX, CF, CI):
-    """Draw env ``i``'s next episode into its rows (port of ``sample_episode``).
+def sample_into(i, F, I, U, CF, CI):
+    """Draw env ``i``'s next episode into its rows from ``n_uniforms`` uniforms of its
+    stream: speed, adhesion, bandwidth, road, curvature and mu events, speed ramp, offset.
 
     First jumps the stream past the unused rest of the current noise block.
     """
@@ -308,7 +397,7 @@ def sample_into(i, F, I, U, ET, EX, CF, CI):
     mu0 = _draw_value(CF, CF[C_MULO], CF[C_MUHI], CF[C_MUGRID], CI[K_MUN], CI[K_MUTAB], u[1])
     bw = _draw_value(CF, CF[C_BWLO], CF[C_BWHI], CF[C_BWGRID], CI[K_BWN], CI[K_BWTAB], u[2])
     nroads = CI[K_NROADS]
-    road = CI[K_END + min(np.int64(u[3] * nroads), nroads - 1)]
+    road = CI[CI[K_ROADS] + min(np.int64(u[3] * nroads), nroads - 1)]
     n_lo, n_hi = CI[K_CSLO], CI[K_CSHI]
     if road == _ROAD_STRAIGHT:
         nc = 0
@@ -335,67 +424,69 @@ def sample_into(i, F, I, U, ET, EX, CF, CI):
         times[p] = t
     rho = CF[C_CSCALE] * CF[C_AREF] / (v0 * v0)
     for j in range(wr):
-        ET[i, j] = NEVER
-        EX[i, j] = 0.0
+        I[i, NI + j] = NEVER
+        F[i, NF + j] = 0.0
     if road == _ROAD_STEPS:
         for j in range(nc):
             s = 1.0 if u[10 + m + j] < 0.5 else -1.0
-            ET[i, j] = _step_of(times[j], dt, last)
-            EX[i, j] = s * rho if j % 2 == 0 else 0.0
+            I[i, NI + j] = _step_of(times[j], dt, last)
+            F[i, NF + j] = s * rho if j % 2 == 0 else 0.0
     elif road == _ROAD_REVERSAL:
         s = 1.0 if u[10 + m] < 0.5 else -1.0
-        ET[i, 0] = _step_of(times[0], dt, last)
-        EX[i, 0] = s * rho
-        ET[i, 1] = _step_of(times[1], dt, last)
-        EX[i, 1] = -s * rho
+        I[i, NI + 0] = _step_of(times[0], dt, last)
+        F[i, NF + 0] = s * rho
+        I[i, NI + 1] = _step_of(times[1], dt, last)
+        F[i, NF + 1] = -s * rho
     base = 10 + 2 * m
     mu_lo, mu_hi = CI[K_MULO], CI[K_MUHI]
     n_mu = mu_lo + min(np.int64(u[base] * (mu_hi - mu_lo + 1)), mu_hi - mu_lo)
     for j in range(wm):
-        ET[i, wr + j] = NEVER
-        EX[i, wr + j] = 0.0
+        I[i, NI + wr + j] = NEVER
+        F[i, NF + wr + j] = 0.0
     n_ev = 0
     for j in range(n_mu + 1):
         if j < n_mu:
             tk = _step_of(ev_lo + u[base + 1 + j] * (ev_hi - ev_lo), dt, last)
             uv = u[base + 1 + mu_hi + j]
         elif CI[K_WCURVE] != 0 and nc > 0:  # one more step with the last curvature step
-            tk = ET[i, nc - 1]
+            tk = I[i, NI + nc - 1]
             uv = u[nu - 1]
         else:
             break
         val = _draw_value(CF, CF[C_MULO], CF[C_MUHI], CF[C_MUGRID], CI[K_MUN], CI[K_MUTAB], uv)
         p = n_ev  # insertion, sorted by (step, value) as Python's sorted() of pairs
         while p > 0 and (
-            ET[i, wr + p - 1] > tk or (ET[i, wr + p - 1] == tk and EX[i, wr + p - 1] > val)
+            I[i, NI + wr + p - 1] > tk
+            or (I[i, NI + wr + p - 1] == tk and F[i, NF + wr + p - 1] > val)
         ):
-            ET[i, wr + p] = ET[i, wr + p - 1]
-            EX[i, wr + p] = EX[i, wr + p - 1]
+            I[i, NI + wr + p] = I[i, NI + wr + p - 1]
+            F[i, NF + wr + p] = F[i, NF + wr + p - 1]
             p -= 1
-        ET[i, wr + p] = tk
-        EX[i, wr + p] = val
+        I[i, NI + wr + p] = tk
+        F[i, NF + wr + p] = val
         n_ev += 1
     F[i, F_V0], F[i, F_MU0], F[i, F_BW], F[i, F_ACCEL], F[i, F_DY0] = v0, mu0, bw, accel, dy0
     I[i, I_ASTART], I[i, I_AEND], I[i, I_ROAD] = a_start, a_end, road
 
 
 @njit(cache=True)
-def _advance(i, k, F, I, ET, EX, CF, CI):
-    """``EpisodeCursor.advance(k)`` of env ``i``; True if its plant matrix changes."""
+def _advance(i, k, F, I, CF, CI):
+    """Apply the events of step ``k`` to env ``i`` (curvature and mu steps due, the speed
+    on the ramp); True if its plant matrix changes (mu or v)."""
     changed = False
     if k >= I[i, I_NEXT]:
         wr = CI[K_WR]
         ir = I[i, I_IR]
-        while ET[i, ir] <= k:
-            F[i, F_RHO] = EX[i, ir]
+        while I[i, NI + ir] <= k:
+            F[i, F_RHO] = F[i, NF + ir]
             ir += 1
         imu = I[i, I_IMU]
-        while ET[i, wr + imu] <= k:
-            F[i, F_MU] = EX[i, wr + imu]
+        while I[i, NI + wr + imu] <= k:
+            F[i, F_MU] = F[i, NF + wr + imu]
             imu += 1
             changed = True
         I[i, I_IR], I[i, I_IMU] = ir, imu
-        I[i, I_NEXT] = min(ET[i, ir], ET[i, wr + imu])
+        I[i, I_NEXT] = min(I[i, NI + ir], I[i, NI + wr + imu])
     accel = F[i, F_ACCEL]
     if accel != 0.0 and I[i, I_ASTART] <= k <= I[i, I_AEND]:
         t = (min(k, I[i, I_AEND]) - I[i, I_ASTART]) * CF[C_DT]  # scenarios.ramp_speed
@@ -409,7 +500,7 @@ def _advance(i, k, F, I, ET, EX, CF, CI):
 
 
 @njit(cache=True)
-def begin(i, F, I, ET, EX, HK, HV, CF, CI):
+def begin(i, F, I, H, CF, CI):
     """State at step 0 of the drawn episode (events of step 0); False if its matrix is new."""
     for j in range(N_STATES):
         F[i, j] = 0.0
@@ -418,9 +509,9 @@ def begin(i, F, I, ET, EX, HK, HV, CF, CI):
     F[i, F_V], F[i, F_MU] = F[i, F_V0], F[i, F_MU0]
     wr = CI[K_WR]
     I[i, I_K] = I[i, I_IR] = I[i, I_IMU] = I[i, I_DONE] = 0
-    I[i, I_NEXT] = min(ET[i, 0], ET[i, wr])
-    _advance(i, 0, F, I, ET, EX, CF, CI)
-    if _lookup(i, F, I, HK, HV):
+    I[i, I_NEXT] = min(I[i, NI + 0], I[i, NI + wr])
+    _advance(i, 0, F, I, CF, CI)
+    if _lookup(i, F, I, H):
         I[i, I_PEND] = 0
         return True
     I[i, I_PEND] = PEND_FIRST
@@ -429,30 +520,35 @@ def begin(i, F, I, ET, EX, HK, HV, CF, CI):
 
 # ---------------------------------------------------------------- measurement, observation
 @njit(cache=True, inline="always")
-def _measure(i, I, U, CF, CI, OUT, y0, y1, y2, y3, y4):
-    """Noisy MEASURED signals (true values ``y0..y4``) into ``OUT[O_MEAS:O_REW, i]``."""
-    nqb, nz, s = CI[K_NQB], CI[K_NOISE], C_STD
-    n0, n1, n2, n3, n4, q, nl, buf, sh, sl = _noise5(
-        I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO], U[i, U_IHI],
-        U[i, U_ILO], nqb)  # fmt: skip
+def _measure(i, I, U, CF, CI, OUT):
+    """The noisy measurements of env ``i`` into ``OUT[O_MEAS:O_MEAS + M, i]``: for each
+    signal of the table its source row of ``OUT`` plus one noise table entry times its
+    standard deviation (one 16-bit draw per signal, table order)."""
+    nqb, nz, std, src = CI[K_NQB], CI[K_NOISE], CI[K_STD], CI[K_SRC]
+    q, nl, buf, sh, sl = I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO]
+    ih, il = U[i, U_IHI], U[i, U_ILO]
+    for j in range(CI[K_M]):
+        n, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
+        OUT[O_MEAS + j, i] = OUT[CI[src + j], i] + CF[nz + n] * CF[std + j]
     I[i, I_Q], I[i, I_NLEFT] = q, nl
     U[i, U_SHI], U[i, U_SLO], U[i, U_BUF] = sh, sl, buf
-    OUT[O_MEAS, i] = y0 + CF[nz + n0] * CF[s]
-    OUT[O_MEAS + 1, i] = y1 + CF[nz + n1] * CF[s + 1]
-    OUT[O_MEAS + 2, i] = y2 + CF[nz + n2] * CF[s + 2]
-    OUT[O_MEAS + 3, i] = y3 + CF[nz + n3] * CF[s + 3]
-    OUT[O_MEAS + 4, i] = y4 + CF[nz + n4] * CF[s + 4]
+
+
+@njit(cache=True, inline="always")
+def _observe_now(i, OBS, OUT, CF, CI):
+    """Lag 0 of env ``i``'s observation: the observed measurements, normalized."""
+    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
+    for j in range(CI[K_S]):
+        y = OUT[O_MEAS + CI[sig + j], i]
+        OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
 
 
 @njit(cache=True, inline="always")
 def _observe_reset(i, BUF, OBS, OUT, CF, CI):
-    """First observation of env ``i`` into ``OBS[i]`` and ``BUF[i]``: every lag the first
-    normalized measurement, the commands 0."""
+    """First observation of env ``i`` into ``OBS[i]`` and its register ``BUF[i]``: every
+    lag the first normalized measurement, the commands 0."""
     S, ny, dim = CI[K_S], CI[K_NY], CI[K_DIM]
-    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], K_END + CI[K_NROADS]
-    for j in range(S):
-        y = OUT[O_MEAS + CI[sig + j], i]
-        OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+    _observe_now(i, OBS, OUT, CF, CI)
     for j in range(S, ny):
         OBS[i, j] = OBS[i, j - S]
     for j in range(ny, dim):
@@ -463,62 +559,58 @@ def _observe_reset(i, BUF, OBS, OUT, CF, CI):
 
 @njit(cache=True, inline="always")
 def _outputs(i, P, m, x0, x1, x2, x3, x4, CF, OUT):
-    """``y = C x`` of the STEP_OUTPUTS (D = 0) into ``OUT[0:8, i]``: copies of states, the
-    displacements ``dy_CG +- d dpsi`` and ``ay_S`` from its three-term C row."""
-    OUT[0, i] = x3 + CF[C_DS] * x2
-    OUT[1, i] = x3 - CF[C_DTAIL] * x2
-    OUT[2, i], OUT[3, i], OUT[4, i], OUT[5, i] = x3, x2, x1, x0
-    OUT[6, i] = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
-    OUT[7, i] = x4
+    """``y = C x`` of the STEP_OUTPUTS (D = 0) into their rows of ``OUT``: copies of
+    states, the displacements ``dy_CG +- d dpsi`` and ``ay_S`` from its three-term C row
+    (:func:`pack_step` checks this map against ``output_matrix``)."""
+    OUT[O_DYS, i] = x3 + CF[C_DS] * x2
+    OUT[O_DYT, i] = x3 - CF[C_DTAIL] * x2
+    OUT[O_DYCG, i], OUT[O_DPSI, i], OUT[O_R, i], OUT[O_BETA, i] = x3, x2, x1, x0
+    OUT[O_AY, i] = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
+    OUT[O_DELTAF, i] = x4
 
 
 @njit(cache=True)
 def first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
     """Outputs at reset (``C x0``), first measurement and observation of env ``i``."""
     _outputs(i, P, I[i, I_MAT], F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], CF, OUT)
-    OUT[8, i] = OUT[9, i] = 0.0  # delta, delta_cmd
-    OUT[10, i], OUT[11, i], OUT[12, i], OUT[13, i] = F[i, F_MU], F[i, F_RHO], F[i, F_V], 0.0
+    OUT[O_DELTA, i] = OUT[O_CMD, i] = OUT[O_T, i] = 0.0
+    OUT[O_MU, i], OUT[O_RHO, i], OUT[O_V, i] = F[i, F_MU], F[i, F_RHO], F[i, F_V]
     OUT[O_REW, i] = 0.0
     DONE[0, i] = DONE[1, i] = False
-    _measure(i, I, U, CF, CI, OUT, OUT[0, i], OUT[1, i], OUT[4, i], F[i, F_V], F[i, F_RHO])
+    _measure(i, I, U, CF, CI, OUT)
     _observe_reset(i, BUF, OBS, OUT, CF, CI)
     I[i, I_PEND] = 0
 
 
 @njit(cache=True)
-def _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE):
+def _reset_env(i, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE):
     """Autoreset of env ``i`` (a new episode and its first outputs); 1 if its matrix is new."""
-    sample_into(i, F, I, U, ET, EX, CF, CI)
-    if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
+    sample_into(i, F, I, U, CF, CI)
+    if not begin(i, F, I, H, CF, CI):
         return 1
     first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE)
     return 0
 
 
 @njit(cache=True, nogil=True)
-def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE,
-               FINAL):  # fmt: skip
+def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE):
     """Advance the envs ``lo <= i < hi`` one step; returns the number of matrix misses.
 
-    One function with no array-passing call on the path of a step (each such call costs
-    atomic reference counts of its array arguments); resets and event changes call out.
-    The outputs, measurement and observation are :func:`_outputs`, :func:`_measure` and
-    the shift of :func:`_observe_reset`'s register, written out. Releases the GIL, so
-    that disjoint ranges may run in parallel threads.
+    The helpers on the path of a step (:func:`_outputs`, :func:`_measure`,
+    :func:`_observe_now`) are inlined (numba ``inline="always"``): a numba call that takes
+    arrays costs two atomic reference counts per array; resets and event changes call out.
+    Releases the GIL, so that disjoint ranges may run in parallel threads.
     """
-    rate, dmax, dt, dinv = CF[C_RATE], CF[C_DMAX], CF[C_DT], CF[C_DINV]
-    ds, dtail, dlane, margin = CF[C_DS], CF[C_DTAIL], CF[C_DLANE], CF[C_MARGIN]
+    rate, dmax, dt = CF[C_RATE], CF[C_DMAX], CF[C_DT]
+    dlane, margin = CF[C_DLANE], CF[C_MARGIN]
     wdy, wacc, wjerk, wrate = CF[C_WDY], CF[C_WACC], CF[C_WJERK], CF[C_WRATE]
     idy, iacc, ijerk, irate = CF[C_IDY], CF[C_IACC], CF[C_IJERK], CF[C_IRATE]
-    nqb, nz, steps = CI[K_NQB], CI[K_NOISE], CI[K_STEPS]
-    std0, std1, std2 = CF[C_STD], CF[C_STD + 1], CF[C_STD + 2]
-    std3, std4 = CF[C_STD + 3], CF[C_STD + 4]
-    S, ny, dim = CI[K_S], CI[K_NY], CI[K_DIM]
-    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], K_END + CI[K_NROADS]
+    steps, dim = CI[K_STEPS], CI[K_DIM]
+    S, ny, dinv = CI[K_S], CI[K_NY], CF[C_DINV]
     nmiss = 0
     for i in range(lo, hi):
         if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
-            nmiss += _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
+            nmiss += _reset_env(i, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE)
             continue
         # limits of the command
         a = A[i]
@@ -545,22 +637,19 @@ def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OU
         x6 = P[m, 37] * b4 + P[m, 38] * b5 + P[m, 39] * b6 + P[m, 40] * delta
         F[i, 0], F[i, 1], F[i, 2], F[i, 3] = x0, x1, x2, x3
         F[i, 4], F[i, 5], F[i, 6] = x4, x5, x6
-        # outputs y = C x (as _outputs)
-        dy_s, dy_t = x3 + ds * x2, x3 - dtail * x2
-        ay_s = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
-        OUT[0, i], OUT[1, i], OUT[2, i], OUT[3, i] = dy_s, dy_t, x3, x2
-        OUT[4, i], OUT[5, i], OUT[6, i], OUT[7, i] = x1, x0, ay_s, x4
+        _outputs(i, P, m, x0, x1, x2, x3, x4, CF, OUT)
+        dy_s, ay_s = OUT[O_DYS, i], OUT[O_AY, i]
         # events of the next hold interval (a call only when one is due or v ramps)
         k = I[i, I_K] + 1
         I[i, I_K] = k
         miss = 0
         if k >= I[i, I_NEXT] or F[i, F_ACCEL] != 0.0:
-            if _advance(i, k, F, I, ET, EX, CF, CI):
-                if not _lookup(i, F, I, HK, HV):
+            if _advance(i, k, F, I, CF, CI):
+                if not _lookup(i, F, I, H):
                     I[i, I_PEND] = PEND_MATRIX
                     miss = 1
         v, rho = F[i, F_V], F[i, F_RHO]
-        # reward (reward.step_reward, same arithmetic)
+        # reward (module docstring of lanekeep_env.reward)
         ra = dy_s * idy
         rb = (ay_s - v * v * rho) * iacc
         rc = ((ay_s - F[i, F_AY]) / dt) * ijerk
@@ -569,23 +658,12 @@ def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OU
         cost = cost + wrate * rd * rd
         OUT[O_REW, i] = 1.0 / (1.0 + cost)
         F[i, F_AY], F[i, F_CMD], F[i, F_DELTA] = ay_s, cmd, delta
-        OUT[8, i], OUT[9, i], OUT[10, i], OUT[11, i] = delta, cmd, F[i, F_MU], rho
-        OUT[12, i], OUT[13, i] = v, k * dt
-        # measurements (as _measure)
-        n0, n1, n2, n3, n4, q, nl, buf, sh, sl = _noise5(
-            I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO], U[i, U_IHI],
-            U[i, U_ILO], nqb)  # fmt: skip
-        I[i, I_Q], I[i, I_NLEFT] = q, nl
-        U[i, U_SHI], U[i, U_SLO], U[i, U_BUF] = sh, sl, buf
-        OUT[O_MEAS, i] = dy_s + CF[nz + n0] * std0
-        OUT[O_MEAS + 1, i] = dy_t + CF[nz + n1] * std1
-        OUT[O_MEAS + 2, i] = x1 + CF[nz + n2] * std2
-        OUT[O_MEAS + 3, i] = v + CF[nz + n3] * std3
-        OUT[O_MEAS + 4, i] = rho + CF[nz + n4] * std4
-        # observation: the new measurements, then the previous one shifted by one lag
-        for j in range(S):
-            y = OUT[O_MEAS + CI[sig + j], i]
-            OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+        OUT[O_DELTA, i], OUT[O_CMD, i], OUT[O_MU, i], OUT[O_RHO, i] = delta, cmd, F[i, F_MU], rho
+        OUT[O_V, i], OUT[O_T, i] = v, k * dt
+        _measure(i, I, U, CF, CI, OUT)
+        # observation: the new measurements, then the previous ones one lag older, the
+        # command normalized, the older commands (the shift register of ObservationBuilder)
+        _observe_now(i, OBS, OUT, CF, CI)
         for j in range(S, ny):
             OBS[i, j] = BUF[i, j - S]
         if dim > ny:
@@ -600,29 +678,21 @@ def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OU
         DONE[0, i], DONE[1, i] = term, trunc
         done = term or trunc
         I[i, I_DONE] = 1 if done else 0
-        if mode == MODE_SAME_STEP:
-            for j in range(dim):
-                FINAL[i, j] = OBS[i, j]
-            if done:  # reset now; this step's flags and reward are kept
-                rew = OUT[O_REW, i]
-                miss = _reset_env(i, F, I, U, P, CF, CI, ET, EX, HK, HV, BUF, OBS, OUT, DONE)
-                DONE[0, i], DONE[1, i] = term, trunc
-                OUT[O_REW, i] = rew
         nmiss += miss
     return nmiss
 
 
 @njit(cache=True)
-def _sample_rows(idx, F, I, U, ET, EX, CF, CI):
+def _sample_rows(idx, F, I, U, CF, CI):
     for i in idx:
-        sample_into(i, F, I, U, ET, EX, CF, CI)
+        sample_into(i, F, I, U, CF, CI)
 
 
 @njit(cache=True)
-def _begin_rows(idx, F, I, ET, EX, HK, HV, CF, CI):
+def _begin_rows(idx, F, I, H, CF, CI):
     nmiss = 0
     for i in idx:
-        if not begin(i, F, I, ET, EX, HK, HV, CF, CI):
+        if not begin(i, F, I, H, CF, CI):
             nmiss += 1
     return nmiss
 
@@ -635,7 +705,7 @@ def _first_rows(idx, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
 
 # ---------------------------------------------------------------- Python side
 def _grid_table(lo: float, hi: float, grid: float) -> tuple[int, list[float] | None]:
-    """``n`` of ``scenarios._draw`` and its values ``round(lo + m grid, 10)`` (or None)."""
+    """``n`` of a grid ``[lo, hi]`` and its values ``round(lo + m grid, 10)`` (or None)."""
     if hi == lo or grid <= 0.0:
         return 0, None
     n = math.floor((hi - lo) / grid + 1e-9)
@@ -644,58 +714,55 @@ def _grid_table(lo: float, hi: float, grid: float) -> tuple[int, list[float] | N
     return n, [round(lo + m * grid, 10) for m in range(n + 1)]
 
 
-def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's constant float and int arrays of a scenario."""
-    cf = [0.0] * C_END
-    cf[C_DMAX], cf[C_RATE], cf[C_DT], cf[C_MARGIN] = (
-        sc.delta_max, sc.delta_rate_max * sc.dt, sc.dt, sc.lane_margin)  # fmt: skip
-    cf[C_WDY], cf[C_WACC] = sc.reward_w_dy, sc.reward_w_acc
-    cf[C_WJERK], cf[C_WRATE] = sc.reward_w_jerk, sc.reward_w_rate
-    cf[C_IDY], cf[C_IACC] = 1.0 / DY_REF, 1.0 / ACC_REF
-    cf[C_IJERK], cf[C_IRATE] = 1.0 / JERK_REF, 1.0 / RATE_REF
-    cf[C_STD : C_STD + 5] = noise_std(sc).tolist()
-    cf[C_DINV] = 1.0 / sc.delta_max
-    cf[C_VLO], cf[C_VHI], cf[C_VGRID] = *sc.v_range, sc.v_grid
-    cf[C_MULO], cf[C_MUHI], cf[C_MUGRID] = *sc.mu_range, sc.mu_grid
-    cf[C_BWLO], cf[C_BWHI], cf[C_BWGRID] = *sc.bandwidth_hz_range, sc.bandwidth_grid_hz
-    cf[C_APROB], cf[C_ALO], cf[C_AHI] = sc.accel_prob, *sc.accel_range
-    cf[C_EVLO], cf[C_EVHI] = sc.event_time_range
-    cf[C_DY0MAX], cf[C_CSCALE], cf[C_AREF] = sc.dy0_max, sc.curve_scale, A_REF_MAX
-    cf[C_VBLO] = max(sc.v_bounds[0], sc.v_ramp_grid)
-    cf[C_VBHI], cf[C_VRGRID] = sc.v_bounds[1], sc.v_ramp_grid
-    cf[C_DLANE], cf[C_DS], cf[C_DTAIL] = sc.d_lane, sc.d_s, sc.d_t
-    obs_sig = list(sc.observe)
-    from .observation import OFFSETS, SCALES
-
-    ci = [0] * K_END
-    ci[K_OBSOFF] = len(cf)
-    cf += [OFFSETS[s] for s in obs_sig]
-    ci[K_OBSINV] = len(cf)
-    cf += (1.0 / np.array([SCALES[s] for s in obs_sig])).tolist()
-    for kn, kt, (lo, hi, g) in (
-        (K_VN, K_VTAB, (*sc.v_range, sc.v_grid)),
-        (K_MUN, K_MUTAB, (*sc.mu_range, sc.mu_grid)),
-        (K_BWN, K_BWTAB, (*sc.bandwidth_hz_range, sc.bandwidth_grid_hz)),
+def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """The kernel's constant float and int arrays of a scenario (:data:`CF_FIELDS`,
+    :data:`CI_LAYOUT`) and the measured signals (the table's, at this call)."""
+    table = signals.table()
+    names = tuple(s.name for s in table)
+    bad = [(s.name, s.source) for s in table if s.source not in _O_INFO]
+    if bad:
+        raise ValueError(f"signals: source not an info entry {bad}; allowed: {INFO}")
+    obs = [signals.signal(n) for n in sc.observe]
+    M, S, H, Hu = len(table), len(obs), sc.history, sc.command_history
+    cf = [fn(sc) for _, fn in CF_FIELDS]
+    ci = dict.fromkeys(CI_LAYOUT, 0)
+    ci["at_std"] = len(cf)
+    cf += signals.noise_std(sc, names)
+    ci["at_obs_off"] = len(cf)
+    cf += [s.offset for s in obs]
+    ci["at_obs_inv"] = len(cf)
+    cf += [1.0 / s.scale for s in obs]
+    for name, (lo, hi, g) in (
+        ("v", (*sc.v_range, sc.v_grid)),
+        ("mu", (*sc.mu_range, sc.mu_grid)),
+        ("bw", (*sc.bandwidth_hz_range, sc.bandwidth_grid_hz)),
     ):
         n, tab = _grid_table(lo, hi, g)
-        ci[kn] = n
-        ci[kt] = -1 if tab is None else len(cf)
+        ci[f"{name}_n"] = n
+        ci[f"{name}_tab"] = -1 if tab is None else len(cf)
         cf += tab or []
-    ci[K_NOISE] = len(cf)
+    ci["at_noise"] = len(cf)
     rows = block_rows(sc)
-    ci[K_STEPS], ci[K_NQB] = sc.episode_steps, rows * len(MEASURED)
-    ci[K_NRAW] = (rows * len(MEASURED) + 3) // 4
-    ci[K_NUNIF], ci[K_MCURVE] = sc.n_uniforms, sc.max_curve_events
-    ci[K_MULO], ci[K_MUHI] = sc.mu_steps
-    ci[K_CSLO], ci[K_CSHI] = sc.curve_steps
-    ci[K_ADUR] = max(round(sc.accel_duration / sc.dt), 1)
-    ci[K_WCURVE], ci[K_NROADS] = int(sc.mu_step_with_curve), len(sc.roads)
-    S, H, Hu = len(obs_sig), sc.history, sc.command_history
-    ci[K_S], ci[K_H], ci[K_HU], ci[K_NY], ci[K_DIM] = S, H, Hu, S * (H + 1), S * (H + 1) + Hu
-    ci[K_WR], ci[K_WM] = sc.max_curve_events + 1, sc.mu_steps[1] + 2
-    ci += [ROAD_TYPES.index(r) for r in sc.roads]
-    ci += [MEASURED.index(s) for s in obs_sig]
-    return np.concatenate([np.array(cf), NOISE_TABLE]), np.array(ci, dtype=np.int64)
+    ci.update(
+        steps=sc.episode_steps, nqb=rows * M, nraw=(rows * M + 3) // 4, nunif=sc.n_uniforms,
+        max_curve=sc.max_curve_events, mu_lo=sc.mu_steps[0], mu_hi=sc.mu_steps[1],
+        curve_lo=sc.curve_steps[0], curve_hi=sc.curve_steps[1],
+        accel_steps=max(round(sc.accel_duration / sc.dt), 1),
+        mu_with_curve=int(sc.mu_step_with_curve), nroads=len(sc.roads),
+        S=S, H=H, Hu=Hu, ny=S * (H + 1), dim=S * (H + 1) + Hu,
+        wr=sc.max_curve_events + 1, wm=sc.mu_steps[1] + 2, M=M,
+    )  # fmt: skip
+    tail = {
+        "at_roads": [ROAD_TYPES.index(r) for r in sc.roads],
+        "at_src": [_O_INFO[s.source] for s in table],
+        "at_obs_sig": [names.index(s.name) for s in obs],
+    }
+    ci_list = [ci[k] for k in CI_LAYOUT]
+    for key, vals in tail.items():
+        ci_list[CI_LAYOUT.index(key)] = len(ci_list)
+        ci_list += vals
+    return (np.concatenate([np.array(cf), NOISE_TABLE]), np.array(ci_list, dtype=np.int64),
+            names)  # fmt: skip
 
 
 def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarray:
@@ -726,7 +793,8 @@ def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarra
 
 
 class _MatrixTable:
-    """The distinct step records (:func:`pack_step`) ``P``, hashed by (v, mu, bw)."""
+    """The distinct step records (:func:`pack_step`) ``P``, hashed by (v, mu, bw) in ``H``
+    (rows ``(v, mu, bw, index)``, open addressing, NaN v: empty)."""
 
     _LIMIT = 65536  # entries; beyond, the table is rebuilt from the keys in use
 
@@ -737,8 +805,7 @@ class _MatrixTable:
     def _alloc(self, cap: int) -> None:
         self.P = np.zeros((cap, NP))
         self.keys = np.zeros((cap, 3))
-        self.HK = np.full((4 * cap, 3), np.nan)
-        self.HV = np.full(4 * cap, -1, dtype=np.int64)
+        self.H = np.full((4 * cap, 4), np.nan)
         self.count = 0
 
     def _grow(self) -> None:
@@ -747,11 +814,11 @@ class _MatrixTable:
         self.P[:n], self.keys[:n] = P[:n], keys[:n]
         self.count = n
         for j in range(n):
-            _insert(self.HK, self.HV, *keys[j], j)
+            _insert(self.H, *keys[j], j)
 
     def index(self, v: float, mu: float, bw: float) -> int:
         """Table index of the key, computing the matrices if new."""
-        j = _find(self.HK, self.HV, v, mu, bw)
+        j = _find(self.H, v, mu, bw)
         if j >= 0:
             return int(j)
         if self.count == len(self.P):
@@ -761,7 +828,7 @@ class _MatrixTable:
         self.P[j] = pack_step(step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t),
                               output_matrix(v, mu, bw, sc.d_s, sc.d_t), sc.d_s, sc.d_t)  # fmt: skip
         self.keys[j] = (v, mu, bw)
-        _insert(self.HK, self.HV, v, mu, bw, j)
+        _insert(self.H, v, mu, bw, j)
         self.count = j + 1
         return j
 
@@ -782,6 +849,12 @@ class _MatrixTable:
 class Batch:
     """State and compiled step of ``n`` lane-keeping envs of one scenario.
 
+    Per env one row of :attr:`f` (float64): the columns :data:`F_LAYOUT`, then the values
+    of its curvature and mu events (``wr`` and ``wm`` columns); one row of :attr:`buf`
+    (float32): the observation register (the last observation); one row of :attr:`i`
+    (int64): :data:`I_LAYOUT`, then the steps of those events (padded with :data:`NEVER`);
+    one row of :attr:`rng` (uint64): :data:`U_LAYOUT`.
+
     Parameters
     ----------
     scenario : Scenario
@@ -799,21 +872,21 @@ class Batch:
     ) -> None:
         self.scenario = sc = scenario
         self.n = n
-        self.cf, self.ci = _constants(sc)
+        self.cf, self.ci, self.measured = _constants(sc)
+        #: Rows of the output block: :data:`INFO`, the reward, the measurements.
+        self.out_rows = O_MEAS + len(self.measured)
         self.dim = int(self.ci[K_DIM])
-        self.f = np.zeros((n, NF))
-        self.i = np.zeros((n, NI), dtype=np.int64)
+        w = int(self.ci[K_WR] + self.ci[K_WM])
+        self.f = np.zeros((n, NF + w))
+        self.i = np.zeros((n, NI + w), dtype=np.int64)
+        self.i[:, NI:] = NEVER
         self.i[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at the first reset
         self.rng = np.zeros((n, NU), dtype=np.uint64)
-        w = int(self.ci[K_WR] + self.ci[K_WM])
-        self.et = np.full((n, w), NEVER, dtype=np.int64)
-        self.ex = np.zeros((n, w))
-        self.buf = np.zeros((n, self.dim), dtype=np.float32)
+        self.buf = np.zeros((n, self.dim), dtype=np.float32)  # the observation registers
         self.table = _MatrixTable(sc)
         t = threads if threads is not None else len(os.sched_getaffinity(0))
         self.threads = max(1, min(int(t), n // 256 or 1)) if n >= parallel_from else 1
         self._pool: ThreadPoolExecutor | None = None
-        self._final = np.zeros((0, self.dim), dtype=np.float32)
 
     # ------------------------------------------------------------------ generators
     def close(self) -> None:
@@ -844,8 +917,9 @@ class Batch:
     # ------------------------------------------------------------------ episodes
     def episode(self, i: int) -> Episode:
         """Env ``i``'s current episode as an :class:`Episode`."""
-        f, it, wr = self.f[i].tolist(), self.i[i].tolist(), int(self.ci[K_WR])
-        t, x = self.et[i].tolist(), self.ex[i].tolist()
+        f, it = self.f[i].tolist(), self.i[i].tolist()
+        wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
+        t, x = it[NI : NI + wr + wm], f[NF : NF + wr + wm]
         rho = tuple((k, v) for k, v in zip(t[:wr], x[:wr], strict=True) if k != NEVER)
         mu = tuple((k, v) for k, v in zip(t[wr:], x[wr:], strict=True) if k != NEVER)
         return Episode(
@@ -864,18 +938,21 @@ class Batch:
             ep.v0, ep.mu0, ep.bandwidth_hz, ep.accel, ep.dy0)  # fmt: skip
         self.i[i, [I_ASTART, I_AEND, I_ROAD]] = (
             ep.accel_start, ep.accel_end, ROAD_TYPES.index(ep.road))  # fmt: skip
-        self.et[i], self.ex[i] = NEVER, 0.0
+        self.i[i, NI : NI + wr + wm], self.f[i, NF : NF + wr + wm] = NEVER, 0.0
         for off, evs in ((0, ep.rho_events), (wr, ep.mu_events)):
             for j, (k, val) in enumerate(evs):
-                self.et[i, off + j], self.ex[i, off + j] = k, val
+                self.i[i, NI + off + j], self.f[i, NF + off + j] = k, val
 
     def _widen(self, wr: int, wm: int) -> None:
+        """Widen the event columns to ``wr`` curvature and ``wm`` mu events."""
         owr, owm = int(self.ci[K_WR]), int(self.ci[K_WM])
-        et = np.full((self.n, wr + wm), NEVER, dtype=np.int64)
-        ex = np.zeros((self.n, wr + wm))
-        et[:, :owr], ex[:, :owr] = self.et[:, :owr], self.ex[:, :owr]
-        et[:, wr : wr + owm], ex[:, wr : wr + owm] = self.et[:, owr:], self.ex[:, owr:]
-        self.et, self.ex = et, ex
+        f = np.zeros((self.n, NF + wr + wm))
+        it = np.full((self.n, NI + wr + wm), NEVER, dtype=np.int64)
+        f[:, :NF], it[:, :NI] = self.f[:, :NF], self.i[:, :NI]
+        for new, old, w in ((0, 0, owr), (wr, owr, owm)):
+            f[:, NF + new : NF + new + w] = self.f[:, NF + old : NF + old + w]
+            it[:, NI + new : NI + new + w] = self.i[:, NI + old : NI + old + w]
+        self.f, self.i = f, it
         self.ci[K_WR], self.ci[K_WM] = wr, wm
 
     # ------------------------------------------------------------------ reset / step
@@ -884,7 +961,7 @@ class Batch:
         n = self.n
         return (
             np.empty((n, self.dim), dtype=np.float32),
-            np.empty((OUT_ROWS, n)),
+            np.empty((self.out_rows, n)),
             np.empty((2, n), dtype=bool),
         )
 
@@ -894,36 +971,27 @@ class Batch:
         ``options_fn(i, episode) -> episode`` may change the drawn episodes (reset options).
         """
         obs, out, done = outputs if outputs is not None else self.new_outputs()
-        f, it, u, et, ex, cf, ci = self.f, self.i, self.rng, self.et, self.ex, self.cf, self.ci
-        _sample_rows(idx, f, it, u, et, ex, cf, ci)
+        _sample_rows(idx, self.f, self.i, self.rng, self.cf, self.ci)
         if options_fn is not None:
             for i in idx.tolist():
                 self.set_episode(i, options_fn(i, self.episode(i)))
-            et, ex, ci = self.et, self.ex, self.ci
-        t = self.table
-        if _begin_rows(idx, f, it, et, ex, t.HK, t.HV, cf, ci):
+        f, it, cf, ci, t = self.f, self.i, self.cf, self.ci, self.table
+        if _begin_rows(idx, f, it, t.H, cf, ci):
             t.fill(f, it, idx[it[idx, I_PEND] != 0])
-        _first_rows(idx, f, it, u, t.P, cf, ci, self.buf, obs, out, done)
+        _first_rows(idx, f, it, self.rng, t.P, cf, ci, self.buf, obs, out, done)
         return obs, out, done
 
     def step(self, actions: np.ndarray, mode: int = MODE_NONE, outputs=None):
-        """One step of all envs (``actions`` float64 (n,), finite); returns
-        ``(obs, out, done, final)`` (``final``: the pre-reset observations, SAME_STEP mode).
+        """One step of all envs (``actions`` float64 (n,), finite); returns the blocks
+        ``(obs, out, done)``; ``mode`` :data:`MODE_NEXT_STEP` resets the envs that ended
+        at the previous step instead of stepping them (their action is ignored).
 
         ``outputs``: the ``(obs, out, done)`` blocks to write (default: fresh ones).
         """
         obs, out, done = outputs if outputs is not None else self.new_outputs()
-        final = np.empty_like(obs) if mode == MODE_SAME_STEP else self._final
         t = self.table
-        if self.n == 1:  # the single env: no threads, the shortest path
-            nmiss = step_range(0, 1, actions, mode, self.f, self.i, self.rng, t.P,
-                               self.cf, self.ci, self.et, self.ex, t.HK, t.HV, self.buf, obs,
-                               out, done, final)  # fmt: skip
-            if nmiss:
-                self._after_misses(mode, obs, out, done)
-            return obs, out, done, final
-        args = (actions, mode, self.f, self.i, self.rng, t.P, self.cf, self.ci, self.et,
-                self.ex, t.HK, t.HV, self.buf, obs, out, done, final)  # fmt: skip
+        args = (actions, mode, self.f, self.i, self.rng, t.P, self.cf, self.ci, t.H, self.buf,
+                obs, out, done)  # fmt: skip
         if self.threads == 1:
             nmiss = step_range(0, self.n, *args)
         else:
@@ -935,10 +1003,10 @@ class Batch:
             nmiss = step_range(0, cuts[1], *args)
             nmiss += sum(f.result() for f in futs)
         if nmiss:
-            self._after_misses(mode, obs, out, done)
-        return obs, out, done, final
+            self._after_misses(obs, out, done)
+        return obs, out, done
 
-    def _after_misses(self, mode: int, obs, out, done) -> None:
+    def _after_misses(self, obs, out, done) -> None:
         """Table the new matrices of this step; finish the resets that waited for one."""
         t = self.table
         pend = self.i[:, I_PEND]
@@ -947,11 +1015,8 @@ class Batch:
         firsts = rows[pend[rows] == PEND_FIRST]
         self.i[rows, I_PEND] = 0
         if len(firsts):
-            keep = done[:, firsts].copy(), out[O_REW, firsts].copy()
-            _first_rows(firsts, self.f, self.i, self.rng, t.P, self.cf, self.ci,
-                        self.buf, obs, out, done)  # fmt: skip
-            if mode == MODE_SAME_STEP:  # this step's flags and reward are kept
-                done[:, firsts], out[O_REW, firsts] = keep
+            _first_rows(firsts, self.f, self.i, self.rng, t.P, self.cf, self.ci, self.buf, obs,
+                        out, done)  # fmt: skip
 
 
 def seeded_generators(seeds: Sequence[int | None]) -> list[np.random.Generator]:

@@ -1,7 +1,7 @@
 """The observation of the lane-keeping env: normalized measurements with history.
 
-The observation at sample k is, for the observed signals ``s_1 .. s_S`` (a subset of
-:data:`lanekeep_env.controller.SIGNALS`), ``H`` measurement lags and ``H_u`` command lags,
+The observation at sample k is, for the observed signals ``s_1 .. s_S`` (a subset of the
+table :mod:`lanekeep_env.signals`), ``H`` measurement lags and ``H_u`` command lags,
 
 .. math::
     o_k = \\Big[\\tfrac{y_k - c}{\\sigma},\\ \\tfrac{y_{k-1} - c}{\\sigma},\\ \\dots,\\
@@ -9,7 +9,8 @@ The observation at sample k is, for the observed signals ``s_1 .. s_S`` (a subse
           \\tfrac{\\delta_{k-H_u}}{\\delta_{max}}\\Big]
 
 with ``y_k`` the vector of measured signals (noisy, raw units), ``c`` and ``sigma`` the
-per-signal offsets and scales (:data:`SCALES`, :data:`OFFSETS`) and ``delta_{k-i}`` the
+per-signal offsets and scales (``Signal.offset``, ``Signal.scale`` of the table) and
+``delta_{k-i}`` the
 past steering commands [rad] (the policy's own, before the actuator's rate limit). Entry
 names are ``"dy_S[k]"``, ``"dy_S[k-1]"``, ..., ``"delta[k-1]"``. At reset the measurement
 history is filled with the first measurement and the command history with zeros.
@@ -18,6 +19,10 @@ The map from raw signals to the observation is linear plus a constant (the offse
 :meth:`ObservationBuilder.linear_map` returns it as a discrete python-control StateSpace
 (the shift register) from ``[y_k..., delta_k]`` to ``o_k - bias``, so that a memoryless
 policy ``a_k = pi(o_k)``, linearized, is an LTI controller from the raw signals to delta.
+
+The env's observation is computed by the compiled kernel (:mod:`lanekeep_env.kernel`,
+float32); this builder gives its definition (names, scales, linear map) and runs a
+learned policy outside the env (``agents.policy``, on the raw measurements).
 """
 
 from __future__ import annotations
@@ -27,15 +32,9 @@ from collections.abc import Mapping, Sequence
 import control as ct
 import numpy as np
 
-from .controller import SIGNALS
+from . import signals as _signals
 
-__all__ = ["OFFSETS", "SCALES", "ObservationBuilder"]
-
-#: Normalization scales sigma per signal, raw units: 0.15 m (the requirement), 0.2 rad/s
-#: (about v rho_max at 10 m/s), 15 m/s, 0.005 1/m (about 0.2 g / (20 m/s)^2, eq. 10).
-SCALES: dict[str, float] = {"dy_S": 0.15, "dy_T": 0.15, "r": 0.2, "v": 15.0, "rho_ref": 0.005}
-#: Normalization offsets c per signal, raw units (25 m/s: mid of the 10-40 m/s range).
-OFFSETS: dict[str, float] = {"dy_S": 0.0, "dy_T": 0.0, "r": 0.0, "v": 25.0, "rho_ref": 0.0}
+__all__ = ["ObservationBuilder"]
 
 
 class ObservationBuilder:
@@ -44,7 +43,7 @@ class ObservationBuilder:
     Parameters
     ----------
     signals : sequence of str
-        Observed signals, from :data:`~lanekeep_env.controller.SIGNALS`.
+        Observed signals, from the table :mod:`lanekeep_env.signals`.
     history : int
         Past samples H of each signal (>= 0).
     command_history : int
@@ -66,9 +65,10 @@ class ObservationBuilder:
         dt: float,
         n: int = 1,
     ) -> None:
-        bad = [s for s in signals if s not in SIGNALS]
+        known = _signals.measured()
+        bad = [s for s in signals if s not in known]
         if bad or not signals:
-            raise ValueError(f"signals: unknown {bad}; allowed: {tuple(SIGNALS)}")
+            raise ValueError(f"signals: unknown {bad}; allowed: {known}")
         if history < 0 or command_history < 0:
             raise ValueError("history and command_history must be >= 0")
         if not delta_max > 0 or not dt > 0:
@@ -87,8 +87,8 @@ class ObservationBuilder:
         names += [f"delta[k-{lag}]" for lag in range(1, Hu + 1)]
         #: Entry names, e.g. ``"dy_S[k-1]"``.
         self.names: tuple[str, ...] = tuple(names)
-        sig_scale = np.array([SCALES[s] for s in self.signals])
-        sig_off = np.array([OFFSETS[s] for s in self.signals])
+        sig_scale = np.array([_signals.signal(s).scale for s in self.signals])
+        sig_off = np.array([_signals.signal(s).offset for s in self.signals])
         #: Scale of each entry (raw = obs * scale + offset), raw units.
         self.scales = np.concatenate([np.tile(sig_scale, H + 1), np.full(Hu, self.delta_max)])
         #: Offset of each entry, raw units.

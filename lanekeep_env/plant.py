@@ -201,7 +201,9 @@ def lateral_plant_ss(
         \\Delta y_S = \\Delta y_{CG} + d_S \\Delta\\psi, \\qquad
         \\Delta y_T = \\Delta y_{CG} - d_T \\Delta\\psi,
 
-    so that :math:`\\Delta\\ddot y_S = \\ddot y_S - v^2 \\rho_{ref}` at constant v.
+    so that :math:`\\Delta\\ddot y_S = \\ddot y_S - v^2 \\rho_{ref} - d_S v \\dot\\rho_{ref}` at
+    constant v: the curvature is the road's beside the CG, not at S (eq. 9 holds while
+    the curvature is constant; :func:`lanekeep_env.transfer.H_tf`, ``v^2 + d_S v s``).
 
     Parameters
     ----------

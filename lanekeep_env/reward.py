@@ -19,14 +19,15 @@ Per step (after the step, true signals):
 
 The reward is positive at every step, so ending an episode early (termination at
 |dy_S| > lane margin) never pays: it forfeits the positive reward of all remaining steps.
-Weights are the ``reward_w_*`` fields of :class:`~lanekeep_env.scenarios.Scenario`.
+Weights are the ``reward_w_*`` fields of :class:`~lanekeep_env.scenarios.Scenario`. The
+reward is computed in the env's compiled step (:func:`lanekeep_env.kernel.step_range`).
 """
 
 from __future__ import annotations
 
 from .road import A_REF_MAX
 
-__all__ = ["ACC_REF", "DY_REF", "JERK_REF", "RATE_REF", "step_reward"]
+__all__ = ["ACC_REF", "DY_REF", "JERK_REF", "RATE_REF"]
 
 #: Displacement requirement [m] (section 2.2).
 DY_REF = 0.15
@@ -36,27 +37,3 @@ ACC_REF = A_REF_MAX
 JERK_REF = 2.0
 #: Steering rate scale [rad/s].
 RATE_REF = 0.5
-
-
-def step_reward(dy_S, acc_err, jerk, rate, w_dy, w_acc, w_jerk, w_rate):
-    """Reward ``1 / (1 + c)`` of one step (module docstring); floats or arrays.
-
-    Parameters
-    ----------
-    dy_S : float or ndarray
-        Displacement at S [m].
-    acc_err : float or ndarray
-        ``ay_S - v^2 rho_ref`` [m/s^2].
-    jerk : float or ndarray
-        Lateral jerk at S [m/s^3].
-    rate : float or ndarray
-        Applied steering rate [rad/s].
-    w_dy, w_acc, w_jerk, w_rate : float
-        Weights >= 0.
-    """
-    a = dy_S * (1.0 / DY_REF)
-    b = acc_err * (1.0 / ACC_REF)
-    c = jerk * (1.0 / JERK_REF)
-    d = rate * (1.0 / RATE_REF)
-    cost = w_dy * a * a + w_acc * b * b + w_jerk * c * c + w_rate * d * d
-    return 1.0 / (1.0 + cost)

@@ -5,8 +5,13 @@ Wraps :class:`~lanekeep_env.vector_env.LaneKeepVectorEnv`.
 SB3 resets finished envs within the same step: the returned observation of such an env is
 the first of its new episode, ``infos[i]["terminal_observation"]`` its last one and
 ``infos[i]["TimeLimit.truncated"]`` is True when the episode was truncated, not terminated.
-Env ``i`` is seeded ``seed + i`` at the first reset (as the single env and the gymnasium
-vector env). Example::
+At the end of an episode ``infos[i]["episode"]`` is SB3's ``Monitor`` record, ``{"r": raw
+return, "l": length [steps], "t": wall time since the first reset [s]}``, plus
+``"peak_dy_S_m"``: the peak |dy_S| [m] over the episode's steps (SB3 fills its
+``ep_info_buffer`` from it; no ``VecMonitor`` needed). Env ``i`` is seeded ``seed + i`` at the
+first reset (as the single env and the gymnasium vector env); with the same actions env ``i``
+gives the observations, rewards and records of a ``Monitor``-wrapped single env seeded
+``seed + i``, bit for bit. Example::
 
     from stable_baselines3 import PPO
     from lanekeep_env.sb3_vec_env import SB3VecEnv
@@ -16,6 +21,7 @@ vector env). Example::
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -55,24 +61,39 @@ class SB3VecEnv(VecEnv):
         )
         self._seed = seed
         self._actions: np.ndarray | None = None
+        self._return = np.zeros(num_envs)  # of the running episodes: raw return,
+        self._length = np.zeros(num_envs, dtype=np.int64)  # steps,
+        self._peak = np.zeros(num_envs)  # peak |dy_S| [m]
+        self._t0 = time.time()
 
     def reset(self) -> np.ndarray:
         obs, _ = self.venv.reset(seed=self._seed)
         self._seed = None
+        self._return[:], self._length[:], self._peak[:] = 0.0, 0, 0.0
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 
     def step_wait(self):
-        obs, rew, term, trunc, _ = self.venv.step(self._actions)
+        obs, rew, term, trunc, info = self.venv.step(self._actions)
         done = term | trunc
+        last = self.venv.final_info if done.any() else info  # before the resets
+        self._return += rew  # summed as Monitor does (float64, step by step)
+        self._length += 1
+        np.maximum(self._peak, np.abs(last["dy_S"]), out=self._peak)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():
             final = self.venv.final_obs
+            t = round(time.time() - self._t0, 6)
             for i in np.flatnonzero(done).tolist():
                 infos[i]["terminal_observation"] = final[i]
                 infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+                infos[i]["episode"] = {
+                    "r": round(float(self._return[i]), 6), "l": int(self._length[i]), "t": t,
+                    "peak_dy_S_m": float(self._peak[i]),
+                }  # fmt: skip
+            self._return[done], self._length[done], self._peak[done] = 0.0, 0, 0.0
         return obs, rew.astype(np.float32), done, infos
 
     def close(self) -> None:

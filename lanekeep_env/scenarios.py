@@ -1,10 +1,10 @@
 """Scenario configs of the lane-keeping env and the per-episode sampler shared by all envs.
 
 A :class:`Scenario` is a frozen, validated, JSON-serializable config (``to_dict`` /
-``from_dict``). :func:`sample_episode` turns a scenario and a random generator into one
-:class:`Episode` (speed, acceleration phase, actuator bandwidth, adhesion and road events).
-The single env and the vector env both call it, one generator per env, so that the same
-seed gives the same episodes.
+``from_dict``). The compiled kernel (:func:`lanekeep_env.kernel.sample_into`) turns a
+scenario and an env's random stream into one :class:`Episode` (speed, acceleration phase,
+actuator bandwidth, adhesion and road events), the same for the single and the vector
+env, so that the same seed gives the same episodes.
 
 Presets (:data:`SCENARIOS`, :func:`get_scenario`):
 
@@ -32,16 +32,16 @@ from typing import Any
 import numpy as np
 
 from .controller import SIGNALS
-from .road import ROAD_TYPES, curvature_events, rho_max
+from .requirements import REQUIREMENTS
+from .road import ROAD_TYPES
+from .signals import signal as _signal
 
 __all__ = [
     "SCENARIOS",
     "Episode",
-    "EpisodeCursor",
     "Scenario",
     "get_scenario",
     "ramp_speed",
-    "sample_episode",
 ]
 
 
@@ -160,7 +160,8 @@ class Scenario:
         Past steering commands in the observation, in [0, 50].
     noise_dy_S, noise_dy_T, noise_r, noise_v, noise_rho_ref : float
         White-noise standard deviations of the measured signals [m, m, rad/s, m/s, 1/m],
-        each >= 0 and at most 1, 1, 1, 10, 0.1.
+        each >= 0 and at most 1, 1, 1, 10, 0.1; defaults from the signal table
+        (:mod:`lanekeep_env.signals`, whose ``noise`` a signal without such a field uses).
     lane_margin : float
         The episode terminates (lane departure) when ``|dy_CG + d_lane dpsi| > lane_margin``
         [m], in (0, 5]: the true displacement of the point ``d_lane`` ahead of the CG (the
@@ -171,6 +172,12 @@ class Scenario:
         ``d_s``: a controller with a long virtual look-ahead (e.g. the paper's Case I,
         ``d_s = 16.9`` m) is judged by where its car is, not by where its sensor looks; the
         reward stays on ``dy_S`` (the requirement is stated at the sensor).
+    dy_limit_m : float or None
+        Pass limit of the scenario [m], in (0, 5]: an episode passes if its peak
+        ``|dy_S|`` stays at or below it (and the car stays in the lane). The presets take it
+        from :data:`lanekeep_env.requirements.REQUIREMENTS` (``nominal``, ``train``: the
+        nominal 0.15 m; ``extreme``: 0.3 m). None (the default of a new scenario): not
+        stated, and :attr:`pass_limit_m` raises; a new scenario must state its limit.
     reward_w_dy, reward_w_acc, reward_w_jerk, reward_w_rate : float
         Reward weights (see :mod:`lanekeep_env.reward`), each in [0, 100].
     """
@@ -203,17 +210,18 @@ class Scenario:
     observe: tuple[str, ...] = ("dy_S", "r", "v", "rho_ref")
     history: int = 4
     command_history: int = 4
-    noise_dy_S: float = 0.01
-    noise_dy_T: float = 0.01
-    noise_r: float = 0.002
-    noise_v: float = 0.1
-    noise_rho_ref: float = 1e-5
+    noise_dy_S: float = _signal("dy_S").noise
+    noise_dy_T: float = _signal("dy_T").noise
+    noise_r: float = _signal("r").noise
+    noise_v: float = _signal("v").noise
+    noise_rho_ref: float = _signal("rho_ref").noise
     lane_margin: float = 0.6
     d_lane: float = 1.96
     reward_w_dy: float = 1.0
     reward_w_acc: float = 0.1
     reward_w_jerk: float = 0.01
     reward_w_rate: float = 0.1
+    dy_limit_m: float | None = None
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -265,6 +273,8 @@ class Scenario:
         s(self, "d_lane", _num("d_lane", self.d_lane, -10.0, 10.0))
         for name in ("reward_w_dy", "reward_w_acc", "reward_w_jerk", "reward_w_rate"):
             s(self, name, _num(name, getattr(self, name), 0.0, 100.0))
+        if self.dy_limit_m is not None:
+            s(self, "dy_limit_m", _num("dy_limit_m", self.dy_limit_m, 0.0, 5.0, lo_open=True))
 
     # ------------------------------------------------------------------ serialization
     def to_dict(self) -> dict[str, Any]:
@@ -291,6 +301,18 @@ class Scenario:
         """A copy with some fields changed (validated; unknown names rejected)."""
         return Scenario.from_dict({**self.to_dict(), **overrides})
 
+    @property
+    def pass_limit_m(self) -> float:
+        """The pass limit :attr:`dy_limit_m` [m]; a ``ValueError`` if the scenario does not
+        state one."""
+        if self.dy_limit_m is None:
+            raise ValueError(
+                f"scenario {self.name!r} states no pass limit: set dy_limit_m [m] (e.g. "
+                f"REQUIREMENTS.dy_nominal_m = {REQUIREMENTS.dy_nominal_m} m nominal, "
+                f"dy_extreme_m = {REQUIREMENTS.dy_extreme_m} m extreme)"
+            )
+        return self.dy_limit_m
+
     # ------------------------------------------------------------------ derived sizes
     @property
     def max_curve_events(self) -> int:
@@ -299,7 +321,7 @@ class Scenario:
 
     @property
     def n_uniforms(self) -> int:
-        """Number of uniforms :func:`sample_episode` draws per episode (fixed)."""
+        """Number of uniforms the kernel's episode sampler draws per episode (fixed)."""
         return 10 + 2 * self.max_curve_events + 2 * self.mu_steps[1] + 1
 
 
@@ -314,7 +336,7 @@ NOISE_LIMITS = {
 
 #: Named presets.
 SCENARIOS: dict[str, Scenario] = {
-    "nominal": Scenario(name="nominal"),
+    "nominal": Scenario(name="nominal", dy_limit_m=REQUIREMENTS.dy_nominal_m),
     "extreme": Scenario(
         name="extreme",
         roads=("reversal",),
@@ -323,6 +345,7 @@ SCENARIOS: dict[str, Scenario] = {
         accel_prob=1.0,
         accel_range=(2.0, 6.0),
         accel_duration=3.0,
+        dy_limit_m=REQUIREMENTS.dy_extreme_m,
     ),
     "train": Scenario(
         name="train",
@@ -332,6 +355,7 @@ SCENARIOS: dict[str, Scenario] = {
         mu_steps=(0, 2),
         accel_prob=0.3,
         dy0_max=0.1,
+        dy_limit_m=REQUIREMENTS.dy_nominal_m,
     ),
 }
 
@@ -405,141 +429,9 @@ class Episode:
 def ramp_speed(v0, accel, t, scenario: Scenario):
     """Speed on the ramp ``v0 + accel t``, bounded and snapped to ``v_ramp_grid`` [m/s].
 
-    Works elementwise on arrays (used by the vector env).
+    Works elementwise on arrays.
     """
     lo, hi = scenario.v_bounds
     g = scenario.v_ramp_grid
     v = np.clip(v0 + accel * t, max(lo, g), hi)
     return np.round(np.round(v / g) * g, 10)
-
-
-def _draw(lo: float, hi: float, grid: float, u: float) -> float:
-    if hi == lo:
-        return lo
-    if grid <= 0.0:
-        return lo + u * (hi - lo)
-    n = math.floor((hi - lo) / grid + 1e-9)
-    return round(lo + min(math.floor(u * (n + 1)), n) * grid, 10)
-
-
-def sample_episode(scenario: Scenario, rng: np.random.Generator) -> Episode:
-    """Draw one episode from ``scenario`` with exactly one call ``rng.random(n_uniforms)``.
-
-    Parameters
-    ----------
-    scenario : Scenario
-    rng : numpy Generator
-        The env's ``np_random`` (all randomness of an episode comes from it).
-
-    Returns
-    -------
-    Episode
-    """
-    sc = scenario
-    u = rng.random(sc.n_uniforms).tolist()
-    dt = sc.dt
-    ev_lo, ev_hi = sc.event_time_range
-    last = sc.episode_steps  # an event at this step never acts
-
-    def step_of(t: float) -> int:
-        return min(max(round(t / dt), 1), last)
-
-    v0 = _draw(*sc.v_range, sc.v_grid, u[0])
-    mu0 = _draw(*sc.mu_range, sc.mu_grid, u[1])
-    bw = _draw(*sc.bandwidth_hz_range, sc.bandwidth_grid_hz, u[2])
-    road = sc.roads[min(int(u[3] * len(sc.roads)), len(sc.roads) - 1)]
-    n_lo, n_hi = sc.curve_steps
-    n_curve = {"straight": 0, "reversal": 2}.get(road, n_lo + min(int(u[4] * (n_hi - n_lo + 1)),
-                                                                   n_hi - n_lo))  # fmt: skip
-    dy0 = sc.dy0_max * (2.0 * u[5] - 1.0)
-    accel, a_start, a_end = 0.0, last, last
-    if u[6] < sc.accel_prob:
-        a_lo, a_hi = sc.accel_range
-        accel = (a_lo + u[7] * (a_hi - a_lo)) * (1.0 if u[8] < 0.5 else -1.0)
-        a_start = step_of(ev_lo + u[9] * (ev_hi - ev_lo))
-        a_end = a_start + max(round(sc.accel_duration / dt), 1)
-    m = sc.max_curve_events
-    base = 10
-    times = sorted(ev_lo + x * (ev_hi - ev_lo) for x in u[base : base + n_curve])
-    signs = [1.0 if x < 0.5 else -1.0 for x in u[base + m : base + m + max(n_curve, 1)]]
-    rho = rho_max(v0, sc.curve_scale)
-    rho_events = [(step_of(t), r) for t, r in curvature_events(road, rho, times, signs)]
-    base += 2 * m
-    k_mu = sc.mu_steps[1]
-    mu_lo, mu_hi = sc.mu_steps
-    n_mu = mu_lo + min(int(u[base] * (mu_hi - mu_lo + 1)), mu_hi - mu_lo)
-    mu_times = [step_of(ev_lo + x * (ev_hi - ev_lo)) for x in u[base + 1 : base + 1 + n_mu]]
-    mu_vals = [
-        _draw(*sc.mu_range, sc.mu_grid, x) for x in u[base + 1 + k_mu : base + 1 + k_mu + n_mu]
-    ]
-    mu_events = sorted(zip(mu_times, mu_vals, strict=True))
-    if sc.mu_step_with_curve and rho_events:
-        mu_events = sorted(
-            [*mu_events, (rho_events[-1][0], _draw(*sc.mu_range, sc.mu_grid, u[-1]))]
-        )
-    return Episode(
-        v0=v0,
-        accel=accel,
-        accel_start=a_start,
-        accel_end=a_end,
-        bandwidth_hz=bw,
-        mu0=mu0,
-        dy0=dy0,
-        rho_events=tuple(rho_events),
-        mu_events=tuple(mu_events),
-        road=road,
-    )
-
-
-class EpisodeCursor:
-    """Walks through an episode's events step by step (shared by the single and vector env).
-
-    After :meth:`advance` to step ``k`` the attributes hold the values over the hold
-    interval ``[k dt, (k + 1) dt)``: ``v`` [m/s], ``mu``, ``rho`` [1/m].
-
-    Parameters
-    ----------
-    episode : Episode
-    scenario : Scenario
-    """
-
-    __slots__ = ("_imu", "_ir", "ep", "mu", "next_step", "rho", "sc", "v")
-
-    def __init__(self, episode: Episode, scenario: Scenario) -> None:
-        self.ep, self.sc = episode, scenario
-        self.v, self.mu, self.rho = episode.v0, episode.mu0, 0.0
-        self._ir = self._imu = 0
-        self.next_step = 0
-        self._schedule()
-
-    def _schedule(self) -> None:
-        ep, nxt = self.ep, 1 << 62
-        if self._ir < len(ep.rho_events):
-            nxt = ep.rho_events[self._ir][0]
-        if self._imu < len(ep.mu_events):
-            nxt = min(nxt, ep.mu_events[self._imu][0])
-        self.next_step = nxt
-
-    def advance(self, k: int) -> bool:
-        """Apply the events of step ``k``; True if the plant matrices change (mu or v)."""
-        ep = self.ep
-        changed = False
-        if k >= self.next_step:
-            while self._ir < len(ep.rho_events) and ep.rho_events[self._ir][0] <= k:
-                self.rho = ep.rho_events[self._ir][1]
-                self._ir += 1
-            while self._imu < len(ep.mu_events) and ep.mu_events[self._imu][0] <= k:
-                self.mu = ep.mu_events[self._imu][1]
-                self._imu += 1
-                changed = True
-            self._schedule()
-        if ep.accel != 0.0 and ep.accel_start <= k <= ep.accel_end:
-            v = float(ep.speed(k, self.sc))
-            if v != self.v:
-                self.v, changed = v, True
-        return changed
-
-    @property
-    def busy(self) -> bool:
-        """True while the speed ramps (then :meth:`advance` must run every step)."""
-        return self.ep.accel != 0.0

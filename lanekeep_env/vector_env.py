@@ -3,10 +3,10 @@
 :class:`LaneKeepVectorEnv` steps N copies of :class:`lanekeep_env.env.LaneKeepEnv` with one
 call of the numba kernel :class:`lanekeep_env.kernel.Batch` per step, the kernel the single
 env runs with N = 1: one pass per env does the limits, the exact ZOH step (the distinct
-step matrices are tabled, each env indexes its own), the event walk of
-:class:`~lanekeep_env.scenarios.EpisodeCursor`, the reward, the noise, the observation
-shift register, termination and the autoreset (episodes are drawn in the kernel, a port of
-:func:`~lanekeep_env.scenarios.sample_episode` on each env's own PCG64 stream). For large
+step matrices are tabled, each env indexes its own), the event walk (curvature and mu
+steps, speed ramp), the reward, the noisy measurements of the signal table
+(:mod:`lanekeep_env.signals`), the observation shift register, termination and the
+autoreset (episodes are drawn in the kernel from each env's own PCG64 stream). For large
 N the envs are split into ranges stepped in parallel Python threads (the kernel releases
 the GIL; ``parallel_from``, ``threads``).
 
@@ -36,16 +36,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .discretize import STEP_OUTPUTS
 from .env import LaneKeepEnv, apply_episode_options
-from .kernel import MODE_NEXT_STEP, MODE_SAME_STEP, O_MEAS, O_REW, Batch, seeded_generators
+from .kernel import INFO, MODE_NEXT_STEP, MODE_NONE, O_MEAS, O_REW, Batch, seeded_generators
 from .observation import ObservationBuilder
 from .scenarios import Scenario, get_scenario
-from .sensors import MEASURED
 
 __all__ = ["LaneKeepVectorEnv"]
-
-_INFO = (*STEP_OUTPUTS, "delta", "delta_cmd", "mu", "rho_ref", "v", "t")
 
 
 class LaneKeepVectorEnv(VectorEnv):
@@ -61,7 +57,8 @@ class LaneKeepVectorEnv(VectorEnv):
         Renders env 0 (as the single env does).
     same_step_reset : bool
         Reset finished envs within the same step (stable-baselines3 convention; used by
-        :class:`SB3VecEnv`); the final observation is then in ``self.final_obs``.
+        :class:`SB3VecEnv`); the final observation is then in ``self.final_obs`` and the
+        info of that step (before the resets) in ``self.final_info``.
     parallel_from : int
         From this batch size on, the kernel runs on ``threads`` threads, each stepping a
         range of envs (below, in the calling thread: a threaded step costs some tens of
@@ -111,6 +108,7 @@ class LaneKeepVectorEnv(VectorEnv):
         self._renderer = None
         self._last: dict[str, Any] | None = None
         self.final_obs: np.ndarray | None = None
+        self.final_info: dict[str, Any] | None = None
 
     def _set_generators(self, seeds) -> None:
         for i, g in enumerate(seeded_generators(seeds)):
@@ -123,8 +121,8 @@ class LaneKeepVectorEnv(VectorEnv):
 
     def _info(self, out: np.ndarray) -> dict[str, Any]:
         # the arrays of info are rows of the fresh output block of this step
-        info: dict[str, Any] = dict(zip(_INFO, out[:O_MEAS], strict=True))
-        info["measured"] = dict(zip(MEASURED, out[O_MEAS:O_REW], strict=True))
+        info: dict[str, Any] = dict(zip(INFO, out[:O_REW], strict=True))
+        info["measured"] = dict(zip(self._batch.measured, out[O_MEAS:], strict=True))
         return info
 
     # ------------------------------------------------------------------ gym API
@@ -161,10 +159,19 @@ class LaneKeepVectorEnv(VectorEnv):
         if not np.isfinite(a).all():
             bad = np.flatnonzero(~np.isfinite(a)).tolist()
             raise ValueError(f"actions must be finite; non-finite at envs {bad}")
-        mode = MODE_SAME_STEP if self.same_step_reset else MODE_NEXT_STEP
-        obs, out, done, final = self._batch.step(a, mode)
-        if self.same_step_reset:
-            self.final_obs = final if (done[0] | done[1]).any() else None
+        if not self.same_step_reset:
+            obs, out, done = self._batch.step(a, MODE_NEXT_STEP)
+        else:  # the finished envs' last step is kept, then they are reset
+            obs, out, done = self._batch.step(a, MODE_NONE)
+            ended = np.flatnonzero(done[0] | done[1])
+            self.final_obs = self.final_info = None
+            if len(ended):
+                self.final_obs, self.final_info = obs.copy(), self._info(out.copy())
+                obs0, out0, _ = self._batch.reset(ended)
+                obs[ended] = obs0[ended]
+                rew = out[O_REW, ended]  # this step's reward is kept
+                out[:, ended] = out0[:, ended]
+                out[O_REW, ended] = rew
         self._last = info = self._info(out)
         return obs, out[O_REW], done[0], done[1], info
 

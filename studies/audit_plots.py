@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from lanekeep_env.requirements import REQUIREMENTS
 from studies.audit import AuditGrid, AuditPoint, LoopResponse
 
 __all__ = ["bode_plot", "h_bound_plot", "nyquist_plot", "pole_map_plot", "step_plot"]
@@ -128,8 +129,9 @@ def h_bound_plot(responses: Sequence[LoopResponse]):
     return fig, ax
 
 
-def step_plot(responses: Sequence[LoopResponse], limit_m: float = 0.15):
-    """dy_S(t) for the nominal curvature step 0.2 g / v^2, with the +-0.15 m band."""
+def step_plot(responses: Sequence[LoopResponse], limit_m: float = REQUIREMENTS.dy_nominal_m):
+    """dy_S(t) for the nominal curvature step 0.2 g / v^2, with the +-``limit_m`` band
+    (default the nominal requirement, 0.15 m)."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for r in responses:
         if len(r.t):

@@ -26,7 +26,7 @@ from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["VERDICT_TEXT", "render_markdown", "summary_text", "write_report"]
 
-#: What each verdict checks (thresholds from AuditThresholds).
+#: What each verdict checks (thresholds from the Requirements, lanekeep_env.requirements).
 VERDICT_TEXT = {
     "stable": "closed loop stable (eigenvalues)",
     "H_bound": "||H||inf <= bound (17), 0.15 / (0.2 g / v^2)",

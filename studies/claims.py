@@ -23,6 +23,7 @@ from scipy.optimize import brentq
 
 from lanekeep_env.analysis import d_S0, gain_at_infinity, pole_pair, zero_pair
 from lanekeep_env.params import ActuatorParams, SensorGeometry, VehicleParams
+from lanekeep_env.requirements import REQUIREMENTS
 from lanekeep_env.transfer import V_CG, V_S, A_tf, H_tf, W, r_tf
 from studies import paper_data as pd
 
@@ -1464,7 +1465,7 @@ def _claim_case1_stabilises() -> Claim:
 
 def _claim_case1_performance() -> Claim:
     out = {}
-    b = pd.bound_17(40.0)
+    b = REQUIREMENTS.bound17(40.0)
     omega = pd.default_omega(0.01, 10.0, 2000)
     C = ct.tf([0.03], [1])
     s2 = ct.tf([1], [1, 0, 0])
@@ -1475,7 +1476,7 @@ def _claim_case1_performance() -> Claim:
         p = float(np.max(np.abs(np.squeeze(ct.frequency_response(H19, omega).complex))))
         x = float(np.max(np.abs(np.squeeze(ct.frequency_response(Hx, omega).complex))))
         step = ct.step_response(Hx, np.linspace(0.0, 30.0, 3001))
-        peak = float(np.max(np.abs(step.outputs))) * 0.2 * pd.G_ACCEL / 40.0**2
+        peak = float(np.max(np.abs(step.outputs))) * REQUIREMENTS.rho_ref_max(40.0)
         out[f"mu={m:g}"] = {
             "max|H| eq19 / bound": _r(p / b, 3),
             "max|H| exact kinematics / bound": _r(x / b, 3),

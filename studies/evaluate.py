@@ -48,8 +48,9 @@ signals (``info``), not the measurements:
 ``failed``
     The episode terminated: the car left the lane, ``|dy_CG + d_lane dpsi| > lane_margin``.
 ``passed``
-    ``peak_dy_m <= dy_limit_m`` and not failed; ``dy_limit_m`` is 0.15 m for ``nominal``
-    and ``train`` and 0.3 m for ``extreme`` (MODEL.md, section 2.2).
+    ``peak_dy_m <= dy_limit_m`` and not failed; ``dy_limit_m`` is the scenario's own
+    :attr:`~lanekeep_env.scenarios.Scenario.dy_limit_m` (from the Requirements: 0.15 m for
+    ``nominal`` and ``train``, 0.3 m for ``extreme``; docs/model.md, section 2.2).
 ``saturated_steps``
     Steps whose controller command was beyond the angle limit, ``|delta_c| > delta_max``
     (the env applied ``+-delta_max``).
@@ -89,7 +90,6 @@ from lanekeep_env.serialize import jsonify as _jsonify
 
 __all__ = [
     "BAND_HZ",
-    "DY_LIMITS_M",
     "EPISODE_METRICS",
     "ControllerSummary",
     "EpisodeMetrics",
@@ -97,7 +97,6 @@ __all__ = [
     "Trajectory",
     "band_rms",
     "cvar",
-    "dy_limit",
     "episode_metrics",
     "evaluate",
     "make_env",
@@ -106,8 +105,6 @@ __all__ = [
     "summarize",
 ]
 
-#: Pass threshold on peak |dy_S| [m] per preset (MODEL.md 2.2: 0.15 m nominal, 0.3 m extreme).
-DY_LIMITS_M: dict[str, float] = {"nominal": 0.15, "train": 0.15, "extreme": 0.3}
 #: Band of the high-frequency content of the lateral acceleration [Hz].
 BAND_HZ: tuple[float, float] = (5.0, 10.0)
 #: Real-valued per-episode metrics, with units (aggregated as mean and CVaR).
@@ -135,11 +132,6 @@ _TRACE_SIGNALS = (
     "v",
 )
 _WELCH_NPERSEG = 256
-
-
-def dy_limit(scenario: Scenario) -> float:
-    """Pass threshold on peak |dy_S| [m] for a scenario (0.3 m if named extreme, else 0.15)."""
-    return DY_LIMITS_M.get(scenario.name, 0.15)
 
 
 # --------------------------------------------------------------------------- metrics
@@ -460,7 +452,9 @@ def evaluate(
     cvar_alpha : float
         Tail fraction of the CVaR, in (0, 1].
     dy_limit_m : float, optional
-        Pass threshold on peak |dy_S| [m], > 0; default :func:`dy_limit` of the scenario.
+        Pass threshold on peak |dy_S| [m], > 0; default the scenario's
+        :attr:`~lanekeep_env.scenarios.Scenario.pass_limit_m` (a ``ValueError`` if the
+        scenario states none).
     progress : bool
         Show a tqdm bar (stderr) over episodes x controllers.
     **overrides
@@ -491,7 +485,7 @@ def evaluate(
     sc = get_scenario(scenario, **overrides)
     if sc.dt > 0.5 / BAND_HZ[1]:
         raise ValueError(f"dt must be <= {0.5 / BAND_HZ[1]} s for the 5-10 Hz metric, got {sc.dt}")
-    limit = dy_limit(sc) if dy_limit_m is None else float(dy_limit_m)
+    limit = sc.pass_limit_m if dy_limit_m is None else float(dy_limit_m)
     if not limit > 0.0 or not math.isfinite(limit):
         raise ValueError(f"dy_limit_m must be a positive number [m], got {dy_limit_m!r}")
     ctrls = _resolve(controllers)

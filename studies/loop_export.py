@@ -6,7 +6,7 @@ the SISO loop the audit analyses (:mod:`studies.audit`): ``L = -K_y P_y`` broken
 steering command ``delta`` (the actuator input), negative feedback, sampled as the env runs
 it (controller at its period, plant zero-order held; continuous only with
 ``AuditSettings.control_dt = 0``). :func:`loop_json` writes that ``L``, taken from
-:func:`studies.audit.closed_loop_at` (not rebuilt), as plain JSON.
+:func:`lanekeep_env.loop_analysis.closed_loop_at` (not rebuilt), as plain JSON.
 
 Rebuilding L with python-control alone
 --------------------------------------
@@ -48,15 +48,15 @@ with ``omega = (2/dt) arctan(nu dt/2)`` (a delay margin needs omega). The altern
 what the audit itself does, is ``ct.stability_margins(ct.frd(L, omega))`` on a dense grid
 below pi/dt (``ct.frd`` evaluates the state space, not the transfer function).
 
-Reading the margins as the audit does (:func:`studies.audit.loop_margins`): drop crossings
-below ``epsw`` = 1e-4 rad/s (the double integrator's at omega -> 0; Lw may report it as a
-gain margin of 0 at nu = 0); the audit's ``gain_margin_db`` is ``20 log10(min(gm[gm > 1]))``,
-``gain_margin_lower_db`` ``20 log10(max(gm[gm < 1]))`` (a conditionally stable loop has
-both; without ``returnall`` python-control returns the one nearest 0 dB, which can be the
-lower one), ``phase_margin_deg`` the ``pm`` of smallest magnitude. ``ct.disk_margins``
-evaluates the state space and applies to the discrete ``L`` directly (frequencies below
-pi/dt). A continuous loop (``dt`` = 0, ``w_plane`` null) is its own continuous form: apply
-``ct.stability_margins`` to ``L`` (the audit's method for it).
+Reading the margins as the audit does (:func:`lanekeep_env.loop_analysis.loop_margins`):
+drop crossings below ``epsw`` = 1e-4 rad/s (the double integrator's at omega -> 0; Lw may
+report it as a gain margin of 0 at nu = 0); the audit's ``gain_margin_db`` is ``20
+log10(min(gm[gm > 1]))``, ``gain_margin_lower_db`` ``20 log10(max(gm[gm < 1]))`` (a
+conditionally stable loop has both; without ``returnall`` python-control returns the one
+nearest 0 dB, which can be the lower one), ``phase_margin_deg`` the ``pm`` of smallest
+magnitude. ``ct.disk_margins`` evaluates the state space and applies to the discrete ``L``
+directly (frequencies below pi/dt). A continuous loop (``dt`` = 0, ``w_plane`` null) is its
+own continuous form: apply ``ct.stability_margins`` to ``L`` (the audit's method for it).
 """
 
 from __future__ import annotations
@@ -190,8 +190,9 @@ def loop_json(
 ) -> dict[str, Any]:
     """The audit's loop L at one plant point as a JSON-ready dict.
 
-    ``L`` is :attr:`studies.audit.ClosedLoop.L` of :func:`studies.audit.closed_loop_at`
-    with the same arguments, i.e. the loop :func:`studies.audit.audit_point` analyses.
+    ``L`` is :attr:`lanekeep_env.loop_analysis.ClosedLoop.L` of
+    :func:`lanekeep_env.loop_analysis.closed_loop_at` with the same arguments, i.e. the loop
+    :func:`studies.audit.audit_point` analyses.
 
     Parameters
     ----------

@@ -29,8 +29,11 @@ Decay (the stability criterion)
     ``dy_S`` over the first window after the pulse, the window ending at ``T/2`` and the last
     window ``[T - W, T]``. The loop *decays* iff the car stayed on the road (no
     termination, lane margin 5 m), every sample is finite, ``A_last < A_first`` and
-    ``A_last < decay_ratio * A_mid``, or ``A_last <= 1e-5 A_first`` (:data:`FLOOR`: the
-    response is down at the rounding level of a float32 policy). Peak-to-peak, so that a
+    ``A_last < decay_ratio * A_mid``, or ``A_last <= 1e-5 max(A_first, max|dy_S|)``
+    (:data:`FLOOR`: the response is down at the rounding level of a float32 policy, which
+    is relative to the size of the signals it sees; with a trim the loop settles at an
+    offset, and a 1 % pulse's response can be far smaller than that offset). Peak-to-peak,
+    so that a
     steady offset (a learned policy's trim) does not count as a non-decaying response. By
     ``T/2`` the faster modes have died out and the slowest (the one that crosses at a
     margin) dominates both late windows, so the last
@@ -85,9 +88,10 @@ import numpy as np
 
 from lanekeep_env.controller import Controller
 from lanekeep_env.params import SensorGeometry, check_mu, check_positive, check_v
+from lanekeep_env.requirements import REQUIREMENTS
 from lanekeep_env.scenarios import Scenario, get_scenario
 from lanekeep_env.serialize import jsonify
-from studies.audit import AuditPoint, G, audit_point
+from studies.audit import AuditPoint, audit_point
 
 __all__ = [
     "CONFIRMED",
@@ -104,9 +108,12 @@ __all__ = [
 
 CONFIRMED = "linear audit confirmed"
 CONTRADICTED = "linear audit contradicted"
-#: A last window this far below the first counts as decayed: a float32 policy (SB3 casts
-#: observations to float32) keeps a settled loop moving at its rounding level, about 5e-7 of
-#: the first window at 1 % excitation for the reference PPO run.
+#: A last window this far below the first (or below the largest |dy_S|) counts as decayed:
+#: a float32 policy (SB3 casts observations to float32) keeps a settled loop moving at its
+#: rounding level, about 5e-7 of the first window at 1 % excitation for the reference PPO
+#: run; the speed-scheduled robust run settles at a 17 mm offset (its trim) and moves there
+#: by 2-6e-9 m with no excitation at all (3e-7 of the offset), more than 1e-5 of its 1 %
+#: pulse response.
 FLOOR = 1e-5
 #: Default excitations: 1 % and 100 % of the nominal curvature step 0.2 g / v^2.
 EXCITATIONS: tuple[float, ...] = (0.01, 1.0)
@@ -349,8 +356,10 @@ def decays(
     first = np.ptp(dy[:, k0 : k0 + w], axis=1)
     mid = np.ptp(dy[:, n // 2 - w : n // 2], axis=1)
     last = np.ptp(dy[:, -w:], axis=1)
+    level = np.max(np.abs(dy[:, k0:]), axis=1)
     with np.errstate(invalid="ignore"):
-        floor = last <= FLOOR * first  # down at the policy's numerical resolution
+        # down at the policy's numerical resolution (relative to the signal's size)
+        floor = last <= FLOOR * np.maximum(first, level)
         return alive & (last < first) & (floor | (last < decay_ratio * mid))
 
 
@@ -470,7 +479,7 @@ def measure_point(
     lin = linear_margins(lin_pt)
     dt = float(lin_pt.dt) if lin_pt.dt else 0.02
     T, W = _horizon(lin_pt, st)
-    rho = excitation * 0.2 * G / v**2
+    rho = excitation * REQUIREMENTS.rho_ref_max(v)
     first_start = st.pulse_start_s + st.pulse_s
     common = dict(
         rho_amplitude=rho, horizon_s=T, dt=dt, pulse_start_s=st.pulse_start_s,

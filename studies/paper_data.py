@@ -21,10 +21,10 @@ from scipy.optimize import brentq
 from lanekeep_env.analysis import pole_pair, zero_pair
 from lanekeep_env.params import ActuatorParams, VehicleParams, check_mu, check_v
 from lanekeep_env.plant import single_track_ss
+from lanekeep_env.requirements import REQUIREMENTS
 from lanekeep_env.transfer import V_CG, V_S, A_tf, W
 
 __all__ = [
-    "G_ACCEL",
     "BodeFamily",
     "DampingData",
     "PoleZeroLoci",
@@ -35,7 +35,6 @@ __all__ = [
     "W_bode_response",
     "ZeroDampingData",
     "bode_family",
-    "bound_17",
     "damping_response",
     "default_omega",
     "equal_damping_d_s",
@@ -46,8 +45,6 @@ __all__ = [
     "vs_zero_damping_response",
 ]
 
-#: Gravity constant g [m/s^2] used by the paper (section 2.2).
-G_ACCEL = 9.81
 #: Speeds of the paper's figures [m/s] (Fig. 7 labels 10, 17.5, 25, 32.5, 40 m/s).
 PAPER_SPEEDS = (10.0, 17.5, 25.0, 32.5, 40.0)
 #: Road adhesion values of the paper's figures.
@@ -59,15 +56,6 @@ def default_omega(f_lo_hz: float = 0.01, f_hi_hz: float = 10.0, n: int = 400) ->
     if not 0.0 < f_lo_hz < f_hi_hz:
         raise ValueError(f"need 0 < f_lo_hz < f_hi_hz, got {f_lo_hz!r}, {f_hi_hz!r}")
     return 2.0 * np.pi * np.logspace(math.log10(f_lo_hz), math.log10(f_hi_hz), int(n))
-
-
-def bound_17(v: float, a_ref_max: float = 0.2 * G_ACCEL, dy_max: float = 0.15) -> float:
-    """Right-hand side of bound (17): |H(jw)| <= |dy_S|max / |rho_ref|max [m^2].
-
-    With (rho_ref)max = (a_ref)max / v^2 from eq. (10): 0.15 m / (0.2 g / v^2).
-    """
-    v = check_v(v)
-    return dy_max / (a_ref_max / v**2)
 
 
 def unwrapped_phase_deg(resp: ct.FrequencyResponseData) -> np.ndarray:
@@ -408,7 +396,7 @@ def requirement_response(
     P_abs = np.abs(Pj)
     theta = np.unwrap(np.angle(Pj))
     w2 = omega**2
-    b = bound_17(v)
+    b = REQUIREMENTS.bound17(v)
     R = v**2 / b
     R_paper = np.full_like(omega, R)
     R_exact = np.abs(v**2 + 1j * d_s * v * omega) / b  # numerator of transfer.H_tf

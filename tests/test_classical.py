@@ -118,12 +118,17 @@ def test_eq29_split_reproduces_cg_and_heading_feedback() -> None:
 
 
 def test_method3_loop_equals_method2_loop() -> None:
-    """The kinematic Kalman filter is exact in the noise-free model, so the loops coincide."""
+    """The kinematic Kalman filter is exact in the noise-free model, so the continuous loops
+    coincide at equal gain (each design's scheduled gain is tuned on its own sampled loop,
+    where the two differ: Tustin of K and ZOH of P do not commute with the cancellation)."""
+    from classical.designs import schedule
+
     c2, c3 = get_controller("vla2"), get_controller("vla3")
     P = lateral_plant_ss(40.0, 0.5, actuator=ActuatorParams(5.0))
     w = np.geomspace(0.05, 50.0, 50)
-    r2 = ct.frequency_response(loop_gain(c2.lti(40.0), P), w).complex
-    r3 = ct.frequency_response(loop_gain(c3.lti(40.0), P), w).complex
+    k2, k3 = schedule("vla2")(40.0), schedule("vla3")(40.0)
+    r2 = ct.frequency_response(loop_gain(c2.lti(40.0), P), w).complex / k2
+    r3 = ct.frequency_response(loop_gain(c3.lti(40.0), P), w).complex / k3
     assert np.squeeze(r3) == pytest.approx(np.squeeze(r2), rel=1e-6)
 
 
@@ -204,10 +209,11 @@ def test_cli_controllers_json() -> None:
 
 
 def test_design_summary_matches_H_tf_and_bound17() -> None:
-    from classical.loop import bound17, design_summary
+    from classical.loop import design_summary
+    from lanekeep_env.requirements import REQUIREMENTS
     from lanekeep_env.transfer import H_tf
 
-    assert bound17(40.0) == pytest.approx(0.15 / (0.2 * 9.81 / 40.0**2))
+    assert REQUIREMENTS.bound17(40.0) == pytest.approx(0.15 / (0.2 * 9.81 / 40.0**2))
     s = design_summary(get_controller("case1"), vs=(40.0,), mus=(1.0,), actuators_hz=(5.0,))
     r = s.reports[0]
     H = H_tf(case1_tf(), 40.0, 1.0, geometry=SensorGeometry(d_s=16.9),

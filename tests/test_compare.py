@@ -8,9 +8,9 @@ from pathlib import Path
 import control as ct
 import numpy as np
 import pytest
+from known_policies import reference_policy, save_run
 
 from agents.policy import LearnedController
-from agents.validity import reference_policy, save_run
 from classical.registry import get_controller
 from lanekeep_env.controller import LTIController
 from studies.audit import audit_grid

@@ -163,7 +163,8 @@ BAD_FIELDS = [
     ("noise_dy_S", -0.1), ("noise_dy_T", 2), ("noise_r", math.nan), ("noise_v", 11),
     ("noise_rho_ref", 1), ("lane_margin", 0), ("d_lane", 10.5), ("d_lane", -11),
     ("reward_w_dy", -1), ("reward_w_acc", 101),
-    ("reward_w_jerk", math.inf), ("reward_w_rate", -0.5), ("name", ""),
+    ("reward_w_jerk", math.inf), ("reward_w_rate", -0.5), ("name", ""), ("dy_limit_m", 0),
+    ("dy_limit_m", 5.5),
 ]  # fmt: skip
 
 

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from reference_env import step_reward
 
 from lanekeep_env.env import LaneKeepEnv
-from lanekeep_env.reward import step_reward
 from lanekeep_env.road import rho_max
 from lanekeep_env.vector_env import LaneKeepVectorEnv
 
@@ -51,7 +51,7 @@ def test_long_look_ahead_sensor_leaving_the_lane_does_not_terminate() -> None:
     assert k_s < k_end - 5  # S beyond the margin for several steps without termination
     ref = _drift(1.96, None)  # the default d_lane is the bumper, = d_s here
     assert len(ref) - 1 == _first_beyond([t[0]["dy_S"] for t in ref], 0.6) == k_end
-    # the reward is on dy_S at 16.9 m (reward.step_reward on the true signals)
+    # the reward is on dy_S at 16.9 m (reference_env.step_reward on the true signals)
     sc = LaneKeepEnv("nominal").scenario
     ay_prev, d_prev = 0.0, 0.0
     for info, r, _ in traj:

@@ -1,17 +1,25 @@
-"""The compiled kernel: its PCG64 is numpy's, its episodes are sample_episode's, its noise is
-draw_noise_indices' blocks, its speed ramp is Episode.speed; the matrix table prunes safely."""
+"""The compiled kernel against the Python references of tests/reference_env.py: its PCG64 is
+numpy's, its episodes are sample_episode's, its noise is draw_noise_indices' blocks, its
+speed ramp is Episode.speed; the matrix table prunes safely; its layout is the tables'."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 from gymnasium.utils import seeding
+from reference_env import draw_noise_indices, sample_episode
 
 from lanekeep_env.env import LaneKeepEnv
-from lanekeep_env.kernel import Batch, _jump, _next64, _uniform
-from lanekeep_env.scenarios import SCENARIOS, get_scenario, sample_episode
-from lanekeep_env.sensors import MEASURED, NOISE_TABLE, block_rows, draw_noise_indices, noise_std
+from lanekeep_env.kernel import K_WM, K_WR, Batch, _jump, _next64, _uniform, seeded_generators
+from lanekeep_env.scenarios import SCENARIOS, get_scenario
+from lanekeep_env.sensors import NOISE_TABLE, block_rows
+from lanekeep_env.signals import measured, noise_std
 from lanekeep_env.vector_env import LaneKeepVectorEnv
+
+MEASURED = measured()
+M = len(MEASURED)
 
 
 def _batch_of(gen: np.random.Generator) -> Batch:
@@ -48,7 +56,7 @@ def test_kernel_episodes_equal_sample_episode(name: str) -> None:
         env.reset(seed=seed)
         for _ in range(3):
             assert env.episode == sample_episode(sc, ref)
-            draw_noise_indices(ref, rows)  # the episode's noise block
+            draw_noise_indices(ref, rows, M)  # the episode's noise block
             for _ in range(seed * 7):  # use part of the block
                 env.step(np.zeros(1, np.float32))
             env.reset()
@@ -62,7 +70,7 @@ def test_noise_is_the_block_scheme_across_a_refill() -> None:
     ref = seeding.np_random(5)[0]
     _, info = env.reset(seed=5)
     eps = [sample_episode(sc, ref)]
-    idx = np.vstack([draw_noise_indices(ref, 1024), draw_noise_indices(ref, 1024)])
+    idx = np.vstack([draw_noise_indices(ref, 1024, M), draw_noise_indices(ref, 1024, M)])
     infos = [info]
     trunc = False
     while not trunc:
@@ -71,7 +79,7 @@ def test_noise_is_the_block_scheme_across_a_refill() -> None:
     assert len(infos) == 1101
     _, info = env.reset()
     eps.append(sample_episode(sc, ref))
-    idx = np.vstack([idx[:1101], draw_noise_indices(ref, 1024)[:1]])
+    idx = np.vstack([idx[:1101], draw_noise_indices(ref, 1024, M)[:1]])
     infos.append(info)
     assert env.episode == eps[1]
     true_of = {"dy_S": "dy_S", "dy_T": "dy_T", "r": "r", "v": "v", "rho_ref": "rho_ref"}
@@ -155,3 +163,19 @@ def test_packed_step_record_is_the_state_rows_of_step_matrix() -> None:
             pack_step(bad, C, 16.9, 2.84)
         with pytest.raises(RuntimeError, match="output matrix"):
             pack_step(G, C, 1.96, 2.84)  # C of d_s = 16.9 is not the map with d_s = 1.96
+
+
+def test_widened_event_columns_keep_every_episode() -> None:
+    """Reset options with more events than the columns hold widen the rows of all envs;
+    the other envs' episodes (and the option's) read back unchanged."""
+    b = Batch(get_scenario("train"), 3)
+    for i, g in enumerate(seeded_generators([4, 5, 6])):
+        b.set_state(i, g)
+    b.reset(np.arange(3, dtype=np.int64))
+    before = [b.episode(i) for i in range(3)]
+    wr, wm = int(b.ci[K_WR]), int(b.ci[K_WM])
+    many = dataclasses.replace(before[1], rho_events=tuple((5 + j, 1e-3) for j in range(wr + 2)),
+                               mu_events=tuple((7 + j, 0.6) for j in range(wm + 1)))  # fmt: skip
+    b.set_episode(1, many)
+    assert int(b.ci[K_WR]) == wr + 3 and int(b.ci[K_WM]) == wm + 2
+    assert [b.episode(i) for i in range(3)] == [before[0], many, before[2]]

@@ -6,7 +6,8 @@ import control as ct
 import numpy as np
 import pytest
 
-from lanekeep_env.observation import OFFSETS, SCALES, ObservationBuilder
+from lanekeep_env.observation import ObservationBuilder
+from lanekeep_env.signals import signal
 
 
 @pytest.mark.parametrize(("signals", "H", "Hu"), [(("dy_S",), 0, 0), (("dy_S", "r", "v"), 3, 2),
@@ -42,7 +43,7 @@ def test_linear_map_reproduces_the_builder(signals, H, Hu) -> None:
         assert b.scales[-1] == 0.15
     raw = b.raw(obs[-1])
     assert raw[f"{signals[0]}[k]"] == pytest.approx(Y[-1, 0], abs=1e-12)
-    assert b.scales[0] == SCALES[signals[0]] and b.offsets[0] == OFFSETS[signals[0]]
+    assert b.scales[0] == signal(signals[0]).scale and b.offsets[0] == signal(signals[0]).offset
 
 
 def test_builder_rejects_bad_input() -> None:

@@ -61,8 +61,9 @@ def test_vector_nan_action_and_bad_num_envs() -> None:
 
 
 def test_sb3_adapter_resets_in_the_same_step() -> None:
+    """Same-step resets, terminal observations and Monitor-like episode records (return,
+    length, peak |dy_S| over the steps) against single envs."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor
 
     from lanekeep_env.sb3_vec_env import SB3VecEnv
 
@@ -73,23 +74,33 @@ def test_sb3_adapter_resets_in_the_same_step() -> None:
     for i, e in enumerate(singles):
         np.testing.assert_array_equal(obs[i], e.reset(seed=4 + i)[0])
     rng = np.random.default_rng(1)
-    n_done = 0
+    n_done, n_term = 0, 0
+    ret, length, peak = [0.0] * n, [0] * n, [0.0] * n
     for _ in range(250):
         a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
         obs, rew, done, infos = venv.step(a)
         for i, e in enumerate(singles):
-            o, r, te, tr, _ = e.step(a[i])
+            o, r, te, tr, info = e.step(a[i])
             assert rew[i] == np.float32(r) and done[i] == (te or tr)
+            ret[i], length[i] = ret[i] + r, length[i] + 1
+            peak[i] = max(peak[i], abs(info["dy_S"]))
             if te or tr:
-                n_done += 1
+                n_done, n_term = n_done + 1, n_term + te
                 np.testing.assert_array_equal(infos[i]["terminal_observation"], o)
                 assert infos[i]["TimeLimit.truncated"] == (tr and not te)
+                ep = infos[i]["episode"]
+                assert (ep["r"], ep["l"]) == (round(ret[i], 6), length[i])
+                assert ep["peak_dy_S_m"] == peak[i]
+                ret[i], length[i], peak[i] = 0.0, 0, 0.0
                 o, _ = e.reset()
+            else:
+                assert "episode" not in infos[i]
             np.testing.assert_array_equal(obs[i], o)
-    assert n_done >= n
-    model = PPO("MlpPolicy", VecMonitor(SB3VecEnv(4, "train", seed=0)), n_steps=16, batch_size=32,
+    assert n_done >= n and n_term >= 1  # the peak of a departure is its last step's
+    model = PPO("MlpPolicy", SB3VecEnv(4, "train", seed=0, **SHORT), n_steps=16, batch_size=32,
                 n_epochs=1, seed=0, device="cpu")  # fmt: skip
-    model.learn(64)
+    model.learn(512)
+    assert model.ep_info_buffer and all(ep["l"] <= 120 for ep in model.ep_info_buffer)
 
 
 def test_batched_reset_with_options_equals_single_envs() -> None:

@@ -8,12 +8,13 @@ import math
 import control as ct
 import numpy as np
 import pytest
+from known_policies import reference_policy, save_run
 
 from agents.config import resolve_config
 from agents.linearize import Linearization, closed_loop, discrete_plant, linearize
 from agents.policy import DeployedPolicy, load_deployed
 from agents.train import train
-from agents.validity import policy_step_response, reference_policy, save_run
+from agents.validity import policy_step_response
 from lanekeep_env.controller import LTIController
 from lanekeep_env.params import SensorGeometry
 

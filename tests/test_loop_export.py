@@ -26,8 +26,8 @@ import math
 import control as ct
 import numpy as np
 import pytest
+from known_policies import reference_policy, save_run
 
-from agents.validity import reference_policy, save_run
 from classical.registry import get_controller
 from studies.audit import AuditSettings, audit_point, closed_loop_at
 from studies.cli import main

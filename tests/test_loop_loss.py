@@ -10,6 +10,7 @@ import control as ct
 import numpy as np
 import pytest
 import torch
+from known_policies import reference_policy
 
 from agents.linearize import operating_observation
 from agents.loop_loss import (
@@ -20,7 +21,6 @@ from agents.loop_loss import (
     loop_penalty,
     policy_gain,
 )
-from agents.validity import reference_policy
 from lanekeep_env.controller import LTIController
 from lanekeep_env.params import SensorGeometry
 from studies.audit import audit_point

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from known_policies import reference_policy, save_run
 
 from agents.policy import LearnedController
-from agents.validity import reference_policy, save_run
 from classical.registry import get_controller
 from lanekeep_env.controller import Controller
 from studies.audit import audit_point, closed_loop_at
@@ -139,6 +139,21 @@ def test_decay_criterion():
     ok = decays(dy, np.ones(5, dtype=bool), 0.02, 6.0, 2.0, 0.99)
     assert ok.tolist() == [True, False, False, True, True]
     assert not decays(dy, np.zeros(5, dtype=bool), 0.02, 6.0, 2.0, 0.99).any()
+
+
+def test_decay_floor_is_relative_to_the_offset_a_trim_settles_at():
+    """A small pulse response riding on a large settled offset (a policy's trim) decays to
+    the float32 rounding of that offset, not of the pulse: it counts as decayed; a growing
+    one on the same offset does not."""
+    t = np.arange(0, 60, 0.02)
+    off = 0.017 * (1 - np.exp(-2 * t))  # settles at 17 mm
+    noise = 3e-9 * np.sin(37 * t)  # float32 rounding of the offset: ~1e-7 of it
+    dy = np.stack([
+        off + 1e-4 * np.exp(-0.5 * t) * np.sin(3 * t) + noise,
+        off + 1e-4 * np.exp(+0.01 * t) * np.sin(3 * t) + noise,
+    ])  # fmt: skip
+    ok = decays(dy, np.ones(2, dtype=bool), 0.02, 6.0, 2.0, 0.99)
+    assert ok.tolist() == [True, False]
 
 
 def test_tanh_policy_measured_at_two_excitations(tmp_path):

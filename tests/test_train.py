@@ -19,7 +19,8 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.config import resolve_config
-from agents.train import latest_checkpoint, make_env, train
+from agents.run_dir import latest_checkpoint, make_env
+from agents.train import train
 from studies.cli import main
 
 SHORT_ENV = ["episode_steps:200", "event_time_range:[0.5, 3.0]"]
@@ -113,17 +114,83 @@ def test_learned_controller_reproduces_sb3_actions(ppo_run: Path) -> None:
         assert n > 10
 
 
+def _weights(run: Path) -> dict[str, np.ndarray]:
+    from stable_baselines3 import PPO
+
+    state = PPO.load(run / "model.zip", device="cpu").policy.state_dict()
+    return {k: v.numpy() for k, v in state.items()}
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    """The same files (TensorBoard's aside), training and evaluation logs, final weights."""
+    files = [{k for k in _snapshot(r) if not k.startswith("tb/")} for r in (a, b)]
+    assert files[0] == files[1]
+    for name in ("episodes.csv", "eval.csv"):
+        assert (a / name).read_text() == (b / name).read_text(), name
+    wa, wb = _weights(a), _weights(b)
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        np.testing.assert_array_equal(wa[k], wb[k], err_msg=k)
+
+
 def test_same_seed_same_curve(ppo_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "again"
     assert main([*PPO_ARGS, "--out", str(out)]) == 0
-    for name in ("episodes.csv", "eval.csv"):
-        assert (out / name).read_text() == (ppo_run / name).read_text(), name
+    _assert_same_run(out, ppo_run)
     other = tmp_path / "seed4"
     args = [*PPO_ARGS, "--out", str(other), "--steps", "1024"]
     args[args.index("--seed") + 1] = "4"
     assert main(args) == 0
     first = (ppo_run / "episodes.csv").read_text().splitlines()[1:4]
     assert (other / "episodes.csv").read_text().splitlines()[1:4] != first
+
+
+def test_batched_and_dummy_envs_give_the_same_run(ppo_run: Path, tmp_path: Path) -> None:
+    """The compiled batch (default) and a DummyVecEnv of gymnasium-made, Monitor-wrapped
+    single envs: the same run directory, episodes, evaluations and weights for a seed."""
+    assert yaml.safe_load((ppo_run / "config.yml").read_text())["vec_env"] == "batched"
+    out = tmp_path / "dummy"
+    assert main([*PPO_ARGS, "--vec-env", "dummy", "--out", str(out)]) == 0
+    assert yaml.safe_load((out / "config.yml").read_text())["vec_env"] == "dummy"
+    _assert_same_run(out, ppo_run)
+
+
+def test_batched_evaluation_equals_one_episode_after_the_other() -> None:
+    """The evaluation's episodes side by side in the vector env give the numbers of the
+    single env, one seed after the other (an elementwise law: no batched rounding)."""
+    from agents.callbacks import evaluate_policy, evaluate_policy_batched
+    from lanekeep_env.vector_env import LaneKeepVectorEnv
+
+    kw = {"episode_steps": 200, "event_time_range": [0.5, 3.0], "observe": ["dy_S"]}
+    seeds = [5, 9, 11]
+
+    def law(obs: np.ndarray) -> np.ndarray:
+        return np.clip(-0.5 * obs[..., :1], -1.0, 1.0).astype(np.float32)
+
+    one = evaluate_policy(law, lambda: make_env("nominal", kw), seeds)
+    side = evaluate_policy_batched(law, lambda n: LaneKeepVectorEnv(n, "nominal", **kw), seeds)
+    assert side == one
+    assert 0 < one["failures"] < one["episodes"] == 3  # episodes end both ways
+
+
+def test_robust_preset_loop_trains_on_the_batched_env(tmp_path: Path) -> None:
+    """Margin-aware training (the robust preset's loop section, LoopPPO) on the batched env:
+    two short rollouts, the loop loss logged, the audit in eval.csv."""
+    import csv
+
+    cfg = resolve_config(
+        algo="ppo", scenario="train", preset="robust", steps=2048, seed=0,
+        params={"n_steps": 256}, env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        eval_episodes=1, eval_freq=2048,
+    )  # fmt: skip
+    assert cfg.vec_env == "batched" and cfg.loop
+    run = train(cfg, tmp_path / "run", progress=False).run_dir
+    with (run / "eval.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    loop = cfg.loop
+    assert [int(r["steps"]) for r in rows] == [2048]
+    assert float(rows[0]["points"]) == len(loop["v"]) * len(loop["mu"]) * len(loop["actuator_hz"])
+    assert "loop/total" in next((run / "tb").rglob("progress.csv")).read_text()
 
 
 class _InterruptAt(BaseCallback):
@@ -203,6 +270,19 @@ def test_resume_after_interrupt_keeps_steps_and_replay_buffer(tmp_path: Path) ->
     # --resume through the CLI with more steps continues again
     assert main(["train", "--resume", "--out", str(out), "--steps", "1400", "--no-progress"]) == 0
     assert json.loads((out / "summary.json").read_text())["steps"] == 1400
+
+
+def test_resume_of_a_batched_ppo_run(ppo_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(ppo_run, run)
+    assert main(["train", "--resume", "--out", str(run), "--steps", "3072", "--no-progress"]) == 0
+    assert json.loads((run / "summary.json").read_text())["steps"] == 3072
+    assert latest_checkpoint(run)[0] == 3072
+    ev = np.genfromtxt(run / "eval.csv", delimiter=",", names=True)
+    assert list(ev["steps"]) == [1024, 2048, 3072]
+    before = (ppo_run / "episodes.csv").read_text()
+    after = (run / "episodes.csv").read_text()
+    assert after.startswith(before) and len(after) > len(before)
 
 
 @pytest.mark.parametrize(

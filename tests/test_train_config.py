@@ -39,6 +39,7 @@ def test_resolve_merges_preset_and_overrides() -> None:
         ({"preset": "huge"}, "--preset"),
         ({"steps": 0}, "--steps"),
         ({"n_envs": 0}, "--n-envs"),
+        ({"vec_env": "subproc"}, "--vec-env"),
         ({"params": {"learning_rat": 1e-3}}, "learning_rat"),
         ({"params": {"seed": 1}}, "seed"),
         ({"seed": -5}, "--seed"),
@@ -61,6 +62,16 @@ def test_unknown_config_key_in_saved_run() -> None:
     data = cfg.to_dict() | {"colour": "red"}
     with pytest.raises(ValueError, match="colour"):
         TrainConfig.from_dict(data)
+
+
+def test_vec_env_default_and_saved_runs_without_it() -> None:
+    cfg = resolve_config(algo="ppo", scenario="train", preset="small")
+    assert cfg.vec_env == "batched"
+    dummy = resolve_config(algo="ppo", scenario="train", preset="small", vec_env="dummy")
+    assert dummy.vec_env == "dummy"
+    old = cfg.to_dict()
+    del old["vec_env"]  # a config.yml written before the key existed: DummyVecEnv
+    assert TrainConfig.from_dict(old).vec_env == "dummy"
 
 
 def test_activation_by_name_becomes_the_torch_class() -> None:

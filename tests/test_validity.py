@@ -7,13 +7,13 @@ import math
 
 import numpy as np
 import pytest
+from known_policies import reference_policy
 
 from agents.linearize import discrete_plant, linearize
 from agents.validity import (
     compare_step,
     jacobian_spread,
     lipschitz_bound,
-    reference_policy,
     validity_study,
 )
 from lanekeep_env.params import SensorGeometry

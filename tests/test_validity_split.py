@@ -1,7 +1,7 @@
 """Validity split into its two effects (agents/validity.py): the controller's own
 nonlinearity (open-loop fidelity), the loop's amplification, the operating point, the case.
 
-Policies with known weights (:func:`agents.validity.reference_policy`); every expected
+Policies with known weights (:func:`known_policies.reference_policy`); every expected
 number is derived here by hand from the weights, not taken from the code under test.
 """
 
@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from known_policies import reference_policy
 from scipy.optimize import brentq
 
 from agents.linearize import Linearization, closed_loop, discrete_plant, linearize
@@ -25,7 +26,6 @@ from agents.validity import (
     loop_amplification,
     open_loop_deviation,
     policy_step_response,
-    reference_policy,
     validity_study,
 )
 

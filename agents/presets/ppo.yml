@@ -26,6 +26,15 @@ default:
     # steady-state need at v = 40 on mu = 0.5 is about 0.014 rad). Reward: dy_S weighted
     # 3x, no jerk term (it dominated the cost under sensor noise and kept the policy
     # sluggish). Best model chosen every 50k steps on 5 nominal episodes with mu steps.
+    # n_envs 4 on the batched env (vec_env default; the same run as the DummyVecEnv):
+    # seed 0 meets the requirement at 1.2M steps. More envs train faster per step but, on
+    # seed 0, reached it later or not at all: with n_envs x n_steps 32 x 64, 64 x 128 (at
+    # 1.3M steps) and 16 x 512 (at 1.1M) every evaluation episode still left the lane;
+    # 64 x 32 gave 0.42 m at 1.3M steps and 0.16 m at 2M (resumed from 1.3M); 16 x 128
+    # came closest: no departure from 850k steps on, best 0.161 m (at 1.05M); 8 x 256
+    # met it at 1.25M steps (in 162 s on the shared machine, 4 x 512 at 1.2M needs about
+    # 220 s), but that best model reached 0.170 m on the benchmark's 20 constant-mu
+    # episodes (train_reference.py; 4 x 512: 0.104 m).
     n_envs: 4
     steps: !!float 1.3e6
     eval_freq: 50000
@@ -108,10 +117,15 @@ default:
       steps: 10
       learning_rate: !!float 1e-3
       n_omega: 800
-  robust_speed:   # the robust preset over v = 20-40 m/s with the speed observed
-    # Same as robust, trained on v in [20, 40] m/s with v observed (a linear actor cannot
-    # schedule its gains on v: one law must meet the loop targets at every speed), the loop
-    # loss over v = 20, 30, 40 x mu 0.5, 0.75, 1 x 5/10 Hz, every 6th actor step.
+  robust_speed:   # the robust preset over v = 20-40 m/s with the speed observed, gains scheduled on v
+    # Same as robust, trained on v in [20, 40] m/s with v observed. The actor is linear in
+    # the observation at each speed, with gains quadratic in the observed speed
+    # (agents/scheduled.py: a = W(s) o + b(s), W(s) = W0 + s W1 + s^2 W2). The loop loss runs
+    # over v = 20, 25, ..., 40 x mu 0.5, 0.75, 1 x 5/10 Hz, every 6th actor step. Tried
+    # before (seed 0): one linear law for all speeds (no schedule) reached worst PM 9.2 deg,
+    # alpha 0.16 over the 60 audit points. Scheduled (seed 0, 1M steps): over v = 20-40 x
+    # mu 0.5-1 x 5/10 Hz stable 60/60, PM >= 35.7 deg, GM >= 6.58 dB, alpha >= 0.64,
+    # damping >= 0.34, ||H|| <= 0.77 x bound; linearization valid to 187 % (README).
     n_envs: 4
     steps: !!float 1.0e6
     eval_freq: 50000
@@ -124,7 +138,9 @@ default:
       gae_lambda: 0.95
       ent_coef: 0.0
       clip_range: 0.2
-      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.7}
+      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.7,
+                      features_extractor_class: speed_scheduled,
+                      features_extractor_kwargs: {degree: 2}}
     env:
       v_range: [20.0, 40.0]
       accel_prob: 0.0
@@ -137,7 +153,7 @@ default:
       scenario: nominal
       env: {mu_steps: [0, 2]}
     loop:
-      v: [20.0, 30.0, 40.0]
+      v: [20.0, 25.0, 30.0, 35.0, 40.0]
       mu: [0.5, 0.75, 1.0]
       actuator_hz: [5.0, 10.0]
       targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.7,

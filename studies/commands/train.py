@@ -27,6 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=0, help="seed of every random draw; -1 draws one and prints it"
     )
     p.add_argument("--n-envs", dest="n_envs", type=int, default=None, help="parallel envs")
+    p.add_argument(
+        "--vec-env", dest="vec_env", default=None, choices=["batched", "dummy"],
+        help="training env backend: the compiled batch, or a DummyVecEnv of single envs "
+        "(default: the preset's, else batched)",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="run directory (must not exist)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
@@ -55,7 +60,8 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["lanekeep", "train"]
     for action_dest, flag in [
         ("algo", "--algo"), ("scenario", "--scenario"), ("preset", "--preset"),
-        ("steps", "--steps"), ("seed", "--seed"), ("n_envs", "--n-envs"), ("out", "--out"),
+        ("steps", "--steps"), ("seed", "--seed"), ("n_envs", "--n-envs"),
+        ("vec_env", "--vec-env"), ("out", "--out"),
         ("eval_episodes", "--eval-episodes"), ("eval_freq", "--eval-freq"),
         ("eval_scenario", "--eval-scenario"),
     ]:  # fmt: skip
@@ -79,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from agents.config import parse_overrides, resolve_config
-    from agents.policy import load_run_config
+    from agents.run_dir import load_run_config
     from agents.train import train
 
     if args.resume:
@@ -97,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"seed: {seed}", file=sys.stderr)
         cfg = resolve_config(
             algo=args.algo, scenario=args.scenario, preset=args.preset, steps=args.steps,
-            seed=seed, n_envs=args.n_envs, params=parse_overrides(args.params, "--params"),
+            seed=seed, n_envs=args.n_envs, vec_env=args.vec_env,
+            params=parse_overrides(args.params, "--params"),
             env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
             eval_episodes=args.eval_episodes, eval_freq=args.eval_freq,
             eval_scenario=args.eval_scenario,

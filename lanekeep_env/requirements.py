@@ -1,0 +1,147 @@
+"""The requirements of the paper (docs/model.md, sections 2.2-2.3) as one object.
+
+Every limit the project checks a steering loop against is defined here, once:
+the classical designs' gain scheduling (:mod:`classical.schedule`), the loop audit's
+verdicts (:mod:`studies.audit`), the evaluation's pass limits (a scenario's
+:attr:`~lanekeep_env.scenarios.Scenario.dy_limit_m`), the training callbacks and the loop
+loss of margin-aware training (:mod:`agents.loop_loss`) all read :data:`REQUIREMENTS` (or a
+:class:`Requirements` passed in its place). A design that cannot reach a limit says so
+relative to this object (e.g. ``classical.designs.SCHEDULE_PM_OFFSET_DEG``); it does not
+define a second limit.
+
+This module sits in :mod:`lanekeep_env`, the base package that ``classical``, ``agents``
+and ``studies`` all import, and imports only :mod:`lanekeep_env.params`, so it can be
+imported from anywhere without a cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .params import check_positive, check_v
+
+__all__ = ["REQUIREMENTS", "Requirements"]
+
+
+@dataclass(frozen=True)
+class Requirements:
+    r"""The paper's requirements on the lane-keeping loop, each limit once.
+
+    Attributes
+    ----------
+    g : float
+        Gravity ``g`` [m/s^2]: 9.81 (section 2.2, eq. 10).
+    a_ref_max_g : float
+        Reference lateral acceleration ``(a_ref)_max`` as a fraction of ``g`` [-]: 0.2
+        (section 2.2, eq. 10). With it the largest curvature at speed ``v`` is
+        ``(rho_ref)_max = 0.2 g / v^2`` (:meth:`rho_ref_max`), the nominal curvature step.
+    dy_nominal_m : float
+        Nominal displacement bound ``|Delta y_S|`` [m]: 0.15 (section 2.2), for the
+        curvature step ``0.2 g / v^2`` and in bound (17); the pass limit of the ``nominal``
+        and ``train`` scenarios.
+    dy_extreme_m : float
+        Extreme displacement bound [m]: 0.3 (section 2.2; abrupt mu changes, hard braking,
+        curvature steps from left to right maximum); the pass limit of ``extreme``.
+    bandwidth_max_hz : float
+        Closed-loop bandwidth from ``ddot y_ref`` to ``ddot y_S`` must be below this [Hz]:
+        5 (section 2.2, comfort: avoid the 5-10 Hz body resonance).
+    phase_margin_min_deg : float
+        Least phase margin ``PM`` [deg] of the loop broken at the steering command: 35.
+        The paper asks "about 50-60 deg of phase lead at crossover for good damping"
+        (sections 3.2 and 4.1), which is a controller lead, not a loop margin, and with a 5 Hz
+        actuator (eq. 8) and integral action the virtual look-ahead designs cannot reach
+        45 deg at every speed (measured; :mod:`classical.designs`). 35 deg is the value the
+        gain scheduling and the margin-aware training (issue 10) were already built
+        around; the audit's former 30 deg is the bottom of the usual 30-60 deg design
+        range and admitted loops whose margin had shrunk by sampling. Consequence: the LQG
+        design, tuned for 35 deg on the continuous loop, fails this verdict where its
+        sampled margin is lower (worst 32.3 deg), and zeromod, which cannot reach it at
+        all, is scheduled below it and fails it too (both visible in the audit).
+    gain_margin_min_db : float
+        Least upper gain margin [dB]: 6 (a factor of about 2, the usual design value); a
+        lower gain margin, if the loop is conditionally stable, must be at most ``-6`` dB.
+    disk_alpha_min : float
+        Least balanced disk margin ``alpha`` [-] (``ct.disk_margins``, skew 0): 0.5, i.e.
+        simultaneous gain in [0.6, 1.67] (about +-4.4 dB) and phase +-28 deg. Not one of the
+        paper's numbers: the margin-aware training's target (issue 10); the audit reports
+        the disk margin without a verdict.
+    damping_band_fraction : float
+        Closed-loop poles with natural frequency up to this fraction of the actuator
+        bandwidth ``omega_a`` count for the least damping [-]: 0.5 (the actuator's own poles,
+        damping 0.5 for the Butterworth of eq. 8, stay near ``omega_a`` in closed loop and
+        are not the car's damping). The damping requirement itself (section 2.3: at least
+        that of the manually steered car) is ``D_p`` of eq. (22), which depends on ``v`` and
+        ``mu`` (:func:`lanekeep_env.analysis.pole_pair`).
+    noise_rolloff_max_ratio : float
+        Largest ratio of the controller's high-frequency displacement gain (5-50 Hz) to its
+        gain at the gain crossover [-]: 0.5, i.e. 6 dB of roll-off (section 2.3: "the
+        controller must roll off itself", sensor noise not amplified toward ``ddot y_S``).
+
+    Notes
+    -----
+    Bound (17), :meth:`bound17`:
+
+    .. math:: |H(j\omega)| \le \frac{0.15}{0.2 g / v^2}\quad\forall \omega,
+
+    the nominal displacement over the nominal curvature step (eq. 10, 17).
+    """
+
+    g: float = 9.81
+    a_ref_max_g: float = 0.2
+    dy_nominal_m: float = 0.15
+    dy_extreme_m: float = 0.3
+    bandwidth_max_hz: float = 5.0
+    phase_margin_min_deg: float = 35.0
+    gain_margin_min_db: float = 6.0
+    disk_alpha_min: float = 0.5
+    damping_band_fraction: float = 0.5
+    noise_rolloff_max_ratio: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in (
+            "g",
+            "a_ref_max_g",
+            "dy_nominal_m",
+            "dy_extreme_m",
+            "bandwidth_max_hz",
+            "gain_margin_min_db",
+            "disk_alpha_min",
+            "damping_band_fraction",
+            "noise_rolloff_max_ratio",
+        ):
+            check_positive(name, getattr(self, name))
+        if not (math.isfinite(self.phase_margin_min_deg) and 0 < self.phase_margin_min_deg < 90):
+            raise ValueError(
+                "phase_margin_min_deg (least phase margin [deg]) must lie in (0, 90), "
+                f"got {self.phase_margin_min_deg!r}"
+            )
+        if self.dy_extreme_m < self.dy_nominal_m:
+            raise ValueError(
+                f"dy_extreme_m ({self.dy_extreme_m!r} m) must be >= dy_nominal_m "
+                f"({self.dy_nominal_m!r} m)"
+            )
+
+    @property
+    def a_ref_max(self) -> float:
+        """``(a_ref)_max = 0.2 g`` [m/s^2] (eq. 10)."""
+        return self.a_ref_max_g * self.g
+
+    @property
+    def gain_margin_min(self) -> float:
+        """:attr:`gain_margin_min_db` as a factor [-] (6 dB: 1.995)."""
+        return 10.0 ** (self.gain_margin_min_db / 20.0)
+
+    def rho_ref_max(self, v: float) -> float:
+        """The nominal curvature step ``(rho_ref)_max = 0.2 g / v^2`` [1/m] at ``v`` [m/s]
+        (eq. 10)."""
+        return self.a_ref_max / check_v(v) ** 2
+
+    def bound17(self, v: float) -> float:
+        """Bound (17) on ``|H(j omega)|`` at speed ``v`` [m/s]: ``0.15 / (0.2 g / v^2)``
+        [m per 1/m]."""
+        return self.dy_nominal_m / self.rho_ref_max(v)
+
+
+#: The project's requirements (the paper's values; see :class:`Requirements`).
+REQUIREMENTS = Requirements()
