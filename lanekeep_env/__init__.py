@@ -30,6 +30,9 @@ def _register() -> None:
                 kwargs=kwargs,
                 disable_env_checker=False,
             )
+    if "lanekeep/LaneKeepHighway-v0" not in _gym.registry:  # lanekeep_env.highway
+        _gym.register(id="lanekeep/LaneKeepHighway-v0", disable_env_checker=False,
+                      entry_point="lanekeep_env.highway.env:LaneKeepHighwayEnv")  # fmt: skip
 
 
 _register()

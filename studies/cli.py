@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "linearize": "linearize",
     "evaluate": "evaluate",
     "margins": "margins",
+    "crosscheck": "crosscheck",
 }
 
 

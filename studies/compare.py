@@ -67,6 +67,7 @@ class Comparison:
     learned: dict[str, dict[str, Any]] = field(default_factory=dict)
     focus: tuple[float, float, float] = (40.0, 0.5, 5.0)
     margins: list[MarginPoint] = field(default_factory=list)
+    crosscheck: Any = None  # studies.crosscheck.CrosscheckResult (``--crosscheck``)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -77,6 +78,7 @@ class Comparison:
             "evaluation": self.evaluation.to_json(),
             "learned": self.learned,
             "margins": {"points": [p.to_json() for p in self.margins]},
+            "crosscheck": None if self.crosscheck is None else self.crosscheck.to_json(),
         }
 
 
@@ -94,10 +96,13 @@ def compare(
     progress: bool = True,
     margins: bool = True,
     excitations: Sequence[float] = EXCITATIONS,
+    crosscheck: bool = False,
 ) -> Comparison:
     """Audit, evaluate and (for learned policies) linearize every controller in ``specs``;
     with ``margins``, also measure every controller's margins in the env at the focus point
-    at each of ``excitations`` (:mod:`studies.measured_margins`)."""
+    at each of ``excitations`` (:mod:`studies.measured_margins`); with ``crosscheck``, also
+    run them on highway-env's nonlinear vehicle and the linearity sweep
+    (:mod:`studies.crosscheck`)."""
     from studies.resolve import resolve_controller
 
     check_grid(v, mu, actuator_hz)
@@ -126,7 +131,17 @@ def compare(
         say(f"measure margins in the env at the focus point, excitations {list(excitations)}")
         measured = measure_margins(ctrls, [focus[0]], [focus[1]], [focus[2]], excitations,
                                    progress=progress)  # fmt: skip
-    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured)
+    cc = None
+    if crosscheck:  # the same episodes on highway-env's nonlinear vehicle
+        from studies.crosscheck import crosscheck as run_crosscheck
+        from studies.crosscheck import linearity_sweep
+
+        say(f"cross-check on highway-env: {episodes} '{scenario}' episodes, seed {seed}")
+        cc = run_crosscheck(ctrls, scenario, episodes, seed, progress=progress,
+                            **(eval_overrides or {}))  # fmt: skip
+        say(f"linearity sweep of the vehicle, driven by {ctrls[0].name}'s steering")
+        cc.sweep = linearity_sweep(ctrls[0], progress=progress)
+    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured, cc)
 
 
 def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
@@ -238,6 +253,10 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
         from studies.margins_report import margins_markdown
 
         L += ["## Linear audit vs measured", "", *margins_markdown(cmp.margins)]
+    if cmp.crosscheck is not None:
+        from studies.crosscheck import crosscheck_markdown
+
+        L += crosscheck_markdown(cmp.crosscheck)
     L += ["## Figures", ""]
     for caption, fname in figures.items():
         L += [f"### {caption}", "", f"![{caption}]({fname})", ""]
@@ -309,6 +328,10 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
                 "margins_vs_linear.png",
                 margins_plot(cmp.margins),
             )
+        if cmp.crosscheck is not None:
+            from studies.crosscheck import crosscheck_figures
+
+            figs.update(crosscheck_figures(cmp.crosscheck))
         captions = {}
         for caption, (name, (fig, _ax)) in figs.items():
             fig.savefig(tmp / name, dpi=100)

@@ -53,6 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--no-margins", dest="margins", action="store_false",
         help="skip the margins measured in the env (section 'linear audit vs measured')",
     )  # fmt: skip
+    p.add_argument(
+        "--crosscheck", action="store_true",
+        help="add the cross-check on highway-env's nonlinear vehicle (lanekeep crosscheck)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress output")  # fmt: skip
 
 
@@ -71,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         v=args.v or DEFAULT_V, mu=args.mu or DEFAULT_MU,
         actuator_hz=args.actuator_hz or DEFAULT_ACTUATOR_HZ, focus=tuple(args.focus),
         eval_overrides=overrides, progress=not args.quiet, margins=args.margins,
+        crosscheck=args.crosscheck,
     )  # fmt: skip
     out = write_comparison(cmp, args.out)
     for line in summary_lines(cmp):
