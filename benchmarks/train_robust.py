@@ -1,26 +1,28 @@
-"""Benchmark: train the ``robust`` (margin-aware) preset and measure every target of it.
+"""Benchmark: train a ``robust*`` (margin-aware) preset and measure every target of it.
 
-Runs ``lanekeep train --algo ALGO --preset robust --seed SEED --out DIR/ALGO`` as a
+Runs ``lanekeep train --algo ALGO --preset PRESET --seed SEED --out DIR/ALGO`` as a
 subprocess (its wall time measured), then, for the run's best model:
 
-* **env**: 20 seeded ``nominal`` episodes at v = 40 m/s (seeds 0-19), once with constant mu
-  and once with 0-2 abrupt mu steps: lane departures, peak |dy_S| (max and mean), episodes
-  within 0.15 m;
+* **env**: 20 seeded ``nominal`` episodes over the preset's speeds (``robust``: v = 40 m/s;
+  ``robust_speed``: v drawn in 20-40 m/s; seeds 0-19), once with constant mu and once with
+  0-2 abrupt mu steps: lane departures, peak |dy_S| (max and mean), episodes within 0.15 m;
 * **audit** (python-control, :func:`studies.audit.audit_grid` of the run's linearization) on
-  the 12 points v = 40 x mu 0.5, 0.6, ..., 1 x actuator 5, 10 Hz: stable points, worst phase
-  margin, worst upper and lower gain margins, worst disk alpha, least damping (and the points
-  where it is at least the car's D_p), worst ||H|| / bound (17), points passing every verdict;
-  the same for ``lqg`` for comparison;
+  the points v x mu 0.5, 0.6, ..., 1 x actuator 5, 10 Hz (``robust``: v = 40, 12 points;
+  ``robust_speed``: v = 20, 25, ..., 40, 60 points): stable points, worst phase margin,
+  worst upper and lower gain margins, worst disk alpha, least damping (and the points where
+  it is at least the car's D_p), worst ||H|| / bound (17), points passing every verdict; the
+  same for ``lqg`` for comparison;
 * **linearization validity**: the closed-loop parting amplitude of :mod:`agents.validity`
   (fraction of the nominal step where policy and linear loop differ by 10 %), at the worst
   disk-margin point;
-* **measured margins**: ``lanekeep margins`` on the 12 points at 1 % and 100 % excitation,
-  the largest relative difference to the linear margins.
+* **measured margins**: ``lanekeep margins`` at 1 % and 100 % excitation (``robust``: the
+  12 points; ``robust_speed``: v = 20, 30, 40), the largest relative difference to the
+  linear margins.
 
 Usage::
 
-    python benchmarks/train_robust.py [--algos ppo] [--out runs/robust] [--seed 0]
-        [--skip-train] [--no-margins]
+    python benchmarks/train_robust.py [--algos ppo] [--preset robust] [--out runs/robust]
+        [--seed 0] [--skip-train] [--no-margins]
 
 Prints the targets table and writes ``DIR/benchmark.json``.
 """
@@ -35,41 +37,53 @@ import sys
 import time
 from pathlib import Path
 
-V = 40.0
 MU = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 HZ = (5.0, 10.0)
-VARIANTS = {
-    "constant mu": {"v_range": [V, V], "mu_steps": [0, 0]},
-    "0-2 mu steps": {"v_range": [V, V], "mu_steps": [0, 2]},
+#: Per preset: the audit speeds [m/s], the speeds of the measured margins and the env's
+#: speed range (the speeds the preset trains on).
+PRESETS = {
+    "robust": {"v": (40.0,), "margins_v": (40.0,), "v_range": [40.0, 40.0]},
+    "robust_speed": {
+        "v": (20.0, 25.0, 30.0, 35.0, 40.0),
+        "margins_v": (20.0, 30.0, 40.0),
+        "v_range": [20.0, 40.0],
+    },
 }
 
 
-def train_run(algo: str, out: Path, seed: int) -> float:
-    cmd = [sys.executable, "-m", "studies.cli", "train", "--algo", algo, "--preset", "robust",
+def variants(preset: str) -> dict[str, dict]:
+    """The env variants: constant mu and 0-2 mu steps, over the preset's speed range."""
+    vr = PRESETS[preset]["v_range"]
+    return {"constant mu": {"v_range": vr, "mu_steps": [0, 0]},
+            "0-2 mu steps": {"v_range": vr, "mu_steps": [0, 2]}}  # fmt: skip
+
+
+def train_run(algo: str, preset: str, out: Path, seed: int) -> float:
+    cmd = [sys.executable, "-m", "studies.cli", "train", "--algo", algo, "--preset", preset,
            "--seed", str(seed), "--out", str(out), "--no-progress"]  # fmt: skip
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=Path(__file__).resolve().parents[1])
     return time.perf_counter() - t0
 
 
-def env_targets(run: Path, episodes: int) -> dict:
+def env_targets(run: Path, preset: str, episodes: int) -> dict:
     from agents.callbacks import evaluate_policy
     from agents.policy import load_deployed
-    from agents.train import make_env
+    from agents.run_dir import make_env
 
     pol = load_deployed(run, "best")
     out = {}
-    for name, kw in VARIANTS.items():
+    for name, kw in variants(preset).items():
         env_kwargs = {**pol.config.env, **kw}
         out[name] = evaluate_policy(pol.action, lambda k=env_kwargs: make_env("nominal", k),
                                     list(range(episodes)))  # fmt: skip
     return out
 
 
-def audit_targets(controller) -> dict:
+def audit_targets(controller, speeds) -> dict:
     from studies.audit import audit_grid
 
-    g = audit_grid(controller, [V], MU, HZ)
+    g = audit_grid(controller, list(speeds), MU, HZ)
     pts = g.points
     st = [p for p in pts if p.stable]
     return {
@@ -91,16 +105,16 @@ def validity_target(controller, audit: dict) -> dict:
     from agents.validity import validity_study
 
     worst = min(audit["per_point"], key=lambda p: p["disk_margin_alpha"] or 0.0)
-    lin = controller.linearization(V)
+    lin = controller.linearization(worst["v"])
     st = validity_study(controller.policy, lin, mu=worst["mu"], bandwidth_hz=worst["actuator_hz"])
-    return {"point": [V, worst["mu"], worst["actuator_hz"]],
+    return {"point": [worst["v"], worst["mu"], worst["actuator_hz"]],
             "parting_fraction": st.parting_fraction, "verdict": st.verdict()}  # fmt: skip
 
 
-def margins_target(controller) -> dict:
+def margins_target(controller, speeds) -> dict:
     from studies.measured_margins import measure_margins
 
-    pts = measure_margins([controller], [V], MU, HZ, (0.01, 1.0), progress=True)
+    pts = measure_margins([controller], list(speeds), MU, HZ, (0.01, 1.0), progress=True)
     worst = 0.0
     for p in pts:
         for r in p.ratio.values():
@@ -117,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--algos", nargs="+", default=["ppo"])
+    p.add_argument("--preset", choices=sorted(PRESETS), default="robust")
     p.add_argument("--out", type=Path, default=Path("runs/robust"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episodes", type=int, default=20)
@@ -126,18 +141,20 @@ def main(argv: list[str] | None = None) -> int:
     from agents.policy import LearnedController
     from classical.registry import get_controller
 
-    results = {"lqg": {"audit": audit_targets(get_controller("lqg"))}}
+    speeds = PRESETS[args.preset]["v"]
+    results = {"lqg": {"audit": audit_targets(get_controller("lqg"), speeds)}}
     for algo in args.algos:
         run = args.out / algo
-        wall = None if args.skip_train else train_run(algo, run, args.seed)
+        wall = None if args.skip_train else train_run(algo, args.preset, run, args.seed)
         summary = json.loads((run / "summary.json").read_text())
         c = LearnedController(run)
         r = {"run": str(run), "steps": summary["steps"], "wall_time_cli_s": wall,
              "wall_time_training_s": summary["wall_time_s"],
-             "env": env_targets(run, args.episodes), "audit": audit_targets(c)}  # fmt: skip
+             "env": env_targets(run, args.preset, args.episodes),
+             "audit": audit_targets(c, speeds)}  # fmt: skip
         r["validity"] = validity_target(c, r["audit"])
         if args.margins:
-            r["margins"] = margins_target(c)
+            r["margins"] = margins_target(c, PRESETS[args.preset]["margins_v"])
         results[algo] = r
     for name, r in results.items():
         a = r["audit"]

@@ -52,10 +52,21 @@ default:
       scenario: nominal
       env: {mu_steps: [0, 2]}
   robust:   # margin-aware: the SAC reference plus the loop loss (see ppo.yml, robust)
-    # The loop loss is added to every 25th actor step (SAC takes 2 per vector step).
-    # Not yet measured against the targets.
+    # As PPO's robust preset: the actor is linear in the normalized observation (its mean
+    # a = tanh(W o + b); the critics stay 64-64 MLPs), the loop loss added to every 5th actor
+    # step (SAC takes 2 per vector step). Steering scale 0.25 rad (log_std_init -4.9 keeps
+    # the exploration in radians as -4.0 at 0.1 rad): at 0.1 rad (loss every 10th step,
+    # 150k steps) the loop targets were met from 20k steps on, but tanh bent the policy away
+    # from its linearization from 44 % of the nominal step, and after 110k steps the margins
+    # collapsed (PM < 0 at 120k). With 0.25 rad (seed 0, 100k steps): every evaluation meets
+    # the loop requirements, worst PM 44.9 deg, alpha 0.79, ||H|| 0.73 x bound, but the
+    # linearization holds only to 65 % of the nominal step (README). Tried (seed 0, 150k
+    # steps) and dropped: the reference's 64-64 ReLU actor with the loss in every 25th actor
+    # step: worst disk alpha 1.30 and PM 70 deg at its linearization, but ||H|| 10.4 x bound
+    # (17) and a linearization that parts from the policy at 0.03 % of the nominal step (a
+    # ReLU net is linear only for tiny inputs; the loss did not shape it).
     n_envs: 4
-    steps: !!float 1.5e5
+    steps: !!float 1.0e5
     eval_freq: 10000
     hyperparams:
       learning_rate: !!float 1e-3
@@ -69,12 +80,12 @@ default:
       ent_coef: auto_0.001
       use_sde: true
       use_sde_at_warmup: true
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -4.0}
+      policy_kwargs: {net_arch: {pi: [], qf: [64, 64]}, log_std_init: -4.9}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
       observe: [dy_S, dy_T, r, rho_ref]
-      delta_max: 0.05
+      delta_max: 0.25
       mu_steps: [0, 2]
       reward_w_dy: 3.0
       reward_w_jerk: 0.0
@@ -85,10 +96,11 @@ default:
       v: [40.0]
       mu: [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
       actuator_hz: [5.0, 10.0]
-      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.9,
+      targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.7,
                 pm_min_deg: 42.0, gm_min_db: 7.5}
       mode: augment
       coef: 10.0
+      weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
       grad_clip: 0.5
-      every: 25
+      every: 5
       n_omega: 800
