@@ -110,6 +110,10 @@ def compare(
     if not specs:
         raise ValueError("CONTROLLER: give at least one controller or run directory")
     ctrls = [resolve_controller(s) if isinstance(s, str) else s for s in specs]
+    if crosscheck:  # refuse an unsupported scenario before anything runs
+        from studies.crosscheck import check_crosscheck
+
+        check_crosscheck(ctrls, scenario, **(eval_overrides or {}))
 
     def say(msg: str) -> None:
         if progress:

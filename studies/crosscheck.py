@@ -152,6 +152,26 @@ def _summary(lin: list[EpisodeMetrics], hw: list[EpisodeMetrics]) -> dict[str, A
     return out
 
 
+
+def check_crosscheck(controllers: Sequence[Controller], scenario: str, **overrides: Any):
+    """The scenario (with ``overrides``) the cross-check of ``controllers`` would run;
+    ``ValueError`` if it is outside LaneKeepHighway-v0's support for any controller's
+    geometry, or if ``overrides`` set the geometry. Nothing is run."""
+    from studies.resolve import controller_geometry
+
+    bad = sorted({"d_s", "d_t"} & set(overrides))
+    if bad:
+        raise ValueError(f"overrides: {bad} are set per controller from its declared geometry")
+    sc = get_scenario(scenario, **overrides)
+    for c in controllers:
+        g = controller_geometry(c)
+        try:
+            check_supported(sc.replace(d_s=g.d_s, d_t=g.d_t))
+        except ValueError as exc:
+            raise ValueError(f"scenario {sc.name!r} with controller {c.name}: {exc}") from None
+    return sc
+
+
 def crosscheck(
     controllers: Sequence[Controller | str],
     scenario: str | Scenario | Mapping[str, Any] = "nominal",
@@ -196,17 +216,9 @@ def crosscheck(
 
     episodes = _check_int("episodes", episodes, 1)
     seed = _check_int("seed", seed, 0)
-    bad = sorted({"d_s", "d_t"} & set(overrides))
-    if bad:
-        raise ValueError(f"overrides: {bad} are set per controller from its declared geometry")
-    sc = get_scenario(scenario, **overrides)
     ctrls = _resolve(controllers)
+    sc = check_crosscheck(ctrls, scenario, **overrides)  # all checks before any run
     geoms = [controller_geometry(c) for c in ctrls]
-    for c, g in zip(ctrls, geoms, strict=True):  # all checks before any run
-        try:
-            check_supported(sc.replace(d_s=g.d_s, d_t=g.d_t))
-        except ValueError as exc:
-            raise ValueError(f"scenario {sc.name!r} with controller {c.name}: {exc}") from None
     limit = sc.pass_limit_m
     pairs = [(make_env(sc, g), LaneKeepHighwayEnv(sc, sim_hz=sim_hz, d_s=g.d_s, d_t=g.d_t))
              for g in geoms]  # fmt: skip

@@ -110,3 +110,37 @@ def test_audit_of_a_run_directory_adds_trim_and_validity(linear_run: Path, capsy
     assert small["fraction"] == pytest.approx(0.01)
     assert small["deviation"] < 1e-4
     assert data["validity"]["parting_fraction"] > 0.1
+
+
+def test_report_crosscheck_section(tmp_path: Path, monkeypatch) -> None:
+    """``--crosscheck`` adds the highway-env section, its figures and its JSON, with the
+    same episodes' numbers as :func:`studies.crosscheck.crosscheck` gives alone (the
+    linearity sweep shortened to one speed and two amplitudes to keep the test short)."""
+    import studies.crosscheck as cc
+
+    full = cc.linearity_sweep
+    monkeypatch.setattr(cc, "linearity_sweep", lambda c, progress=False: full(
+        c, speeds=(40.0,), curve_scales=(1.0, 2.0), steer_deg=(1.0,)))  # fmt: skip
+    kw = {"v_range": (40.0, 40.0), "episode_steps": 200, "event_time_range": (0.5, 3.0)}
+    cmp = compare(["lqg"], episodes=1, seed=3, v=(40.0,), mu=(1.0,), actuator_hz=(5.0,),
+                  focus=(40.0, 1.0, 5.0), eval_overrides=kw, progress=False, margins=False,
+                  crosscheck=True)  # fmt: skip
+    alone = cc.crosscheck(["lqg"], "nominal", 1, 3, progress=False, **kw)
+    out = write_comparison(cmp, tmp_path / "report")
+    md = (out / "report.md").read_text()
+    assert "Cross-check on highway-env's nonlinear vehicle" in md
+    data = json.loads((out / "report.json").read_text())
+    assert data["crosscheck"]["summary"] == alone.to_json()["summary"]
+    assert any(p.suffix == ".png" and "cross" in p.name for p in out.iterdir())
+
+
+def test_report_crosscheck_refuses_an_unsupported_scenario_before_any_audit(monkeypatch):
+    import studies.compare as sc
+
+    def no_audit(*a, **k):
+        raise AssertionError("audit ran before the scenario was checked")
+
+    monkeypatch.setattr(sc, "audit_grid", no_audit)
+    with pytest.raises(ValueError, match="outside LaneKeepHighway-v0's support"):
+        compare(["lqg"], episodes=1, eval_overrides={"v_range": (1.0, 1.0)}, progress=False,
+                margins=False, crosscheck=True)  # fmt: skip
