@@ -103,7 +103,7 @@ def test_sweep_small_amplitudes_hold_and_the_limit_is_consistent() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["runs/robustK", "runs/demo/ppo"])
+@pytest.mark.parametrize("run", ["runs/demo/ppo_robust", "runs/robustK", "runs/demo/ppo"])
 def test_trained_runs_complete_20_nominal_episodes(run: str, tmp_path: Path) -> None:
     root = Path(__file__).resolve().parents[1]
     if not (root / run / "config.yml").is_file():
