@@ -105,12 +105,20 @@ from gymnasium.utils import seeding
 from .discretize import N_STATES
 from .kernel import INFO, O_MEAS, O_REW, Batch
 from .observation import ObservationBuilder
-from .params import check_mu, check_positive, check_v
 from .plant import PLANT_STATES
+from .requirements import REQUIREMENTS
+from .road import ROAD_TYPES
 from .scenarios import Episode, Scenario, get_scenario
 from .signals import rst_table
 
-__all__ = ["OBS_BOUND", "LaneKeepEnv", "apply_episode_options", "initial_state"]
+__all__ = [
+    "OBS_BOUND",
+    "OPTION_RANGES",
+    "LaneKeepEnv",
+    "apply_episode_options",
+    "initial_state",
+    "parse_actions",
+]
 __doc__ = __doc__.replace(
     "{signal_table}", rst_table(("name", "unit", "offset", "scale", "description")))  # fmt: skip
 
@@ -119,8 +127,71 @@ OBS_BOUND = 1000.0
 _DYCG = PLANT_STATES.index("dy_CG")
 
 
+def parse_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float64 array of exactly ``shape``, or a ``ValueError`` naming the
+    expected shape: real numbers only (no strings, complex or object arrays), no reshaping
+    of a wrong shape, every entry finite."""
+    arr = None
+    if not isinstance(action, (str, bytes)):
+        try:
+            arr = np.asarray(action)
+        except (TypeError, ValueError):
+            arr = None
+    if arr is None or arr.dtype.kind not in "fiu":
+        kind = "none" if arr is None else str(arr.dtype)
+        raise ValueError(f"action must be a real float array of shape {shape}, got {kind}: "
+                         f"{action!r}")  # fmt: skip
+    if arr.shape != tuple(shape):
+        raise ValueError(f"action must have shape {tuple(shape)}, got shape {arr.shape}")
+    arr = arr.astype(np.float64)
+    if not np.isfinite(arr).all():
+        bad = np.flatnonzero(~np.isfinite(arr.reshape(-1))).tolist()
+        raise ValueError(f"action must be finite, got {action!r} (non-finite at {bad})")
+    return arr.reshape(-1)
+
+
+#: Ranges of the ``reset(options=...)`` episode fields: those the scenario fields they
+#: override may take (:class:`~lanekeep_env.scenarios.Scenario`: ``v_bounds`` [1, 80] m/s,
+#: ``accel_range`` [0, 15] m/s^2, ``bandwidth_hz_range`` [1, 50] Hz, ``dy0_max`` 0.5 m);
+#: curvatures up to ``curve_scale`` 2 x 0.2 g / v^2 at 1 m/s [1/m].
+OPTION_RANGES: dict[str, tuple[float, float]] = {
+    "v0": (1.0, 80.0),
+    "accel": (-15.0, 15.0),
+    "bandwidth_hz": (1.0, 50.0),
+    "dy0": (-0.5, 0.5),
+    "rho": (-2.0 * REQUIREMENTS.a_ref_max, 2.0 * REQUIREMENTS.a_ref_max),
+}
+
+
+def _option_number(name: str, value: Any, lo: float, hi: float) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"options: {name} must be a number, got {value!r}") from None
+    if not (math.isfinite(x) and lo <= x <= hi):
+        raise ValueError(f"options: {name} must be finite and in [{lo:g}, {hi:g}], got {value!r}")
+    return x
+
+
+def _option_mu(name: str, value: Any) -> float:
+    x = _option_number(name, value, 0.0, 1.0)
+    if x <= 0.0:
+        raise ValueError(f"options: {name} (road adhesion mu) must be in (0, 1], got {value!r}")
+    return x
+
+
+def _option_step(name: str, value: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float)):
+        raise ValueError(f"options: {name} must be an integer step, got {value!r}")
+    if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+        raise ValueError(f"options: {name} must be an integer step, got {value!r}")
+    return int(value)
+
+
 def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Episode:
-    """``ep`` with fields replaced from ``reset(options=...)`` (validated)."""
+    """``ep`` with fields replaced from ``reset(options=...)``, each validated: finite and
+    in :data:`OPTION_RANGES` (``mu0`` and ``mu_events`` in (0, 1], event steps >= 1,
+    ``road`` a known road type); a ``ValueError`` names the option."""
     if not options:
         return ep
     known = {f.name for f in dataclasses.fields(Episode)}
@@ -128,19 +199,37 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
     if unknown:
         raise ValueError(f"options: unknown key(s) {unknown}; allowed: {sorted(known)}")
     o = dict(options)
-    if "v0" in o:
-        o["v0"] = check_v(o["v0"])
+    for key in ("v0", "accel", "bandwidth_hz", "dy0"):
+        if key in o:
+            o[key] = _option_number(key, o[key], *OPTION_RANGES[key])
     if "mu0" in o:
-        o["mu0"] = check_mu(o["mu0"])
-    if "bandwidth_hz" in o:
-        o["bandwidth_hz"] = check_positive("bandwidth_hz", o["bandwidth_hz"])
+        o["mu0"] = _option_mu("mu0", o["mu0"])
+    for key in ("accel_start", "accel_end"):
+        if key in o:
+            o[key] = _option_step(key, o[key])
+            if o[key] < 0:
+                raise ValueError(f"options: {key} must be >= 0, got {o[key]}")
     for key in ("rho_events", "mu_events"):
         if key in o:
-            o[key] = tuple(sorted((int(k), float(x)) for k, x in o[key]))
-            if any(k < 1 for k, _ in o[key]):
-                raise ValueError(f"options: {key} steps must be >= 1")
-    for _, m in o.get("mu_events", ()):
-        check_mu(m)
+            try:
+                pairs = [(k, x) for k, x in o[key]]
+            except (TypeError, ValueError):
+                raise ValueError(f"options: {key} must be (step, value) pairs, "
+                                 f"got {o[key]!r}") from None  # fmt: skip
+            lo, hi = OPTION_RANGES["rho"]
+            events = []
+            for k, x in pairs:
+                k = _option_step(f"{key} step", k)
+                if k < 1:
+                    raise ValueError(f"options: {key} steps must be >= 1, got {k}")
+                if key == "mu_events":
+                    x = _option_mu(f"{key} value", x)
+                else:
+                    x = _option_number(f"{key} value", x, lo, hi)
+                events.append((k, x))
+            o[key] = tuple(sorted(events))
+    if "road" in o and o["road"] not in ROAD_TYPES:
+        raise ValueError(f"options: road must be one of {ROAD_TYPES}, got {o['road']!r}")
     return dataclasses.replace(ep, **o)
 
 
@@ -240,20 +329,7 @@ class LaneKeepEnv(gym.Env):
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        try:
-            if isinstance(action, (str, bytes)):
-                raise TypeError
-            try:
-                a = float(action[0])
-            except (TypeError, IndexError):  # a scalar or 0-d array
-                a = float(action)
-        except (TypeError, IndexError, ValueError):
-            raise ValueError(
-                f"action must be a float array of shape (1,), got {action!r}"
-            ) from None
-        if not math.isfinite(a):
-            raise ValueError(f"action must be finite, got {action!r}")
-        self._a[0] = a
+        self._a[0] = parse_actions(action, (1,))[0]
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
         _, out, done = self._batch.step(self._a, outputs=(obs, self._out, self._done))
         vals = out.ravel().tolist()

@@ -36,7 +36,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import LaneKeepEnv, apply_episode_options
+from .env import LaneKeepEnv, apply_episode_options, parse_actions
 from .kernel import INFO, MODE_NEXT_STEP, MODE_NONE, O_MEAS, O_REW, Batch, seeded_generators
 from .observation import ObservationBuilder
 from .scenarios import Scenario, get_scenario
@@ -153,12 +153,9 @@ class LaneKeepVectorEnv(VectorEnv):
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.ascontiguousarray(
-            np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[:, 0]
-        )
-        if not np.isfinite(a).all():
-            bad = np.flatnonzero(~np.isfinite(a)).tolist()
-            raise ValueError(f"actions must be finite; non-finite at envs {bad}")
+        # the batch of the action space (n, 1), or (n,); nothing else is reshaped
+        shape = (self.num_envs, 1) if np.ndim(actions) == 2 else (self.num_envs,)
+        a = np.ascontiguousarray(parse_actions(actions, shape))
         if not self.same_step_reset:
             obs, out, done = self._batch.step(a, MODE_NEXT_STEP)
         else:  # the finished envs' last step is kept, then they are reset

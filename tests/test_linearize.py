@@ -281,6 +281,17 @@ def test_cli_linearize_writes_json(pd_policy, tmp_path, capsys):
     assert main(["linearize", str(tmp_path / "nope")]) == 2
     assert main(["linearize", str(run), "--out", str(tmp_path / "no" / "x.json")]) == 2
     assert not (tmp_path / "no").exists()
+    # an existing file is refused (unchanged) unless --force; a directory always
+    out.write_text("keep")
+    assert main(["linearize", str(run), "--v", "40", "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err and out.read_text() == "keep"
+    assert main(["linearize", str(run), "--v", "40", "--out", str(out), "--force"]) == 0
+    assert json.loads(out.read_text())["dt"] == DT
+    assert main(["linearize", str(run), "--v", "40", "--out", str(tmp_path), "--force"]) == 2
+    # an empty item in a list flag is refused, not dropped
+    with pytest.raises(SystemExit) as exc:  # argparse's usage error: exit code 2
+        main(["audit", "lqg", "--v", "10,,40"])
+    assert exc.value.code == 2 and "empty item" in capsys.readouterr().err
 
 
 def test_offset_formula_passes_the_trim_through_the_command_history():

@@ -70,7 +70,7 @@ import gymnasium as gym
 import numpy as np
 
 from .. import signals as _signals
-from ..env import OBS_BOUND, LaneKeepEnv
+from ..env import OBS_BOUND, LaneKeepEnv, parse_actions
 from ..observation import ObservationBuilder
 from ..reward import ACC_REF, DY_REF, JERK_REF, RATE_REF
 from ..road import rho_max
@@ -142,22 +142,6 @@ def _reward(sc: Scenario, dy_s, ay_s, ay_prev, v, rho, delta, prev) -> float:
          + sc.reward_w_jerk * ((ay_s - ay_prev) / dt / JERK_REF) ** 2
          + sc.reward_w_rate * ((delta - prev) / dt / RATE_REF) ** 2)  # fmt: skip
     return 1.0 / (1.0 + c)
-
-
-def _parse_action(action) -> float:
-    """The action as a float: one finite number (an array of one entry or a scalar)."""
-    arr = None
-    if not isinstance(action, (str, bytes)):
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            pass
-    if arr is None or arr.size != 1:
-        raise ValueError(f"action must be a float array of shape (1,), got {action!r}")
-    a = float(arr.reshape(()))
-    if not math.isfinite(a):
-        raise ValueError(f"action must be finite, got {action!r}")
-    return a
 
 
 class LaneKeepHighwayEnv(gym.Env):
@@ -288,7 +272,7 @@ class LaneKeepHighwayEnv(gym.Env):
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        a = _parse_action(action)
+        a = float(parse_actions(action, (1,))[0])
         sc = self.scenario
         cmd = sc.delta_max * min(1.0, max(-1.0, a))  # angle limit
         prev = self._delta

@@ -65,6 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="write the linearization (with 'loop') as JSON here"
     )
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument(
         "--validity",
         action="store_true",
@@ -113,6 +114,11 @@ def run(args: argparse.Namespace) -> int:
     check_v(args.v)
     check_mu(args.mu)
     check_positive("--actuator-hz (actuator bandwidth [Hz])", args.bandwidth_hz)
+    if args.out is not None and Path(args.out).exists() and not (
+        args.force and Path(args.out).is_file()
+    ):
+        what = "is a directory" if Path(args.out).is_dir() else "exists (--force overwrites it)"
+        raise ValueError(f"--out: {args.out} {what}")
     policy = load_deployed(Path(args.run), args.which)
     lin = linearize(
         policy, args.v, at=args.at, mu=args.mu, bandwidth_hz=args.bandwidth_hz,
