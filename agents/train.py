@@ -83,6 +83,15 @@ def _truncate_log(path: Path, steps: int) -> None:
     tmp.replace(path)
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by a signal after writing a checkpoint; ``signum`` is the signal
+    (SIGINT or SIGTERM), so that the CLI can exit with ``128 + signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
 class _StopRequested(Exception):
     """Raised at a rollout boundary after a first Ctrl-C / SIGTERM."""
 
@@ -117,9 +126,11 @@ def _graceful_signals(stopper):
         if stopper.requested:
             raise KeyboardInterrupt
         stopper.requested = True
+        stopper.signum = signum
+        name = signal.Signals(signum).name
         print(
-            "\nstopping at the end of the current rollout to write a checkpoint "
-            "(Ctrl-C again to stop now)",
+            f"\n{name} received: stopping at the end of the current rollout to write a "
+            f"checkpoint (send {name} again to stop now)",
             file=sys.stderr,
         )
 
@@ -413,7 +424,7 @@ def train(
                 "continue with --resume",
                 file=sys.stderr,
             )
-            raise KeyboardInterrupt from None
+            raise TrainingInterrupted(getattr(stopper, "signum", signal.SIGINT)) from None
     wall = elapsed()
 
     vn = model.get_vec_normalize_env()

@@ -196,15 +196,16 @@ def test_robust_preset_loop_trains_on_the_batched_env(tmp_path: Path) -> None:
 class _InterruptAt(BaseCallback):
     """Sends this process SIGINT (what Ctrl-C does) once ``steps`` env steps are done."""
 
-    def __init__(self, steps: int) -> None:
+    def __init__(self, steps: int, signum: int = signal.SIGINT) -> None:
         super().__init__()
         self.steps = steps
+        self.signum = signum
         self.sent = False
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.steps and not self.sent:
             self.sent = True
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), self.signum)
         return True
 
 
@@ -343,3 +344,18 @@ def test_corrupt_checkpoint_clear_error_nothing_changed(
     err = capsys.readouterr().err
     assert "corrupt checkpoint" in err and "model_2048_steps.zip" in err
     assert _snapshot(run) == before
+
+
+def test_sigterm_writes_a_checkpoint_and_names_the_signal(tmp_path: Path, capsys) -> None:
+    """SIGTERM stops at the next rollout boundary like Ctrl-C, says SIGTERM, and the
+    exception carries the signal, so that the CLI exits 128 + 15 = 143."""
+    from agents.train import TrainingInterrupted
+
+    out = tmp_path / "sac"
+    with pytest.raises(TrainingInterrupted) as exc:
+        train(_sac_config(1200), out, progress=False,
+              extra_callbacks=[_InterruptAt(400, signal.SIGTERM)])  # fmt: skip
+    assert exc.value.signum == signal.SIGTERM
+    assert "SIGTERM received" in capsys.readouterr().err
+    assert latest_checkpoint(out)[0] == 400
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is restored

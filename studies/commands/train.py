@@ -117,8 +117,8 @@ def run(args: argparse.Namespace) -> int:
             cfg, args.out, resume=args.resume, progress=not args.no_progress, args=arg_dict,
             command=command_line(args),
         )  # fmt: skip
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:  # 128 + the signal: 130 for SIGINT, 143 for SIGTERM
+        return 128 + int(getattr(exc, "signum", 2))
     ev = res.summary["final_eval"]
     print(
         f"trained {cfg.algo} for {res.summary['steps']} steps in "
