@@ -103,14 +103,21 @@ def test_sweep_small_amplitudes_hold_and_the_limit_is_consistent() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["runs/demo/ppo_robust", "runs/robustK", "runs/demo/ppo"])
-def test_trained_runs_complete_20_nominal_episodes(run: str, tmp_path: Path) -> None:
-    root = Path(__file__).resolve().parents[1]
-    if not (root / run / "config.yml").is_file():
-        pytest.skip(f"{run} is not on disk")
+def test_a_trained_run_completes_20_full_nominal_episodes(tmp_path: Path) -> None:
+    """A PPO run trained here (not known weights) and lqg through the CLI on 20 full-length
+    nominal episodes at v = 40 m/s on both simulators."""
+    from agents.config import resolve_config
+    from agents.train import train
+
+    cfg = resolve_config(algo="ppo", scenario="nominal", preset="small", steps=4096, seed=0,
+                         env_kwargs={"v_range": [40.0, 40.0]}, eval_episodes=1,
+                         eval_freq=4096)  # fmt: skip
+    run = train(cfg, tmp_path / "run", progress=False).run_dir
     out = tmp_path / "cc"
-    assert main(["crosscheck", "lqg", str(root / run), "--no-progress", "--out", str(out)]) == 0
+    assert main(["crosscheck", "lqg", str(run), "--env-kwargs", "v_range:[40,40]",
+                 "--no-progress", "--out", str(out)]) == 0  # fmt: skip
     data = json.loads((out / "crosscheck.json").read_text())
     for name in data["controllers"]:
         assert len(data["per_episode"][name]["highway"]) == 20
+        assert len(data["per_episode"][name]["linear"]) == 20
     assert not math.isnan(data["summary"][data["controllers"][1]]["peak_dy_m"]["highway"])
