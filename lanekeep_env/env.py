@@ -108,7 +108,7 @@ from .observation import ObservationBuilder
 from .plant import PLANT_STATES
 from .requirements import REQUIREMENTS
 from .road import ROAD_TYPES
-from .scenarios import Episode, Scenario, get_scenario
+from .scenarios import Episode, Scenario, _num, get_scenario
 from .signals import rst_table
 
 __all__ = [
@@ -131,6 +131,13 @@ def parse_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as a float64 array of exactly ``shape``, or a ``ValueError`` naming the
     expected shape: real numbers only (no strings, complex or object arrays), no reshaping
     of a wrong shape, every entry finite."""
+    if type(action) is np.ndarray and action.shape == shape and action.dtype.kind == "f":
+        if shape == (1,):  # the single env's step: the common case, kept cheap
+            a = float(action[0])
+            if math.isfinite(a):
+                return np.array((a,))
+        elif np.isfinite(action).all():
+            return action.astype(np.float64).reshape(-1)
     arr = None
     if not isinstance(action, (str, bytes)):
         try:
@@ -163,23 +170,6 @@ OPTION_RANGES: dict[str, tuple[float, float]] = {
 }
 
 
-def _option_number(name: str, value: Any, lo: float, hi: float) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"options: {name} must be a number, got {value!r}") from None
-    if not (math.isfinite(x) and lo <= x <= hi):
-        raise ValueError(f"options: {name} must be finite and in [{lo:g}, {hi:g}], got {value!r}")
-    return x
-
-
-def _option_mu(name: str, value: Any) -> float:
-    x = _option_number(name, value, 0.0, 1.0)
-    if x <= 0.0:
-        raise ValueError(f"options: {name} (road adhesion mu) must be in (0, 1], got {value!r}")
-    return x
-
-
 def _option_step(name: str, value: Any) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float)):
         raise ValueError(f"options: {name} must be an integer step, got {value!r}")
@@ -201,9 +191,9 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
     o = dict(options)
     for key in ("v0", "accel", "bandwidth_hz", "dy0"):
         if key in o:
-            o[key] = _option_number(key, o[key], *OPTION_RANGES[key])
+            o[key] = _num(f"options: {key}", o[key], *OPTION_RANGES[key])
     if "mu0" in o:
-        o["mu0"] = _option_mu("mu0", o["mu0"])
+        o["mu0"] = _num("options: mu0 (road adhesion)", o["mu0"], 0.0, 1.0, lo_open=True)
     for key in ("accel_start", "accel_end"):
         if key in o:
             o[key] = _option_step(key, o[key])
@@ -223,9 +213,9 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
                 if k < 1:
                     raise ValueError(f"options: {key} steps must be >= 1, got {k}")
                 if key == "mu_events":
-                    x = _option_mu(f"{key} value", x)
+                    x = _num(f"options: {key} value (mu)", x, 0.0, 1.0, lo_open=True)
                 else:
-                    x = _option_number(f"{key} value", x, lo, hi)
+                    x = _num(f"options: {key} value", x, lo, hi)
                 events.append((k, x))
             o[key] = tuple(sorted(events))
     if "road" in o and o["road"] not in ROAD_TYPES:
