@@ -96,13 +96,13 @@ class EpisodeLogCallback(BaseCallback):
     def _on_training_start(self) -> None:
         if not self.path.exists():
             with self.path.open("w", newline="") as fh:
-                csv.writer(fh).writerow(self.FIELDS)
+                csv.writer(fh, lineterminator="\n").writerow(self.FIELDS)
 
     def _on_step(self) -> bool:
         done = _finished(self.locals["dones"], self.locals["infos"])
         if done:
             with self.path.open("a", newline="") as fh:
-                w = csv.writer(fh)
+                w = csv.writer(fh, lineterminator="\n")
                 for reward, length, peak in done:
                     w.writerow(
                         [int(self.model.num_timesteps), f"{reward:.6g}", length, f"{peak:.6g}"]
@@ -266,7 +266,7 @@ class FixedSeedEvalCallback(BaseCallback):
                 self.best_key = self._key(self.best_row)
         else:
             with self.log_path.open("w", newline="") as fh:
-                csv.writer(fh).writerow(self.fields)
+                csv.writer(fh, lineterminator="\n").writerow(self.fields)
 
     def evaluate(self) -> dict[str, float]:
         vecnorm = self.model.get_vec_normalize_env()
@@ -294,7 +294,9 @@ class FixedSeedEvalCallback(BaseCallback):
             k: float(res[k]) for k in self.fields[1:]
         }
         with self.log_path.open("a", newline="") as fh:
-            csv.writer(fh).writerow([int(row["steps"])] + [row[k] for k in self.fields[1:]])
+            csv.writer(fh, lineterminator="\n").writerow(
+                [int(row["steps"])] + [row[k] for k in self.fields[1:]]
+            )
         self.logger.record("eval/mean_reward", res["mean_reward"])
         self.logger.record("eval/max_peak_dy_S_m", res["max_peak_dy_S_m"])
         if self.audit is not None:

@@ -1,7 +1,8 @@
 """Training configuration: presets shipped as YAML, command-line overrides, validation.
 
 Preset files live in ``agents/presets/<algo>.yml``, keyed by scenario with a ``default``
-fallback (rl-zoo3 style). Each scenario maps preset names to::
+fallback (lanekeep's own layout, keyed like rl-zoo3's files but not loadable by rl-zoo3:
+its hyperparameter files have other keys). Each scenario maps preset names to::
 
     {n_envs: int, vec_env: batched | dummy, steps: int, hyperparams: {...SB3 kwargs...},
      env: {...env kwargs...},
@@ -180,6 +181,9 @@ class TrainConfig:
         The loop loss of margin-aware training (:class:`agents.loop_loss.LoopSpec` fields;
         empty: off). With it, the best model is chosen by the worst disk margin over the
         loop's points among the evaluations that meet the time-domain requirement.
+    keep_checkpoints : int
+        Periodic checkpoints kept (the newest ones, >= 1; preset key ``keep_checkpoints``,
+        default 3); the best model is kept apart in ``best/``.
     """
 
     algo: str
@@ -196,6 +200,7 @@ class TrainConfig:
     eval_env: dict[str, Any] = field(default_factory=dict)
     loop: dict[str, Any] = field(default_factory=dict)
     vec_env: str = "batched"
+    keep_checkpoints: int = 3
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -206,6 +211,10 @@ class TrainConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"config: unknown key(s) {unknown}; allowed: {sorted(known)}")
+        if data.get("algo") not in ALGOS:
+            raise ValueError(f"algo {data.get('algo')!r} is not one of {', '.join(ALGOS)}")
+        if data.get("vec_env", "dummy") not in VEC_ENVS:
+            raise ValueError(f"vec_env {data.get('vec_env')!r} is not one of {', '.join(VEC_ENVS)}")
         return cls(**{"vec_env": "dummy", **data})  # runs saved before vec_env: dummy
 
 
@@ -229,7 +238,8 @@ def resolve_config(
     base = load_preset(algo, scenario, preset)
     unknown = sorted(
         set(base)
-        - {"n_envs", "vec_env", "steps", "hyperparams", "env", "eval", "eval_freq", "loop"}
+        - {"n_envs", "vec_env", "steps", "hyperparams", "env", "eval", "eval_freq", "loop",
+           "keep_checkpoints"}
     )
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
@@ -258,6 +268,10 @@ def resolve_config(
         raise ValueError(f"eval_freq must be >= 1, got {eval_freq}")
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
+    keep = base.get("keep_checkpoints", 3)
+    if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+        raise ValueError(f"preset {algo}/{preset}: keep_checkpoints must be an integer >= 1, "
+                         f"got {keep!r}")  # fmt: skip
     loop = dict(base.get("loop") or {})
     if loop:
         from .loop_loss import LoopSpec
@@ -269,4 +283,5 @@ def resolve_config(
         algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
         hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
         eval_scenario=eval_scenario, eval_env=eval_env, loop=loop, vec_env=vec_env,
+        keep_checkpoints=keep,
     )  # fmt: skip

@@ -89,7 +89,14 @@ import control as ct
 import numpy as np
 
 from lanekeep_env.loop_analysis import build_closed_loop, dc_gain, is_stable
-from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive, check_v
+from lanekeep_env.params import (
+    ActuatorParams,
+    SensorGeometry,
+    check_actuator_hz,
+    check_mu,
+    check_positive,
+    check_v,
+)
 from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.serialize import jsonify as _jsonify
 
@@ -753,7 +760,7 @@ def settle(
     """
     v = check_v(v)
     mu = check_mu(mu)
-    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    bandwidth_hz = check_actuator_hz(bandwidth_hz, "bandwidth_hz")
     t_max = check_positive("t_max", t_max)
     tol = check_positive("tol", tol)
     window = check_positive("window", window)
@@ -869,7 +876,7 @@ def trim_offset(
         Actuator -3 dB bandwidth [Hz] (eq. 8).
     """
     mu = check_mu(mu)
-    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    bandwidth_hz = check_actuator_hz(bandwidth_hz, "bandwidth_hz")
     K = lin.controller
     eig = np.linalg.eigvals(K.A) if K.nstates else np.array([])
     integral = bool(np.any(np.abs(eig - 1.0) < _INTEGRATOR_TOL))
@@ -977,7 +984,7 @@ def linearize(
     if at not in AT:
         raise ValueError(f"at must be one of {', '.join(AT)}, got {at!r}")
     mu = check_mu(mu)
-    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    bandwidth_hz = check_actuator_hz(bandwidth_hz, "bandwidth_hz")
     if not fd_steps:
         raise ValueError("fd_steps must hold at least one step size")
     b = policy.builder

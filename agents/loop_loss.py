@@ -53,7 +53,14 @@ import control as ct
 import numpy as np
 
 from lanekeep_env.loop_analysis import FEEDBACK_INPUTS, freqresp
-from lanekeep_env.params import ActuatorParams, SensorGeometry, check_mu, check_positive, check_v
+from lanekeep_env.params import (
+    ActuatorParams,
+    SensorGeometry,
+    check_actuator_hz,
+    check_mu,
+    check_positive,
+    check_v,
+)
 from lanekeep_env.plant import PLANT_OUTPUTS, lateral_plant_ss
 from lanekeep_env.requirements import REQUIREMENTS
 
@@ -188,7 +195,7 @@ class LoopSpec:
         object.__setattr__(self, "v", tuple(check_v(x) for x in self.v))
         object.__setattr__(self, "mu", tuple(check_mu(x) for x in self.mu))
         object.__setattr__(self, "actuator_hz", tuple(
-            check_positive("loop.actuator_hz", x) for x in self.actuator_hz))  # fmt: skip
+            check_actuator_hz(x, "loop.actuator_hz") for x in self.actuator_hz))  # fmt: skip
         if not (self.v and self.mu and self.actuator_hz):
             raise ValueError("loop: v, mu and actuator_hz must each hold at least one value")
         for name, keys, table in (("targets", _TARGET_KEYS, self.targets),

@@ -28,7 +28,7 @@ from lanekeep_env.controller import Controller, check_command
 from lanekeep_env.observation import ObservationBuilder
 from lanekeep_env.params import SensorGeometry
 
-from .config import TrainConfig, algo_class
+from .config import ALGOS, TrainConfig, algo_class
 from .run_dir import load_run_config, make_env
 
 __all__ = ["DeployedPolicy", "LearnedController", "load_deployed"]
@@ -89,6 +89,19 @@ class DeployedPolicy:
         return self.delta_max * min(1.0, max(-1.0, a))
 
 
+def _trained_by(model_path: Path, exclude: str) -> str | None:
+    """The algorithm (other than ``exclude``) whose class loads ``model_path``, if any."""
+    for algo in ALGOS:
+        if algo == exclude:
+            continue
+        try:
+            algo_class(algo).load(model_path, device="cpu")
+        except Exception:
+            continue
+        return algo
+    return None
+
+
 def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
     """Load the deployed policy of a run: ``which`` is ``"best"`` or ``"final"``."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -110,7 +123,20 @@ def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
     try:
         model = algo_class(cfg.algo).load(model_path, device="cpu")
     except Exception as exc:
+        other = _trained_by(model_path, exclude=cfg.algo)
+        if other is not None:  # the file is fine: config.yml names another algorithm
+            raise ValueError(
+                f"{run_dir / 'config.yml'} says algo {cfg.algo}, but {model_path} is a "
+                f"{other} model: was config.yml edited?"
+            ) from None
         raise ValueError(f"corrupt model file {model_path}: {type(exc).__name__}: {exc}") from None
+    shape = getattr(model.observation_space, "shape", None)
+    if shape != (builder.dim,):
+        raise ValueError(
+            f"{run_dir / 'config.yml'} and {model_path} disagree: the config's env gives "
+            f"observations of size {builder.dim}, the model takes {shape} (observe, history or "
+            "command_history changed: was config.yml edited?)"
+        )
     try:
         vn = VecNormalize.load(str(vn_path), DummyVecEnv([lambda: env]))
     except Exception as exc:

@@ -172,6 +172,16 @@ def checkpoint_file(run_dir: Path, kind: str, steps: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"{kind}_{int(steps)}_steps.{ext[kind]}"
 
 
+def checkpoint_steps(run_dir: Path) -> list[int]:
+    """The step counts of the complete checkpoints of a run (those with a model file), sorted."""
+    steps = []
+    for p in (Path(run_dir) / "checkpoints").glob("model_*_steps.zip"):
+        m = _CKPT.search(p.name)
+        if m:
+            steps.append(int(m.group(1)))
+    return sorted(steps)
+
+
 def latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
     """(steps, path) of the newest ``checkpoints/model_<steps>_steps.zip``, or None."""
     found = []

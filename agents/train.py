@@ -27,6 +27,7 @@ import yaml
 from .config import TrainConfig, algo_class, sb3_hyperparams
 from .run_dir import (
     checkpoint_file,
+    checkpoint_steps,
     eval_env_factory,
     eval_vec_env_factory,
     latest_checkpoint,
@@ -41,7 +42,15 @@ __all__ = ["TrainResult", "train"]
 _OFF_POLICY = {"sac", "td3"}
 
 
-def _save_checkpoint(model, run_dir: Path, wall_time_s: float) -> Path:
+def _prune_checkpoints(run_dir: Path, keep: int) -> None:
+    """Delete every checkpoint but the newest ``keep`` (all its files; the model file, the
+    mark of a complete checkpoint, first)."""
+    for n in checkpoint_steps(run_dir)[:-keep]:
+        for kind in ("model", "vecnormalize", "replay_buffer", "state"):
+            checkpoint_file(run_dir, kind, n).unlink(missing_ok=True)
+
+
+def _save_checkpoint(model, run_dir: Path, wall_time_s: float, keep: int | None = None) -> Path:
     """Model, VecNormalize, (off-policy) replay buffer and wall time at the current step count.
 
     Every file is written under a temporary name and renamed; the model file is renamed last,
@@ -66,6 +75,8 @@ def _save_checkpoint(model, run_dir: Path, wall_time_s: float) -> Path:
         tmp(path).replace(path)
     checkpoint_file(run_dir, "state", n).write_text(json.dumps({"wall_time_s": wall_time_s}) + "\n")
     tmp(final).replace(final)
+    if keep is not None:
+        _prune_checkpoints(run_dir, keep)
     return final
 
 
@@ -81,6 +92,51 @@ def _truncate_log(path: Path, steps: int) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(keep))
     tmp.replace(path)
+
+
+def _csv_float(line: str, col: int) -> float:
+    """Column ``col`` of a CSV line as a number (-1 when absent or empty)."""
+    cells = line.rstrip("\n").split(",")
+    try:
+        return float(cells[col])
+    except (IndexError, ValueError):
+        return -1.0
+
+
+def _truncate_tensorboard(tb: Path, steps: int) -> None:
+    """Drop the TensorBoard events and ``progress.csv`` rows logged after ``steps`` (lost
+    progress, e.g. after SIGKILL), so the resumed segment does not overlap them."""
+    if not tb.is_dir():
+        return
+    from tensorboard.backend.event_processing.event_file_loader import RawEventFileLoader
+    from tensorboard.compat.proto import event_pb2
+    from tensorboard.summary.writer.record_writer import RecordWriter
+
+    for f in sorted(tb.rglob("events.out.tfevents.*")):
+        records = list(RawEventFileLoader(str(f)).Load())
+        keep = [r for r in records if event_pb2.Event.FromString(r).step <= steps]
+        if len(keep) == len(records):
+            continue
+        tmp = f.with_name(f".{f.name}.tmp")
+        with tmp.open("wb") as fh:
+            writer = RecordWriter(fh)
+            for r in keep:
+                writer.write(r)
+            writer.flush()
+        tmp.replace(f)
+    for f in tb.rglob("progress.csv"):
+        lines = f.read_text().splitlines(keepends=True)
+        if not lines:
+            continue
+        header = lines[0].rstrip("\n").split(",")
+        if "time/total_timesteps" not in header:
+            continue
+        col = header.index("time/total_timesteps")
+        kept = [lines[0]] + [ln for ln in lines[1:] if _csv_float(ln, col) <= steps]
+        if len(kept) != len(lines):
+            tmp = f.with_name(".progress.csv.tmp")
+            tmp.write_text("".join(kept))
+            tmp.replace(f)
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -144,10 +200,12 @@ def _graceful_signals(stopper):
 
 @dataclass(frozen=True)
 class TrainResult:
-    """What :func:`train` returns: the run directory and its summary."""
+    """What :func:`train` returns: the run directory and its summary (``trained`` False
+    when a resume found the run already complete and did nothing)."""
 
     run_dir: Path
     summary: dict[str, Any]
+    trained: bool = True
 
 
 def _plot_curve(run_dir: Path) -> None:
@@ -232,18 +290,26 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
 def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Path, venv_raw):
     from stable_baselines3.common.vec_env import VecNormalize
 
+    def load(kind: str, what):
+        f = path if kind == "model" else checkpoint_file(out, kind, steps_done)
+        try:
+            return what(f)
+        except Exception as exc:  # a truncated, missing or foreign file: name that file
+            raise ValueError(
+                f"--resume: corrupt checkpoint file {f} ({type(exc).__name__}: {exc}); "
+                f"delete the checkpoint {path.name} (and its files) to resume from an earlier one"
+            ) from None
+
+    venv = load("vecnormalize", lambda f: VecNormalize.load(str(f), venv_raw))
+    model = load("model", lambda f: cls.load(f, env=venv, device="cpu"))
+    if cfg.algo in _OFF_POLICY:
+        load("replay_buffer", model.load_replay_buffer)
+    state = load("state", lambda f: json.loads(f.read_text()))
     try:
-        venv = VecNormalize.load(str(checkpoint_file(out, "vecnormalize", steps_done)), venv_raw)
-        model = cls.load(path, env=venv, device="cpu")
-        if cfg.algo in _OFF_POLICY:
-            model.load_replay_buffer(checkpoint_file(out, "replay_buffer", steps_done))
-        state = json.loads(checkpoint_file(out, "state", steps_done).read_text())
         wall = float(state["wall_time_s"])
-    except Exception as exc:  # a truncated, missing or foreign file
-        raise ValueError(
-            f"--resume: corrupt checkpoint {path} ({type(exc).__name__}: {exc}); "
-            "delete it to resume from an earlier one"
-        ) from None
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"--resume: corrupt checkpoint file "
+                         f"{checkpoint_file(out, 'state', steps_done)}") from None  # fmt: skip
     if int(model.num_timesteps) != steps_done:
         raise ValueError(
             f"--resume: corrupt checkpoint {path}: it holds {model.num_timesteps} steps, "
@@ -295,6 +361,29 @@ def train(
         checkpoint may then miss the last transition). After SIGKILL, ``--resume`` continues
         from the last periodic checkpoint and drops the log rows written after it.
     """
+    from studies.output import check_writable
+
+    from .run_lock import locked
+
+    check_writable(out)
+    with locked(out):
+        return _train(
+            cfg, Path(out), resume=resume, progress=progress, args=args, command=command,
+            extra_callbacks=extra_callbacks,
+        )  # fmt: skip
+
+
+def _train(
+    cfg: TrainConfig,
+    out: Path,
+    *,
+    resume: bool,
+    progress: bool,
+    args: dict[str, Any] | None,
+    command: str | None,
+    extra_callbacks: list | None,
+) -> TrainResult:
+    """:func:`train`, with the run directory's lock held."""
     import torch
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
@@ -335,6 +424,16 @@ def train(
     eval_env_factory(cfg)().close()
 
     ck = latest_checkpoint(out) if resume else None
+    if resume and (out / "summary.json").is_file():
+        try:
+            summary = json.loads((out / "summary.json").read_text())
+            done = int(summary["steps"])
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(f"--resume: {out / 'summary.json'} is corrupt") from None
+        if cfg.steps <= done:  # decided before anything is touched
+            print(f"--resume: {out} is already complete at {done} steps (--steps {cfg.steps}): "
+                  "nothing to do", file=sys.stderr)  # fmt: skip
+            return TrainResult(out, summary, trained=False)
     wall_before = 0.0
     venv_raw = make_training_env(cfg)
     if ck is not None:
@@ -358,10 +457,12 @@ def train(
             raise ValueError(f"--params: {cfg.algo} rejects the hyperparameters: {exc}") from None
 
     if resume:
+        # model.zip, vecnormalize.pkl and summary.json stay until their replacements are
+        # written at the end (each renamed into place): an interrupted resume leaves the run
+        # as it was after its last completed training.
         for name in ("episodes.csv", "eval.csv"):
             _truncate_log(out / name, steps_done)
-        for name in ("summary.json", "model.zip", "vecnormalize.pkl"):
-            (out / name).unlink(missing_ok=True)
+        _truncate_tensorboard(out / "tb", steps_done)
         if steps_done == 0:
             shutil.rmtree(out / "best", ignore_errors=True)
     else:
@@ -398,7 +499,9 @@ def train(
     callbacks = [
         EpisodeLogCallback(out / "episodes.csv"),
         evaluator,
-        CheckpointCallback(cfg.eval_freq, lambda m: _save_checkpoint(m, out, elapsed())),
+        CheckpointCallback(
+            cfg.eval_freq, lambda m: _save_checkpoint(m, out, elapsed(), cfg.keep_checkpoints)
+        ),
     ]
     bar = ProgressCallback(cfg.steps) if progress else None
     if bar is not None:
@@ -408,7 +511,9 @@ def train(
     callbacks.insert(0, stopper)
 
     remaining = cfg.steps - int(model.num_timesteps)
-    if remaining > 0:
+    if remaining <= 0:  # the newest checkpoint already reached --steps: only finish the run
+        evaluator.init_callback(model)
+    else:
         try:
             with _graceful_signals(stopper):
                 model.learn(
@@ -418,7 +523,7 @@ def train(
         except (KeyboardInterrupt, _StopRequested):
             if bar is not None:
                 bar.close()
-            path = _save_checkpoint(model, out, elapsed())
+            path = _save_checkpoint(model, out, elapsed(), cfg.keep_checkpoints)
             print(
                 f"\ninterrupted at {model.num_timesteps} steps: checkpoint {path} written; "
                 "continue with --resume",

@@ -102,7 +102,7 @@ import control as ct
 import numpy as np
 
 from lanekeep_env.loop_analysis import AnalysisSettings, build_closed_loop, freqresp, is_stable
-from lanekeep_env.params import ActuatorParams, check_mu, check_positive, check_v
+from lanekeep_env.params import ActuatorParams, check_actuator_hz, check_mu, check_positive, check_v
 from lanekeep_env.requirements import REQUIREMENTS
 
 from .linearize import (
@@ -423,7 +423,7 @@ def linear_loop(lin: Linearization, mu: float = 1.0, bandwidth_hz: float = 10.0)
     controller. Returns a :class:`lanekeep_env.loop_analysis.ClosedLoop`.
     """
     mu = check_mu(mu)
-    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    bandwidth_hz = check_actuator_hz(bandwidth_hz, "bandwidth_hz")
     return build_closed_loop(
         lin.controller, discrete_plant(lin.v, mu, bandwidth_hz, lin.dt, lin.geometry)
     )
@@ -979,7 +979,7 @@ def validity_study(
     radius, n_samples, seed : Jacobian spread settings.
     """
     mu = check_mu(mu)
-    bandwidth_hz = check_positive("bandwidth_hz", bandwidth_hz)
+    bandwidth_hz = check_actuator_hz(bandwidth_hz, "bandwidth_hz")
     check_v(lin.v)
     threshold = check_positive("threshold", threshold)
     fr = sorted(float(check_positive("fractions", f)) for f in fractions)

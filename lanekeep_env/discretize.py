@@ -94,8 +94,12 @@ def _step_matrix_cached(
     return G, C
 
 
-def _key(x: float) -> float:
+def cache_key(x: float) -> float:
+    """A parameter as the matrix cache keys it (and the matrices use it): 12 decimals."""
     return round(float(x), 12)
+
+
+_key = cache_key
 
 
 def step_matrix(

@@ -105,10 +105,11 @@ from gymnasium.utils import seeding
 from .discretize import N_STATES
 from .kernel import INFO, O_MEAS, O_REW, Batch
 from .observation import ObservationBuilder
+from .params import ACTUATOR_HZ_RANGE, MU_RANGE, V_RANGE
 from .plant import PLANT_STATES
 from .requirements import REQUIREMENTS
 from .road import ROAD_TYPES
-from .scenarios import Episode, Scenario, _num, get_scenario
+from .scenarios import MAX_EPISODE_STEPS, Episode, Scenario, _num, get_scenario
 from .signals import rst_table
 
 __all__ = [
@@ -162,9 +163,9 @@ def parse_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
 #: ``accel_range`` [0, 15] m/s^2, ``bandwidth_hz_range`` [1, 50] Hz, ``dy0_max`` 0.5 m);
 #: curvatures up to ``curve_scale`` 2 x 0.2 g / v^2 at 1 m/s [1/m].
 OPTION_RANGES: dict[str, tuple[float, float]] = {
-    "v0": (1.0, 80.0),
+    "v0": V_RANGE,
     "accel": (-15.0, 15.0),
-    "bandwidth_hz": (1.0, 50.0),
+    "bandwidth_hz": ACTUATOR_HZ_RANGE,
     "dy0": (-0.5, 0.5),
     "rho": (-2.0 * REQUIREMENTS.a_ref_max, 2.0 * REQUIREMENTS.a_ref_max),
 }
@@ -175,6 +176,9 @@ def _option_step(name: str, value: Any) -> int:
         raise ValueError(f"options: {name} must be an integer step, got {value!r}")
     if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
         raise ValueError(f"options: {name} must be an integer step, got {value!r}")
+    if abs(value) > MAX_EPISODE_STEPS:  # longer than any episode (and than a C long)
+        raise ValueError(f"options: {name} must be at most {MAX_EPISODE_STEPS} (the longest "
+                         f"episode), got {value!r}")  # fmt: skip
     return int(value)
 
 
@@ -193,7 +197,7 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
         if key in o:
             o[key] = _num(f"options: {key}", o[key], *OPTION_RANGES[key])
     if "mu0" in o:
-        o["mu0"] = _num("options: mu0 (road adhesion)", o["mu0"], 0.0, 1.0, lo_open=True)
+        o["mu0"] = _num("options: mu0 (road adhesion)", o["mu0"], *MU_RANGE)
     for key in ("accel_start", "accel_end"):
         if key in o:
             o[key] = _option_step(key, o[key])
@@ -213,7 +217,7 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
                 if k < 1:
                     raise ValueError(f"options: {key} steps must be >= 1, got {k}")
                 if key == "mu_events":
-                    x = _num(f"options: {key} value (mu)", x, 0.0, 1.0, lo_open=True)
+                    x = _num(f"options: {key} value (mu)", x, *MU_RANGE)
                 else:
                     x = _num(f"options: {key} value", x, lo, hi)
                 events.append((k, x))
@@ -260,6 +264,7 @@ class LaneKeepEnv(gym.Env):
         )
         self.episode: Episode | None = None
         self._renderer = None
+        self._ended: bool | None = False  # None: ended and warned
         self._last: dict[str, Any] | None = None
         self._batch = Batch(sc, 1)
         self._a = np.zeros(1)
@@ -310,8 +315,14 @@ class LaneKeepEnv(gym.Env):
         obs, out, _ = self._batch.reset(self._row0, fn)
         self.episode = self._batch.episode(0)
         self._last = info = self._info(out.ravel().tolist())
+        self._ended = False
+        if self.render_mode is not None and self._renderer is None:
+            from .render import LaneKeepRenderer
+
+            self._renderer = LaneKeepRenderer(self)  # records from the start of the episode
         if self._renderer is not None:
             self._renderer.reset()
+            self._renderer.record(info)
         if self.render_mode == "human":
             self.render()
         return obs[0], info
@@ -319,6 +330,11 @@ class LaneKeepEnv(gym.Env):
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended is True:  # once per episode, as Gymnasium's checker does
+            gym.logger.warn("step() called after the episode ended (terminated or truncated): "
+                            "the model keeps integrating, but call reset() to start a new "
+                            "episode")  # fmt: skip
+            self._ended = None
         self._a[0] = parse_actions(action, (1,))[0]
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
         _, out, done = self._batch.step(self._a, outputs=(obs, self._out, self._done))
@@ -328,7 +344,10 @@ class LaneKeepEnv(gym.Env):
             self._renderer.record(info)
         if self.render_mode == "human":
             self.render()
-        return obs[0], vals[O_REW], bool(done[0, 0]), bool(done[1, 0]), info
+        terminated, truncated = bool(done[0, 0]), bool(done[1, 0])
+        if self._ended is False:
+            self._ended = terminated or truncated
+        return obs[0], vals[O_REW], terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:

@@ -60,7 +60,7 @@ import numpy as np
 from numba import njit
 
 from . import signals
-from .discretize import N_STATES, STEP_OUTPUTS, output_matrix, step_matrix
+from .discretize import N_STATES, STEP_OUTPUTS, cache_key, output_matrix, step_matrix
 from .plant import PLANT_STATES
 from .reward import ACC_REF, DY_REF, JERK_REF, RATE_REF
 from .road import A_REF_MAX, ROAD_TYPES
@@ -771,6 +771,7 @@ def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarra
     delta_f. Raises ``RuntimeError`` if an entry assumed zero is not exactly zero, or if
     ``C`` is not the output map the kernel evaluates (copies of states, ``dy_CG +- d dpsi``).
     """
+    d_s, d_t = cache_key(d_s), cache_key(d_t)  # as the cached matrices were built with them
     rec = np.zeros(NP)
     p = 0
     for r, cols in enumerate(PACK_COLS):

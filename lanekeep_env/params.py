@@ -9,6 +9,9 @@ model, Table 1, 1986 Pontiac 6000 STE):
 - ``c_f``  front cornering stiffness [N/rad]; ``c_r`` rear cornering stiffness [N/rad]
 - ``mu``   road adhesion factor, scales both stiffnesses [-]; 1 dry, 0.5 wet
 - ``v``    speed [m/s], measured, > 0
+
+Physical ranges, each defined once here and checked wherever the parameter enters (CLI,
+env, API): :data:`V_RANGE`, :data:`MU_RANGE`, :data:`ACTUATOR_HZ_RANGE`.
 - ``d_s``  distance of the displacement sensor S ahead of the CG [m] ("look-ahead")
 - ``d_t``  distance of the optional tail sensor T behind the CG [m]
 """
@@ -19,10 +22,14 @@ import math
 from dataclasses import dataclass, fields
 
 __all__ = [
+    "ACTUATOR_HZ_RANGE",
+    "MU_RANGE",
+    "V_RANGE",
     "ActuatorParams",
     "OperatingPoint",
     "SensorGeometry",
     "VehicleParams",
+    "check_actuator_hz",
     "check_mu",
     "check_positive",
     "check_v",
@@ -45,20 +52,44 @@ def check_nonnegative(name: str, value: float) -> float:
     return value
 
 
-def check_mu(mu: float) -> float:
-    """Validate the road adhesion factor: ``mu`` must lie in (0, 1]."""
+#: speeds the model is used at [m/s]: the single-track model divides by v (its poles run off
+#: to infinity as v -> 0); the paper's analysis takes 100 m/s (360 km/h) for "v -> inf" and
+#: differentiates around it; beyond 150 m/s nothing is a road car
+V_RANGE = (1.0, 150.0)
+#: road adhesion [-]: 1 dry asphalt, 0.5 wet, about 0.05-0.1 on ice; below that the linear
+#: tyre model means nothing (and the plant is numerically singular)
+MU_RANGE = (0.05, 1.0)
+#: steering-actuator -3 dB bandwidths [Hz] (the paper: 5-10 Hz)
+ACTUATOR_HZ_RANGE = (1.0, 50.0)
+
+
+def _in_range(value: float, lo: float, hi: float) -> bool:
+    return math.isfinite(value) and lo <= value <= hi
+
+
+def check_mu(mu: float, name: str = "mu (road adhesion)") -> float:
+    """Validate the road adhesion factor: ``mu`` must lie in :data:`MU_RANGE`."""
     mu = float(mu)
-    if not math.isfinite(mu) or not 0.0 < mu <= 1.0:
-        raise ValueError(f"mu (road adhesion) must lie in (0, 1], got {mu!r}")
+    if not _in_range(mu, *MU_RANGE):
+        raise ValueError(f"{name} must lie in [{MU_RANGE[0]:g}, {MU_RANGE[1]:g}], got {mu!r}")
     return mu
 
 
-def check_v(v: float) -> float:
-    """Validate the speed: ``v`` [m/s] must be finite and > 0."""
+def check_v(v: float, name: str = "v (speed)") -> float:
+    """Validate the speed: ``v`` [m/s] must lie in :data:`V_RANGE`."""
     v = float(v)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"v (speed) must be a finite number > 0 m/s, got {v!r}")
+    if not _in_range(v, *V_RANGE):
+        raise ValueError(f"{name} must lie in [{V_RANGE[0]:g}, {V_RANGE[1]:g}] m/s, got {v!r}")
     return v
+
+
+def check_actuator_hz(hz: float, name: str = "actuator_hz (actuator bandwidth [Hz])") -> float:
+    """Validate an actuator bandwidth [Hz]: it must lie in :data:`ACTUATOR_HZ_RANGE`."""
+    hz = float(hz)
+    if not _in_range(hz, *ACTUATOR_HZ_RANGE):
+        raise ValueError(f"{name} must lie in [{ACTUATOR_HZ_RANGE[0]:g}, "
+                         f"{ACTUATOR_HZ_RANGE[1]:g}] Hz, got {hz!r}")  # fmt: skip
+    return hz
 
 
 @dataclass(frozen=True)
@@ -150,13 +181,14 @@ class ActuatorParams:
     Attributes
     ----------
     bandwidth_hz : float
-        -3 dB bandwidth f_a [Hz], > 0 (the paper's range is 5-10 Hz).
+        -3 dB bandwidth f_a [Hz], in :data:`ACTUATOR_HZ_RANGE` (the paper's range is 5-10 Hz).
     """
 
     bandwidth_hz: float = 10.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "bandwidth_hz", check_positive("bandwidth_hz", self.bandwidth_hz))
+        bw = check_actuator_hz(self.bandwidth_hz, "bandwidth_hz")
+        object.__setattr__(self, "bandwidth_hz", bw)
 
     @property
     def omega_a(self) -> float:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .controller import SIGNALS
+from .params import ACTUATOR_HZ_RANGE, MU_RANGE, V_RANGE
 from .requirements import REQUIREMENTS
 from .road import ROAD_TYPES
 from .signals import signal as _signal
@@ -43,6 +44,10 @@ __all__ = [
     "get_scenario",
     "ramp_speed",
 ]
+
+
+#: the longest episode a scenario may have [steps] (also bounds event steps of reset options)
+MAX_EPISODE_STEPS = 10**7
 
 
 def _num(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> float:
@@ -228,21 +233,22 @@ class Scenario:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"name must be a non-empty string, got {self.name!r}")
         s(self, "dt", _num("dt", self.dt, 0.0, 0.1, lo_open=True))
-        s(self, "episode_steps", _int("episode_steps", self.episode_steps, 1, 10**7))
-        s(self, "v_range", _pair("v_range", self.v_range, 1.0, 80.0))
+        s(self, "episode_steps", _int("episode_steps", self.episode_steps, 1, MAX_EPISODE_STEPS))
+        s(self, "v_range", _pair("v_range", self.v_range, *V_RANGE))
         s(self, "v_grid", _num("v_grid", self.v_grid, 0.0, 10.0))
         s(self, "accel_prob", _num("accel_prob", self.accel_prob, 0.0, 1.0))
         s(self, "accel_range", _pair("accel_range", self.accel_range, 0.0, 15.0))
         s(self, "accel_duration", _num("accel_duration", self.accel_duration, 0, 1e3, lo_open=True))
-        s(self, "v_bounds", _pair("v_bounds", self.v_bounds, 1.0, 80.0))
+        s(self, "v_bounds", _pair("v_bounds", self.v_bounds, *V_RANGE))
         s(self, "v_ramp_grid", _num("v_ramp_grid", self.v_ramp_grid, 0.0, 1.0, lo_open=True))
-        s(self, "mu_range", _pair("mu_range", self.mu_range, 0.0, 1.0, lo_open=True))
+        s(self, "mu_range", _pair("mu_range", self.mu_range, *MU_RANGE))
         s(self, "mu_grid", _num("mu_grid", self.mu_grid, 0.0, 0.5))
         s(self, "mu_steps", _pair("mu_steps", self.mu_steps, 0, 20, integer=True))
         if not isinstance(self.mu_step_with_curve, (bool, np.bool_)):
             raise ValueError(f"mu_step_with_curve must be a bool, got {self.mu_step_with_curve!r}")
         s(self, "mu_step_with_curve", bool(self.mu_step_with_curve))
-        s(self, "bandwidth_hz_range", _pair("bandwidth_hz_range", self.bandwidth_hz_range, 1, 50))
+        s(self, "bandwidth_hz_range",
+          _pair("bandwidth_hz_range", self.bandwidth_hz_range, *ACTUATOR_HZ_RANGE))  # fmt: skip
         s(self, "bandwidth_grid_hz", _num("bandwidth_grid_hz", self.bandwidth_grid_hz, 0.0, 10.0))
         roads = (self.roads,) if isinstance(self.roads, str) else tuple(self.roads)
         if not roads or any(r not in ROAD_TYPES for r in roads):
@@ -251,7 +257,9 @@ class Scenario:
         s(self, "curve_steps", _pair("curve_steps", self.curve_steps, 0, 20, integer=True))
         s(self, "curve_scale", _num("curve_scale", self.curve_scale, 0.0, 2.0, lo_open=True))
         duration = self.episode_steps * self.dt
-        s(self, "event_time_range", _pair("event_time_range", self.event_time_range, 0, duration))
+        s(self, "event_time_range", _pair(
+            f"event_time_range (within the episode: episode_steps {self.episode_steps} x dt "
+            f"{self.dt:g} s = {duration:g} s)", self.event_time_range, 0, duration))  # fmt: skip
         s(self, "dy0_max", _num("dy0_max", self.dy0_max, 0.0, 0.5))
         s(self, "d_s", _num("d_s", self.d_s, -10.0, 30.0))
         s(self, "d_t", _num("d_t", self.d_t, 0.0, 10.0))

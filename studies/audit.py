@@ -85,7 +85,13 @@ from lanekeep_env.loop_analysis import (
     peak_gain,
     poles_damping,
 )
-from lanekeep_env.params import SensorGeometry, VehicleParams, check_mu, check_positive, check_v
+from lanekeep_env.params import (
+    SensorGeometry,
+    VehicleParams,
+    check_actuator_hz,
+    check_mu,
+    check_v,
+)
 from lanekeep_env.requirements import REQUIREMENTS, Requirements
 from lanekeep_env.serialize import jsonify as _jsonify
 from lanekeep_env.signals import SignalNames
@@ -298,7 +304,7 @@ def audit_point(
     AuditPoint
     """
     v, mu = check_v(v), check_mu(mu)
-    actuator_hz = check_positive("actuator_hz", actuator_hz)
+    actuator_hz = check_actuator_hz(actuator_hz)
     th = thresholds or REQUIREMENTS
     st = settings or AuditSettings()
     geom = geometry or SensorGeometry()
@@ -427,7 +433,7 @@ def check_grid(
     return (
         tuple(check_v(x) for x in v),
         tuple(check_mu(x) for x in mu),
-        tuple(check_positive("actuator_hz (actuator bandwidth [Hz])", x) for x in actuator_hz),
+        tuple(check_actuator_hz(x) for x in actuator_hz),
     )
 
 

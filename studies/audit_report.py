@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -210,9 +211,11 @@ def write_report(
     vehicle: VehicleParams | None = None,
     settings: AuditSettings | None = None,
     learned: dict | None = None,
+    extra_files: dict[str, str] | None = None,
 ) -> Path:
     """Write ``report.md``, ``audit.json`` and PNG figures into the new directory ``out_dir``
-    (with ``learned``: the trim and validity section of a learned policy, also in the JSON).
+    (with ``learned``: the trim and validity section of a learned policy, also in the JSON;
+    ``extra_files``: file name -> text, written into the same directory, all or nothing).
 
     Raises
     ------
@@ -263,4 +266,41 @@ def write_report(
             data["trim"] = learned["trim"]
             data["validity"] = {**learned["validity"], "verdict": learned["verdict"]}
         (tmp / "audit.json").write_text(json.dumps(data, indent=1) + "\n")
+        for name, text in (extra_files or {}).items():
+            (tmp / name).write_text(text)
     return out
+
+
+def write_audit(
+    controller: Controller,
+    grid: tuple[Sequence[float], Sequence[float], Sequence[float]],
+    out_dir: str | Path | None = None,
+    *,
+    geometry=None,
+) -> tuple[AuditGrid, dict | None]:
+    """What ``lanekeep audit`` computes and (with ``out_dir``) writes: the audit over
+    ``grid = (v, mu, actuator_hz)``, the linearization section of a learned policy, and in
+    ``out_dir`` ``report.md``, figures, ``audit.json`` and ``loops.json`` (all or nothing).
+
+    Returns
+    -------
+    (AuditGrid, dict or None)
+        The audit and the learned policy's trim/validity section (None for classical ones).
+    """
+    from studies.audit import audit_grid
+    from studies.learned import is_learned, learned_section, validity_point
+
+    if out_dir is not None:
+        check_new_output_dir(out_dir)  # before the work, not after it
+    result = audit_grid(controller, *grid, geometry=geometry)
+    learned = None
+    if is_learned(controller):
+        v = validity_point(controller, grid[0])
+        learned = learned_section(controller, v, min(grid[1]), min(grid[2]))
+    if out_dir is not None:
+        from studies.loop_export import grid_loops_json
+
+        loops = grid_loops_json(controller, *grid, geometry=geometry)
+        write_report(result, controller, out_dir, learned=learned,
+                     extra_files={"loops.json": json.dumps(loops, allow_nan=False) + "\n"})
+    return result, learned

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 #: subcommand name -> module in studies.commands
 COMMANDS: dict[str, str] = {
@@ -24,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "evaluate",
     "margins": "margins",
     "crosscheck": "crosscheck",
+    "sweep": "sweep",
 }
 
 
@@ -52,13 +55,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _path_error(args: argparse.Namespace, exc: OSError) -> str:
+    """One line for an OS error on a path, naming the path the user gave (``--out`` when
+    the failing path lies inside it or is a temporary sibling of it) and the reason."""
+    failing = exc.filename
+    out = getattr(args, "out", None)
+    if out is not None and str(out).strip() and failing is not None:
+        user = Path(out).absolute()
+        f = Path(str(failing)).absolute()
+        if f == user or user in f.parents or (f.parent == user.parent
+                                               and f.name.startswith(f".{user.name}")):
+            failing = out  # not the internal temporary name
+    reason = exc.strerror or type(exc).__name__
+    return f"cannot write {failing}: {reason}" if failing is not None else reason
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args._module.run(args) or 0)
-    except (CLIError, ValueError, FileNotFoundError) as exc:
+    except FileNotFoundError as exc:
+        msg = _path_error(args, exc) if exc.errno is not None else str(exc)  # OS or ours
+        print(f"lanekeep {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except (CLIError, ValueError) as exc:
         print(f"lanekeep {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. `lanekeep linearize RUN --json | head`
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout
+        print(f"lanekeep {args.command}: error: the output pipe was closed early",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    except OSError as exc:  # permissions, a file where a directory should be, a full disk
+        print(f"lanekeep {args.command}: error: {_path_error(args, exc)}", file=sys.stderr)
         return 2
 
 

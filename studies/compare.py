@@ -268,7 +268,8 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
 
 
 def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
-    """Write ``report.md``, ``report.json`` and the figures into the new directory ``out_dir``.
+    """Write ``report.md``, ``report.html`` (the same, figures embedded), ``report.json`` and
+    the figures into the new directory ``out_dir``.
 
     Raises
     ------
@@ -280,6 +281,7 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
     from studies import compare_plots as cp
     from studies.evaluate import replay
     from studies.evaluate_plots import episode_plot
+    from studies.html import write_html
 
     out = check_new_output_dir(out_dir)
     with new_output_dir(out) as tmp:
@@ -342,5 +344,6 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
             plt.close(fig)
             captions[caption] = name
         (tmp / "report.md").write_text(_markdown(cmp, captions))
+        write_html(tmp / "report.md")  # report.html: the same page, figures embedded
         (tmp / "report.json").write_text(json.dumps(cmp.to_json(), indent=1, default=str) + "\n")
     return out

@@ -35,36 +35,47 @@ def _value(p: AuditPoint, key: str) -> float:
     return float(getattr(p, key))
 
 
+def _grid_values(g: AuditGrid, key: str, pick):
+    """``(Z, vs, mus, unstable)``: the worst ``key`` over actuators per (mu, v) cell."""
+    vs = sorted({p.v for p in g.points})
+    mus = sorted({p.mu for p in g.points})
+    Z = np.full((len(mus), len(vs)), np.nan)
+    unstable = np.zeros_like(Z, dtype=bool)
+    for i, mu in enumerate(mus):
+        for j, v in enumerate(vs):
+            pts = [p for p in g.points if p.v == v and p.mu == mu]
+            vals = np.array([_value(p, key) for p in pts], dtype=float)
+            vals[~np.isfinite(vals) & ~np.isnan(vals)] = np.nan  # inf margins: not shown
+            unstable[i, j] = not all(p.stable for p in pts)
+            if np.isfinite(vals).any():
+                Z[i, j] = pick(vals)
+    return Z, vs, mus, unstable
+
+
 def grid_heatmap_plot(grids: Mapping[str, AuditGrid], key: str, *, worst: str = "min"):
     """Heat maps of ``key`` over v x mu, one panel per controller.
 
     Over the actuator bandwidths of the grid the worst value is shown (``worst="min"`` for
     margins and damping, ``"max"`` for ``H_ratio``). Unstable points are marked ``x``;
-    each cell is annotated with its value.
+    each cell is annotated with its value. All panels share one colour scale (the range of
+    the finite values over every controller), so equal colours mean equal values.
     """
     names = list(grids)
     n = len(names)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.6 * rows), squeeze=False)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(4.6 * cols + 1.0, 3.6 * rows), squeeze=False, layout="constrained"
+    )
     pick = np.nanmin if worst == "min" else np.nanmax
+    panels = {name: _grid_values(grids[name], key, pick) for name in names}
+    finite = np.concatenate([Z[np.isfinite(Z)] for Z, _v, _m, _u in panels.values()] or [[]])
+    vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    cmap = "viridis" if worst == "min" else "magma_r"
+    im = None
     for ax, name in zip(axes.flat, names, strict=False):
-        g = grids[name]
-        vs = sorted({p.v for p in g.points})
-        mus = sorted({p.mu for p in g.points})
-        Z = np.full((len(mus), len(vs)), np.nan)
-        unstable = np.zeros_like(Z, dtype=bool)
-        for i, mu in enumerate(mus):
-            for j, v in enumerate(vs):
-                pts = [p for p in g.points if p.v == v and p.mu == mu]
-                vals = np.array([_value(p, key) for p in pts], dtype=float)
-                vals[~np.isfinite(vals) & ~np.isnan(vals)] = np.nan  # inf margins: not shown
-                unstable[i, j] = not all(p.stable for p in pts)
-                if np.isfinite(vals).any():
-                    Z[i, j] = pick(vals)
-        im = ax.imshow(
-            Z, origin="lower", aspect="auto", cmap="viridis" if worst == "min" else "magma_r"
-        )
+        Z, vs, mus, unstable = panels[name]
+        im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cmap, vmin=vmin, vmax=vmax)
         ax.set_xticks(range(len(vs)), [f"{v:g}" for v in vs])
         ax.set_yticks(range(len(mus)), [f"{m:g}" for m in mus])
         ax.set_xlabel("speed v [m/s]")
@@ -76,13 +87,13 @@ def grid_heatmap_plot(grids: Mapping[str, AuditGrid], key: str, *, worst: str = 
                     ax.text(j, i, "×", ha="center", va="center", color="red", fontsize=12)
                 elif np.isfinite(Z[i, j]):
                     ax.text(j, i, f"{Z[i, j]:.2g}", ha="center", va="center", color="w", fontsize=7)
-        fig.colorbar(im, ax=ax, label=_LABELS.get(key, key))
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
+    if im is not None:
+        fig.colorbar(im, ax=axes.ravel().tolist(), label=_LABELS.get(key, key))
     fig.suptitle(
         f"{_LABELS.get(key, key)} over the grid (worst over actuator bandwidths; × = unstable)"
     )
-    fig.tight_layout()
     return fig, axes
 
 

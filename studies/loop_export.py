@@ -71,8 +71,8 @@ from lanekeep_env.controller import Controller
 from lanekeep_env.params import (
     SensorGeometry,
     VehicleParams,
+    check_actuator_hz,
     check_mu,
-    check_positive,
     check_v,
 )
 from lanekeep_env.serialize import jsonify
@@ -234,7 +234,7 @@ def loop_json(
         Naming ``v``, ``mu`` or ``actuator_hz`` if out of range.
     """
     v, mu = check_v(v), check_mu(mu)
-    actuator_hz = check_positive("actuator_hz (actuator bandwidth [Hz])", actuator_hz)
+    actuator_hz = check_actuator_hz(actuator_hz)
     if geometry is None:
         from studies.resolve import controller_geometry
 

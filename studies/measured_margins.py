@@ -87,7 +87,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from lanekeep_env.controller import Controller
-from lanekeep_env.params import SensorGeometry, check_mu, check_positive, check_v
+from lanekeep_env.params import SensorGeometry, check_actuator_hz, check_mu, check_positive, check_v
 from lanekeep_env.requirements import REQUIREMENTS
 from lanekeep_env.scenarios import Scenario, get_scenario
 from lanekeep_env.serialize import jsonify
@@ -471,7 +471,7 @@ def measure_point(
 
     t0 = time.perf_counter()
     v, mu = check_v(v), check_mu(mu)
-    actuator_hz = check_positive("actuator_hz (actuator bandwidth [Hz])", actuator_hz)
+    actuator_hz = check_actuator_hz(actuator_hz)
     excitation = check_positive("excitation (fraction of the nominal step)", excitation)
     st = settings or MarginSettings()
     geom = geometry or controller_geometry(controller)

@@ -45,6 +45,9 @@ def check_out_dir(out: str | os.PathLike) -> Path:
     ValueError
         If ``out`` or one of its parents exists and is not a directory.
     """
+    from studies.output import check_writable
+
+    check_writable(out)
     path = Path(out).expanduser()
     if path.exists() and not path.is_dir():
         raise ValueError(f"--out {str(out)!r} exists and is not a directory")
@@ -65,6 +68,10 @@ def _log(stream: TextIO | None, msg: str) -> None:
         print(msg, file=stream, flush=True)
 
 
+#: PNG resolutions [dots per inch]: a figure at 600 dpi is already tens of MB of pixels
+DPI_RANGE = (20, 600)
+
+
 def write_paper(
     out: str | os.PathLike, *, dpi: int = 110, progress: TextIO | None = sys.stderr
 ) -> PaperResult:
@@ -75,11 +82,14 @@ def write_paper(
     out : path
         Output directory; created if missing, existing files of the same names replaced.
     dpi : int
-        Resolution of the PNG files.
+        Resolution of the PNG files, in :data:`DPI_RANGE`.
     progress : text stream or None
         Where to print one line per file (default stderr); None for silence.
     """
     t0 = time.perf_counter()
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
+        raise ValueError(f"--dpi must be an integer in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], "
+                         f"got {dpi!r}")  # fmt: skip
     path = check_out_dir(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))

@@ -6,7 +6,6 @@ Episodes are shortened to 200 steps (4 s) so that evaluations stay cheap.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from run_helpers import PPO_ARGS, snapshot
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.config import resolve_config
@@ -23,21 +23,7 @@ from agents.run_dir import latest_checkpoint, make_env
 from agents.train import train
 from studies.cli import main
 
-SHORT_ENV = ["episode_steps:200", "event_time_range:[0.5, 3.0]"]
-PPO_ARGS = [
-    "train", "--algo", "ppo", "--scenario", "nominal", "--preset", "small", "--steps", "2048",
-    "--seed", "3", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "2",
-    "--no-progress", "--env-kwargs", *SHORT_ENV,
-]  # fmt: skip
-
-
-def _snapshot(root: Path) -> dict[str, str]:
-    """Relative path -> sha256 of every file below ``root``."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
+_snapshot = snapshot
 
 
 @pytest.fixture(scope="module")
@@ -295,7 +281,7 @@ def test_resume_of_a_batched_ppo_run(ppo_run: Path, tmp_path: Path) -> None:
         (["--steps", "-5"], "--steps"),
         (["--params", "learning_rat:1e-3"], "learning_rat"),
         (["--params", "n_steps:0"], "--params"),
-        (["--env-kwargs", "v_range:[40, 100]"], "v_range"),
+        (["--env-kwargs", "v_range:[40, 200]"], "v_range"),
         (["--env-kwargs", "colour:red"], "colour"),
     ],
 )

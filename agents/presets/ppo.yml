@@ -1,5 +1,5 @@
-# PPO presets for lanekeep, rl-zoo3 style: keyed by scenario (the env preset the agent trains
-# on), with a `default` entry used for any scenario that has no entry of its own. Each scenario
+# PPO presets for lanekeep, in lanekeep's own layout (rl-zoo3 cannot load it): keyed by
+# scenario (the env preset the agent trains on), with a `default` entry used for any scenario that has no entry of its own. Each scenario
 # maps preset names to {hyperparams, env, n_envs, steps}. Any hyperparameter is overridable
 # from the command line (`--params key:value`), any env kwarg with `--env-kwargs key:value`.
 default:

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
-from pathlib import Path
 
 from studies.commands._args import float_list
 
@@ -55,27 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def _write_loops(path: Path, loops: dict) -> None:
-    """Write ``loops.json`` (temporary file renamed into place)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(loops, allow_nan=False) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run(args: argparse.Namespace) -> int:
-    from studies.audit import (
-        DEFAULT_ACTUATOR_HZ,
-        DEFAULT_MU,
-        DEFAULT_V,
-        audit_grid,
-        check_grid,
-    )
-    from studies.learned import is_learned, learned_section, validity_point
+    from studies.audit import DEFAULT_ACTUATOR_HZ, DEFAULT_MU, DEFAULT_V, check_grid
+    from studies.audit_report import write_audit
     from studies.resolve import controller_geometry, resolve_controller
 
     grid = check_grid(
@@ -85,18 +64,7 @@ def run(args: argparse.Namespace) -> int:
     )
     controller = resolve_controller(args.controller)
     geometry = controller_geometry(controller, d_s=args.d_s, d_t=args.d_t)
-    result = audit_grid(controller, *grid, geometry=geometry)
-    learned = None
-    if is_learned(controller):
-        v = validity_point(controller, grid[0])
-        learned = learned_section(controller, v, min(grid[1]), min(grid[2]))
-    if args.out:
-        from studies.audit_report import write_report
-        from studies.loop_export import grid_loops_json
-
-        loops = grid_loops_json(controller, *grid, geometry=geometry)
-        write_report(result, controller, args.out, learned=learned)
-        _write_loops(Path(args.out) / "loops.json", loops)
+    result, learned = write_audit(controller, grid, args.out, geometry=geometry)
     if args.json:
         out = result.to_json()
         if learned is not None:

@@ -45,7 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from agents.config import parse_overrides
     from studies.evaluate import evaluate
@@ -53,9 +52,9 @@ def run(args: argparse.Namespace) -> int:
     from studies.resolve import resolve_controller
 
     if args.out is not None:
-        out = Path(args.out)
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise ValueError(f"--out {out}: exists and is not an empty directory")
+        from studies.output import check_new_output_dir
+
+        check_new_output_dir(args.out)
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed < 0:

@@ -109,11 +109,15 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.linearize import linearize
     from agents.policy import load_deployed
-    from lanekeep_env.params import check_mu, check_positive, check_v
+    from lanekeep_env.params import check_actuator_hz, check_mu, check_v
 
     check_v(args.v)
     check_mu(args.mu)
-    check_positive("--actuator-hz (actuator bandwidth [Hz])", args.bandwidth_hz)
+    check_actuator_hz(args.bandwidth_hz, "--actuator-hz (actuator bandwidth [Hz])")
+    if args.out is not None:
+        from studies.output import check_writable
+
+        check_writable(args.out)
     if args.out is not None and Path(args.out).exists() and not (
         args.force and Path(args.out).is_file()
     ):

@@ -18,15 +18,16 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory (created if missing)")
-    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    p.add_argument(
+        "--dpi", type=int, default=110,
+        help="PNG resolution, 20-600 (studies.paper_report.DPI_RANGE; default 110)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
 def run(args: argparse.Namespace) -> int:
     from studies.paper_report import check_out_dir, write_paper
 
-    if args.dpi <= 0:
-        raise ValueError(f"--dpi must be a positive integer, got {args.dpi}")
     check_out_dir(args.out)
     res = write_paper(args.out, dpi=args.dpi, progress=None if args.quiet else sys.stderr)
     s = res.summary

@@ -65,10 +65,16 @@ def run(args: argparse.Namespace) -> int:
 
     from studies.audit import DEFAULT_ACTUATOR_HZ, DEFAULT_MU, DEFAULT_V
     from studies.compare import compare, summary_lines, write_comparison
+    from studies.output import check_new_output_dir
 
+    check_new_output_dir(args.out)  # before the work, not after it
     torch.set_num_threads(1)  # small MLP policies: one thread is fastest, and no oversubscription
     if len(args.focus) != 3:
         raise ValueError("--focus: expected three numbers v,mu,actuator_hz")
+    if args.eval_v is not None:
+        from lanekeep_env.params import check_v
+
+        check_v(args.eval_v, "--eval-v (evaluation speed)")
     overrides = {} if args.eval_v is None else {"v_range": (args.eval_v, args.eval_v)}
     cmp = compare(
         args.controllers, scenario=args.scenario, episodes=args.episodes, seed=args.seed,

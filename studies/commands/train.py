@@ -19,12 +19,15 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--algo", default="ppo", help="ppo, sac or td3 (default ppo)")
-    p.add_argument("--scenario", default="train", help="env scenario: train, nominal, extreme")
-    p.add_argument("--preset", default="small", help="hyperparameter preset (default small)")
+    p.add_argument("--algo", default=None, help="ppo, sac or td3 (default ppo)")
+    p.add_argument(
+        "--scenario", default=None, help="env scenario: train (default), nominal, extreme"
+    )
+    p.add_argument("--preset", default=None, help="hyperparameter preset (default small)")
     p.add_argument("--steps", type=int, default=None, help="total env steps (default: preset's)")
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of every random draw; -1 draws one and prints it"
+        "--seed", type=int, default=None,
+        help="seed of every random draw (default 0); -1 draws one and prints it"
     )
     p.add_argument("--n-envs", dest="n_envs", type=int, default=None, help="parallel envs")
     p.add_argument(
@@ -42,7 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
         help="override env kwargs, e.g. v:40 history:4",
     )  # fmt: skip
-    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, help="episodes per evaluation (default 5)"
+    )
     p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations")
     p.add_argument(
         "--eval-scenario", dest="eval_scenario", default=None,
@@ -81,6 +86,46 @@ def command_line(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
+#: flag -> (argparse dest, TrainConfig field) of the settings a run fixes once
+_FIXED = {
+    "--algo": ("algo", "algo"), "--scenario": ("scenario", "scenario"),
+    "--preset": ("preset", "preset"), "--seed": ("seed", "seed"),
+    "--n-envs": ("n_envs", "n_envs"), "--vec-env": ("vec_env", "vec_env"),
+    "--eval-episodes": ("eval_episodes", "eval_episodes"),
+    "--eval-freq": ("eval_freq", "eval_freq"),
+    "--eval-scenario": ("eval_scenario", "eval_scenario"),
+}  # fmt: skip
+_MERGED = {"--params": ("params", "hyperparams"), "--env-kwargs": ("env_kwargs", "env"),
+           "--eval-env-kwargs": ("eval_env_kwargs", "eval_env")}  # fmt: skip
+
+
+def _check_resume_flags(args: argparse.Namespace, cfg) -> None:
+    """Refuse a ``--resume`` flag that contradicts the run (a flag equal to the run's value
+    is accepted; only ``--steps`` may change)."""
+    from agents.config import parse_overrides
+
+    for flag, (dest, key) in _FIXED.items():
+        given = getattr(args, dest)
+        if given is not None and given != getattr(cfg, key):
+            raise ValueError(
+                f"--resume: {flag} {given} conflicts with the run in {args.out} "
+                f"({flag} {getattr(cfg, key)}); only --steps may change on resume"
+            )
+    for flag, (dest, key) in _MERGED.items():
+        items = getattr(args, dest)
+        if not items:
+            continue
+        saved = getattr(cfg, key)
+        merged = {**saved, **parse_overrides(items, flag)}
+        if merged != saved:
+            changed = sorted(k for k in merged if saved.get(k, object()) != merged[k])
+            raise ValueError(
+                f"--resume: {flag} {' '.join(items)} conflicts with the run in {args.out} "
+                f"({', '.join(f'{k}: {saved.get(k)!r}' for k in changed)}); only --steps may "
+                "change on resume"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -92,21 +137,24 @@ def run(args: argparse.Namespace) -> int:
         if not (args.out / "config.yml").exists():
             raise ValueError(f"--resume: {args.out} holds no run (no config.yml)")
         cfg = load_run_config(args.out)
+        _check_resume_flags(args, cfg)
         if args.steps is not None:
             if args.steps <= 0:
                 raise ValueError(f"--steps must be > 0, got {args.steps}")
             cfg = dataclasses.replace(cfg, steps=args.steps)
     else:
-        seed = args.seed
+        seed = 0 if args.seed is None else args.seed
         if seed == -1:
             seed = random.SystemRandom().randrange(2**31)
             print(f"seed: {seed}", file=sys.stderr)
         cfg = resolve_config(
-            algo=args.algo, scenario=args.scenario, preset=args.preset, steps=args.steps,
-            seed=seed, n_envs=args.n_envs, vec_env=args.vec_env,
+            algo=args.algo or "ppo", scenario=args.scenario or "train",
+            preset=args.preset or "small", steps=args.steps, seed=seed, n_envs=args.n_envs,
+            vec_env=args.vec_env,
             params=parse_overrides(args.params, "--params"),
             env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
-            eval_episodes=args.eval_episodes, eval_freq=args.eval_freq,
+            eval_episodes=5 if args.eval_episodes is None else args.eval_episodes,
+            eval_freq=args.eval_freq,
             eval_scenario=args.eval_scenario,
             eval_env_kwargs=parse_overrides(args.eval_env_kwargs, "--eval-env-kwargs"),
         )  # fmt: skip
@@ -119,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
     except KeyboardInterrupt as exc:  # 128 + the signal: 130 for SIGINT, 143 for SIGTERM
         return 128 + int(getattr(exc, "signum", 2))
+    if not res.trained:
+        return 0  # train() said why on stderr
     ev = res.summary["final_eval"]
     print(
         f"trained {cfg.algo} for {res.summary['steps']} steps in "

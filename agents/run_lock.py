@@ -1,0 +1,71 @@
+"""An advisory lock on a run (or sweep) directory for the lifetime of its one writer.
+
+The lock is ``fcntl.flock`` on a sibling file ``.<name>.lock`` next to the directory (so it
+exists before the directory does and survives its atomic rename into place). The kernel
+releases a flock when its process dies, so a killed writer never leaves the directory
+stuck; the file itself may stay behind and is harmless. If the writer creates nothing (a
+refused input), the lock file and any parent directories made for it are removed again.
+The lock file records the holder's pid, for the message a second writer gets.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = ["DirectoryLocked", "lock_path", "locked"]
+
+
+class DirectoryLocked(ValueError):
+    """Another process holds the directory's lock (a user error: one line, exit 2)."""
+
+
+def lock_path(directory: str | Path) -> Path:
+    """The lock file of ``directory``: ``<parent>/.<name>.lock``."""
+    directory = Path(directory).absolute()
+    return directory.with_name(f".{directory.name}.lock")
+
+
+@contextmanager
+def locked(directory: str | Path, what: str = "--out") -> Iterator[None]:
+    """Hold the exclusive lock of ``directory`` for the block, or refuse at once.
+
+    Raises
+    ------
+    DirectoryLocked
+        Another live process holds it (named by its pid); nothing has been changed.
+    """
+    path = lock_path(directory)
+    created = next((p for p in reversed([path.parent, *path.parent.parents]) if not p.exists()),
+                   None)  # fmt: skip
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise DirectoryLocked(
+                f"{what} {directory}: another lanekeep process (pid {holder}) is writing it; "
+                "wait for it to finish or choose another directory"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+            if not Path(directory).exists():  # nothing was written: leave no trace either
+                path.unlink(missing_ok=True)
+                if created is not None:
+                    shutil.rmtree(created, ignore_errors=True)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)

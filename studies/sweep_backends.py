@@ -1,0 +1,306 @@
+"""Where a sweep's cells run: a local pool of worker processes, or Ray tasks.
+
+Both backends run :func:`studies.sweep_cell.run_cell` on plain-data arguments and report
+to the same :class:`SweepDisplay`, which reads each running cell's ``progress.json``; a
+cell's results are its files, so the two backends give the same cells the same results.
+
+Signals: on SIGINT or SIGTERM no new cell starts; the local backend forwards the signal to
+its workers (a training writes its checkpoint and stops at the next rollout boundary), the
+Ray backend cancels its tasks (Ray raises KeyboardInterrupt inside them, with the same
+effect). The sweep then raises :class:`SweepInterrupted`; running it again resumes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from studies.sweep_cell import cell_dir, read_progress, run_cell
+from studies.sweep_spec import Cell
+
+__all__ = ["BACKENDS", "SweepDisplay", "SweepInterrupted", "run_local", "run_ray"]
+
+BACKENDS = ("local", "ray")
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """The sweep stopped on a signal after its running cells wrote their checkpoints."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@dataclass
+class Outcome:
+    """What became of the cells that were run."""
+
+    done: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)  # cell id -> error (one line)
+
+
+class SweepDisplay:
+    """One bar for the sweep (cells done / total, ETA) and one line per running cell.
+
+    On a terminal it is a live ``rich`` display; otherwise (CI logs, files) one line per
+    started and finished cell, with the sweep's count and ETA.
+    """
+
+    def __init__(self, sweep_dir: Path, total: int, done: int, *, enabled: bool = True) -> None:
+        self.sweep_dir = sweep_dir
+        self.total, self.done = total, done
+        self._start_done = done
+        self.enabled = enabled
+        self.live = enabled and sys.stderr.isatty()
+        self._t0 = time.monotonic()
+        self._progress = None
+        self._tasks: dict[str, Any] = {}
+
+    def __enter__(self) -> SweepDisplay:
+        if self.live:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[note]}"),
+                console=Console(stderr=True), refresh_per_second=4,
+            )  # fmt: skip
+            self._progress.__enter__()
+            self._sweep = self._progress.add_task("sweep", total=self.total,
+                                                  completed=self.done, note="cells")  # fmt: skip
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(*exc)
+
+    def _eta(self) -> str:
+        ran = self.done - self._start_done
+        left = self.total - self.done
+        if ran <= 0 or left <= 0:
+            return "ETA -" if left else "ETA 0 s"
+        return f"ETA {(time.monotonic() - self._t0) / ran * left:.0f} s"
+
+    def _line(self, text: str) -> None:
+        if self.enabled and not self.live:
+            print(f"[sweep {self.done}/{self.total}] {text}", file=sys.stderr, flush=True)
+
+    def started(self, cell: Cell) -> None:
+        if self._progress is not None:
+            self._tasks[cell.id] = self._progress.add_task(f"  {cell.id}", total=None, note="")
+        self._line(f"start {cell.id}")
+
+    def finished(self, cell: Cell, error: str | None = None) -> None:
+        if error is None:
+            self.done += 1
+        if self._progress is not None:
+            task = self._tasks.pop(cell.id, None)
+            if task is not None:
+                self._progress.remove_task(task)
+            self._progress.update(self._sweep, completed=self.done)
+            if error is not None:
+                self._progress.console.print(f"[red]cell {cell.id} failed:[/red] {error}")
+        self._line(f"{'FAILED ' if error else 'done '}{cell.id}"
+                   f"{': ' + error if error else ''}; {self._eta()}")  # fmt: skip
+
+    def poll(self, running: Sequence[Cell]) -> None:
+        """Refresh the running cells' lines from their ``progress.json``."""
+        if self._progress is None:
+            return
+        for cell in running:
+            task = self._tasks.get(cell.id)
+            p = read_progress(self.sweep_dir, cell)
+            if task is None or p is None:
+                continue
+            if p.get("phase") == "train" and p.get("total"):
+                self._progress.update(task, total=p["total"], completed=p["done"],
+                                      note="train steps")  # fmt: skip
+            else:
+                self._progress.update(task, note=str(p.get("phase", "")))
+
+
+@contextmanager
+def _signals() -> Iterator[Callable[[], int | None]]:
+    """Record SIGINT/SIGTERM instead of raising; yields a getter of the first signal."""
+    got: list[int] = []
+
+    def handler(signum, _frame):
+        got.append(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: got[0] if got else None
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _error_line(sweep_dir: Path, cell: Cell) -> str:
+    log = cell_dir(sweep_dir, cell) / "error.log"
+    try:
+        lines = [x for x in log.read_text().splitlines() if x.strip()]
+    except OSError:
+        return "the worker died (no error.log)"
+    return f"{lines[-1] if lines else 'error'} (see {log})"
+
+
+# --------------------------------------------------------------------------- local
+def _child(spec_data: dict, sweep_dir: str, cell_data: dict) -> None:
+    """A worker process: run one cell; exit 0, 128 + signal when interrupted, 1 on error."""
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM like Ctrl-C
+    d = Path(sweep_dir) / "cells" / cell_data["id"]
+    try:
+        run_cell(spec_data, sweep_dir, cell_data)
+    except KeyboardInterrupt as exc:
+        sys.exit(128 + int(getattr(exc, "signum", signal.SIGINT)))
+    except Exception:
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "error.log").write_text(traceback.format_exc())
+        sys.exit(1)
+    (d / "error.log").unlink(missing_ok=True)
+
+
+def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
+              display: SweepDisplay) -> Outcome:  # fmt: skip
+    """Run ``cells`` in at most ``workers`` spawned processes (each single-threaded)."""
+    ctx = mp.get_context("spawn")
+    queue = list(cells)
+    running: dict[Cell, Any] = {}
+    outcome = Outcome()
+    with _signals() as stopped:
+        forwarded = False
+        while queue or running:
+            sig = stopped()
+            while queue and len(running) < workers and sig is None:
+                cell = queue.pop(0)
+                p = ctx.Process(target=_child, args=(spec_data, str(sweep_dir), cell.to_dict()),
+                                name=f"lanekeep-sweep-{cell.id}")  # fmt: skip
+                p.start()
+                running[cell] = p
+                display.started(cell)
+            if sig is not None and not forwarded:
+                for p in running.values():
+                    if p.is_alive():
+                        os.kill(p.pid, sig)
+                forwarded = True
+            for cell, p in list(running.items()):
+                if p.exitcode is None:
+                    continue
+                del running[cell]
+                if p.exitcode == 0:
+                    outcome.done.append(cell.id)
+                    display.finished(cell)
+                elif p.exitcode > 128:
+                    display.finished(cell, f"interrupted ({signal.Signals(p.exitcode - 128).name})")
+                else:
+                    err = _error_line(sweep_dir, cell)
+                    outcome.failed[cell.id] = err
+                    display.finished(cell, err)
+            display.poll(list(running))
+            time.sleep(0.2)
+        sig = stopped()
+    if sig is not None:
+        raise SweepInterrupted(sig)
+    return outcome
+
+
+# --------------------------------------------------------------------------- ray
+def _ray_cell(spec_data: dict, sweep_dir: str, cell_data: dict) -> dict:
+    """The Ray task: one cell, its traceback kept in ``error.log`` as the local backend does."""
+    d = Path(sweep_dir) / "cells" / cell_data["id"]
+    try:
+        info = run_cell(spec_data, sweep_dir, cell_data)
+    except KeyboardInterrupt:
+        raise
+    except BaseException:
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "error.log").write_text(traceback.format_exc())
+        raise
+    (d / "error.log").unlink(missing_ok=True)
+    return info
+
+
+def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
+            display: SweepDisplay, address: str | None = None) -> Outcome:  # fmt: skip
+    """Run ``cells`` as Ray tasks (1 CPU each): on the cluster at ``address``, else on a new
+    local Ray instance with ``workers`` CPUs. Run directories are written to ``sweep_dir``,
+    which every node must see at the same path (a shared filesystem)."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError(
+            "--backend ray: Ray is not installed (pip install 'lanekeep[ray]')"
+        ) from None
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        kw: dict[str, Any] = {"include_dashboard": False, "logging_level": "ERROR",
+                              "log_to_driver": True}  # fmt: skip
+        if address is None:
+            kw["num_cpus"] = workers
+        ray.init(address=address, **kw)
+    task = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
+    outcome = Outcome()
+    refs = {}
+    try:
+        with _signals() as stopped:
+            for cell in cells:
+                refs[task.remote(spec_data, str(sweep_dir), cell.to_dict())] = cell
+            shown: set[Cell] = set()
+            cancelled = False
+            while refs:
+                sig = stopped()
+                if sig is not None and not cancelled:
+                    for ref in refs:
+                        ray.cancel(ref, force=False)  # KeyboardInterrupt inside the task
+                    cancelled = True
+                for cell in refs.values():  # a Ray task has started once it wrote progress
+                    if cell not in shown and read_progress(sweep_dir, cell) is not None:
+                        shown.add(cell)
+                        display.started(cell)
+                ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+                for ref in ready:
+                    cell = refs.pop(ref)
+                    if cell not in shown:
+                        display.started(cell)
+                    try:
+                        ray.get(ref)
+                    except (ray.exceptions.TaskCancelledError, KeyboardInterrupt):
+                        display.finished(cell, "interrupted")
+                    except ray.exceptions.RayError as exc:
+                        if cancelled:
+                            display.finished(cell, "interrupted")
+                        else:
+                            err = _error_line(sweep_dir, cell) if (
+                                cell_dir(sweep_dir, cell) / "error.log").is_file() else str(
+                                exc).splitlines()[0]  # fmt: skip
+                            outcome.failed[cell.id] = err
+                            display.finished(cell, err)
+                    else:
+                        outcome.done.append(cell.id)
+                        display.finished(cell)
+                display.poll([c for c in refs.values() if c in shown])
+            sig = stopped()
+    finally:
+        if started_here:
+            ray.shutdown()
+    if sig is not None:
+        raise SweepInterrupted(sig)
+    return outcome
