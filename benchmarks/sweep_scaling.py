@@ -7,7 +7,7 @@ with 2 workers, and the Ray backend (a new local instance) with 2 workers. Each 
 the figures are what a user waits for. The cells must give equal results on all three
 (checked: every cell's ``evaluation.json`` and ``audit.json`` without its runtime).
 
-The spec: PPO ``small`` x SEEDS seeds x STEPS steps (default 4 x 10 000), a 5-episode
+The spec: PPO ``small`` x SEEDS seeds x STEPS steps (default 4 x 40 000), a 5-episode
 nominal evaluation and a 2-point audit per cell, no classical design (those take seconds).
 
 Usage::
@@ -42,7 +42,7 @@ def _cells(out: Path) -> dict[str, tuple]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=10_000)
+    ap.add_argument("--steps", type=int, default=40_000)
     ap.add_argument("--out", type=Path, default=Path("runs/sweep_bench"))
     args = ap.parse_args()
     if args.out.exists():

@@ -14,6 +14,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+# One BLAS/OpenMP thread unless the caller sets otherwise (before numpy loads): lanekeep's
+# matrices are tiny, and OpenBLAS's threads spin on the other core (two sweep workers ran
+# their PPO cells in 12 s instead of 5 s; one `lanekeep train` of the small preset 10 -> 8 s).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 #: subcommand name -> module in studies.commands
 COMMANDS: dict[str, str] = {
     "plant": "plant",

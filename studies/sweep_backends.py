@@ -161,60 +161,128 @@ def _error_line(sweep_dir: Path, cell: Cell) -> str:
     return f"{lines[-1] if lines else 'error'} (see {log})"
 
 
+#: the environment of every worker: one thread per library. Each worker is one cell on one
+#: CPU; OpenBLAS's own threads on the tiny matrices of the model otherwise spin on the other
+#: core and halve the speed of two workers (measured: PPO cells took 12 s instead of 5 s).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "NUMBA_NUM_THREADS": "1"}  # fmt: skip
+
+
+@contextmanager
+def _worker_environ() -> Iterator[None]:
+    """Set :data:`WORKER_ENV` while worker processes are started (they inherit it)."""
+    old = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 # --------------------------------------------------------------------------- local
-def _child(spec_data: dict, sweep_dir: str, cell_data: dict) -> None:
-    """A worker process: run one cell; exit 0, 128 + signal when interrupted, 1 on error."""
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM like Ctrl-C
+def _run_one(spec_data: dict, sweep_dir: str, cell_data: dict) -> int:
+    """Run one cell in this worker: 0 done, 1 error (traceback in ``error.log``), 128 +
+    signal when interrupted."""
     d = Path(sweep_dir) / "cells" / cell_data["id"]
     try:
         run_cell(spec_data, sweep_dir, cell_data)
     except KeyboardInterrupt as exc:
-        sys.exit(128 + int(getattr(exc, "signum", signal.SIGINT)))
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
     except Exception:
         d.mkdir(parents=True, exist_ok=True)
         (d / "error.log").write_text(traceback.format_exc())
-        sys.exit(1)
+        return 1
     (d / "error.log").unlink(missing_ok=True)
+    return 0
+
+
+def _worker(index: int, spec_data: dict, sweep_dir: str, tasks, results, stop) -> None:
+    """A long-lived worker process: takes cells from ``tasks`` until None, a stop or a
+    signal. Kept alive between cells, so torch, SB3 and the compiled env load once."""
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM like Ctrl-C
+    try:
+        while not stop.is_set():
+            cell_data = tasks.get()
+            if cell_data is None or stop.is_set():
+                return
+            results.put(("start", index, cell_data["id"], None))
+            status = _run_one(spec_data, sweep_dir, cell_data)
+            results.put(("end", index, cell_data["id"], status))
+            if status > 128:
+                return
+    except KeyboardInterrupt:  # a signal while idle
+        return
 
 
 def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
               display: SweepDisplay) -> Outcome:  # fmt: skip
-    """Run ``cells`` in at most ``workers`` spawned processes (each single-threaded)."""
+    """Run ``cells`` on ``workers`` spawned worker processes (each single-threaded, each
+    running one cell after another)."""
+    import queue as queue_mod
+
     ctx = mp.get_context("spawn")
-    queue = list(cells)
-    running: dict[Cell, Any] = {}
+    by_id = {c.id: c for c in cells}
+    tasks, results, stop = ctx.Queue(), ctx.Queue(), ctx.Event()
+    for cell in cells:
+        tasks.put(cell.to_dict())
+    n = min(workers, len(cells))
+    for _ in range(n):
+        tasks.put(None)
+    procs = [ctx.Process(target=_worker, args=(i, spec_data, str(sweep_dir), tasks, results,
+                                               stop), name=f"lanekeep-sweep-worker-{i}")
+             for i in range(n)]  # fmt: skip
+    running: dict[int, Cell] = {}  # worker index -> its cell
+    pending = set(by_id)
     outcome = Outcome()
     with _signals() as stopped:
-        forwarded = False
-        while queue or running:
-            sig = stopped()
-            while queue and len(running) < workers and sig is None:
-                cell = queue.pop(0)
-                p = ctx.Process(target=_child, args=(spec_data, str(sweep_dir), cell.to_dict()),
-                                name=f"lanekeep-sweep-{cell.id}")  # fmt: skip
+        with _worker_environ():
+            for p in procs:
                 p.start()
-                running[cell] = p
-                display.started(cell)
+        forwarded = False
+        while pending and (any(p.is_alive() for p in procs) or not results.empty()):
+            sig = stopped()
             if sig is not None and not forwarded:
-                for p in running.values():
+                stop.set()
+                for p in procs:
                     if p.is_alive():
                         os.kill(p.pid, sig)
                 forwarded = True
-            for cell, p in list(running.items()):
-                if p.exitcode is None:
-                    continue
-                del running[cell]
-                if p.exitcode == 0:
-                    outcome.done.append(cell.id)
-                    display.finished(cell)
-                elif p.exitcode > 128:
-                    display.finished(cell, f"interrupted ({signal.Signals(p.exitcode - 128).name})")
-                else:
-                    err = _error_line(sweep_dir, cell)
-                    outcome.failed[cell.id] = err
-                    display.finished(cell, err)
-            display.poll(list(running))
-            time.sleep(0.2)
+            try:
+                kind, i, cid, status = results.get(timeout=0.2)
+            except queue_mod.Empty:
+                for i, p in enumerate(procs):  # a worker that died mid-cell (a crash)
+                    if not p.is_alive() and i in running and results.empty():
+                        cell = running.pop(i)
+                        pending.discard(cell.id)
+                        if not forwarded:
+                            err = _error_line(sweep_dir, cell)
+                            outcome.failed[cell.id] = err
+                            display.finished(cell, err)
+                display.poll(list(running.values()))
+                continue
+            cell = by_id[cid]
+            if kind == "start":
+                running[i] = cell
+                display.started(cell)
+                continue
+            running.pop(i, None)
+            pending.discard(cid)
+            if status == 0:
+                outcome.done.append(cid)
+                display.finished(cell)
+            elif status > 128:
+                display.finished(cell, f"interrupted ({signal.Signals(status - 128).name})")
+            else:
+                err = _error_line(sweep_dir, cell)
+                outcome.failed[cid] = err
+                display.finished(cell, err)
+        stop.set()
+        for p in procs:
+            p.join(timeout=60)
         sig = stopped()
     if sig is not None:
         raise SweepInterrupted(sig)
@@ -252,7 +320,8 @@ def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: in
     started_here = not ray.is_initialized()
     if started_here:
         kw: dict[str, Any] = {"include_dashboard": False, "logging_level": "ERROR",
-                              "log_to_driver": True}  # fmt: skip
+                              "log_to_driver": True,
+                              "runtime_env": {"env_vars": dict(WORKER_ENV)}}  # fmt: skip
         if address is None:
             kw["num_cpus"] = workers
         ray.init(address=address, **kw)

@@ -144,3 +144,25 @@ def test_report_crosscheck_refuses_an_unsupported_scenario_before_any_audit(monk
     with pytest.raises(ValueError, match="outside LaneKeepHighway-v0's support"):
         compare(["lqg"], episodes=1, eval_overrides={"v_range": (1.0, 1.0)}, progress=False,
                 margins=False, crosscheck=True)  # fmt: skip
+
+
+def test_heat_maps_share_one_colour_scale_across_controllers() -> None:
+    """An 8° phase margin and a 45° one must not look alike: every panel of a heat map uses
+    the range of the finite values over all controllers."""
+    import matplotlib.pyplot as plt
+
+    from studies.compare_plots import grid_heatmap_plot
+
+    grids = {name: audit_grid(get_controller(name), [20.0, 40.0], [0.5, 1.0], [5.0])
+             for name in ("lqg", "case2")}  # fmt: skip
+    fig, axes = grid_heatmap_plot(grids, "phase_margin_deg")
+    images = [ax.images[0] for ax in axes.flat if ax.images]
+    assert len(images) == 2
+    values = [
+        min(p.phase_margin_deg for p in g.points if p.v == v and p.mu == mu)
+        for g in grids.values() for v in (20.0, 40.0) for mu in (0.5, 1.0)
+    ]  # fmt: skip
+    finite = [x for x in values if np.isfinite(x)]
+    for im in images:
+        assert im.get_clim() == pytest.approx((min(finite), max(finite)))
+    plt.close(fig)

@@ -64,7 +64,12 @@ default:
     # steps) and dropped: the reference's 64-64 ReLU actor with the loss in every 25th actor
     # step: worst disk alpha 1.30 and PM 70 deg at its linearization, but ||H|| 10.4 x bound
     # (17) and a linearization that parts from the policy at 0.03 % of the nominal step (a
-    # ReLU net is linear only for tiny inputs; the loss did not shape it).
+    # ReLU net is linear only for tiny inputs; the loss did not shape it). Also tried (seed 0,
+    # 100k steps, 732 s): delta_max 0.5 with log_std_init -5.6 (the same exploration in
+    # radians), so that tanh works nearer its linear part: the linearization then holds to
+    # 74 % of the nominal step and the margins measured in the env agree with the linear ones
+    # within 2.3 % at 24/24 points (1 % and 100 % excitation), but one episode with mu steps
+    # peaks at 0.152 m (> 0.15 m), so 0.25 rad stays.
     n_envs: 4
     steps: !!float 1.0e5
     eval_freq: 10000
