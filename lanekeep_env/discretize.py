@@ -112,7 +112,7 @@ def step_matrix(
     v : float
         Speed [m/s] held over the step.
     mu : float
-        Road adhesion in (0, 1].
+        Road adhesion in [0.05, 1] (params.MU_RANGE).
     bandwidth_hz : float
         Actuator -3 dB bandwidth [Hz] (eq. 8).
     dt : float

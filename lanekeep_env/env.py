@@ -184,7 +184,7 @@ def _option_step(name: str, value: Any) -> int:
 
 def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Episode:
     """``ep`` with fields replaced from ``reset(options=...)``, each validated: finite and
-    in :data:`OPTION_RANGES` (``mu0`` and ``mu_events`` in (0, 1], event steps >= 1,
+    in :data:`OPTION_RANGES` (``mu0`` and ``mu_events`` in MU_RANGE, event steps >= 1,
     ``road`` a known road type); a ``ValueError`` names the option."""
     if not options:
         return ep

@@ -205,7 +205,7 @@ class OperatingPoint:
     v : float
         Speed [m/s], > 0.
     mu : float
-        Road adhesion factor in (0, 1].
+        Road adhesion factor in :data:`MU_RANGE`.
     """
 
     v: float = 40.0

@@ -83,7 +83,7 @@ def single_track_matrices(
     v : float
         Speed [m/s], > 0.
     mu : float
-        Road adhesion in (0, 1].
+        Road adhesion in [0.05, 1] (params.MU_RANGE).
     vehicle : VehicleParams, optional
         Car parameters; Table 1 by default.
 

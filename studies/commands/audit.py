@@ -25,15 +25,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("controller", metavar="CONTROLLER", help="registered controller name")
     p.add_argument(
         "--v", type=float_list, default=None,
-        help="speeds [m/s], comma-separated, each > 0 (default 10,15,...,40)",
+        help="speeds [m/s], comma-separated, each in 1-150 (default 10,15,...,40)",
     )  # fmt: skip
     p.add_argument(
         "--mu", type=float_list, default=None,
-        help="road adhesion values in (0, 1], comma-separated (default 0.5,0.6,...,1.0)",
+        help="road adhesion values in [0.05, 1], comma-separated (default 0.5,0.6,...,1.0)",
     )  # fmt: skip
     p.add_argument(
         "--actuator-hz", dest="actuator_hz", type=float_list, default=None,
-        help="actuator -3 dB bandwidths [Hz], comma-separated, each > 0 (default 5,10)",
+        help="actuator -3 dB bandwidths [Hz], comma-separated, each in 1-50 (default 5,10)",
     )  # fmt: skip
     p.add_argument(
         "--d-s", dest="d_s", type=float, default=None,

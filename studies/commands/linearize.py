@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--mu",
         type=float,
         default=1.0,
-        help="road adhesion in (0, 1] of the plant point: trim offset, validity and the "
+        help="road adhesion in [0.05, 1] of the plant point: trim offset, validity and the "
         "exported loop (default 1)",
     )
     p.add_argument(

@@ -25,12 +25,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="registered controller name (see `lanekeep controllers`) or a run directory",
     )  # fmt: skip
     p.add_argument("--v", type=float_list, default=[40.0],
-                   help="speeds [m/s], comma-separated, each > 0 (default 40)")  # fmt: skip
+                   help="speeds [m/s], comma-separated, each in 1-150 (default 40)")  # fmt: skip
     p.add_argument("--mu", type=float_list, default=[0.5, 1.0],
-                   help="adhesion values in (0, 1], comma-separated (default 0.5,1)")  # fmt: skip
+                   help="adhesion values in [0.05, 1], comma-sep. (default 0.5,1)")  # fmt: skip
     p.add_argument(
         "--actuator-hz", dest="actuator_hz", type=float_list, default=[5.0, 10.0],
-        help="actuator -3 dB bandwidths [Hz], comma-separated, each > 0 (default 5,10)",
+        help="actuator -3 dB bandwidths [Hz], comma-separated, each in 1-50 (default 5,10)",
     )  # fmt: skip
     p.add_argument(
         "--excitation", type=float_list, default=[0.01, 1.0],

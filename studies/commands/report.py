@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fix the evaluation speed [m/s] (default: the scenario's range)",
     )
     p.add_argument("--v", type=float_list, default=None, help="audit speeds [m/s], e.g. 10,20,40")
-    p.add_argument("--mu", type=float_list, default=None, help="audit adhesions in (0, 1]")
+    p.add_argument("--mu", type=float_list, default=None, help="audit adhesions in [0.05, 1]")
     p.add_argument(
         "--actuator-hz",
         dest="actuator_hz",
