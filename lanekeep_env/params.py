@@ -11,7 +11,8 @@ model, Table 1, 1986 Pontiac 6000 STE):
 - ``v``    speed [m/s], measured, > 0
 
 Physical ranges, each defined once here and checked wherever the parameter enters (CLI,
-env, API): :data:`V_RANGE`, :data:`MU_RANGE`, :data:`ACTUATOR_HZ_RANGE`.
+env, API): :data:`V_RANGE`, :data:`MU_RANGE`, :data:`ACTUATOR_HZ_RANGE`, :data:`D_S_RANGE`,
+:data:`D_T_RANGE`.
 - ``d_s``  distance of the displacement sensor S ahead of the CG [m] ("look-ahead")
 - ``d_t``  distance of the optional tail sensor T behind the CG [m]
 """
@@ -23,6 +24,8 @@ from dataclasses import dataclass, fields
 
 __all__ = [
     "ACTUATOR_HZ_RANGE",
+    "D_S_RANGE",
+    "D_T_RANGE",
     "MU_RANGE",
     "V_RANGE",
     "ActuatorParams",
@@ -61,6 +64,12 @@ V_RANGE = (1.0, 150.0)
 MU_RANGE = (0.05, 1.0)
 #: steering-actuator -3 dB bandwidths [Hz] (the paper: 5-10 Hz)
 ACTUATOR_HZ_RANGE = (1.0, 50.0)
+#: front sensor S ahead of the CG [m] (negative: behind it, for eq. 7; the paper's virtual
+#: look-aheads reach 16.9 m and its figures 30 m)
+D_S_RANGE = (-10.0, 30.0)
+#: tail sensor T behind the CG [m], for the analysis (V_T(d_T) = V_S(-d_T), so a negative
+#: d_T is a sensor ahead); the env's tail sensor is a real one, 0-10 m behind (scenarios)
+D_T_RANGE = (-30.0, 30.0)
 
 
 def _in_range(value: float, lo: float, hi: float) -> bool:
@@ -158,10 +167,11 @@ class SensorGeometry:
     d_t: float = 2.84
 
     def __post_init__(self) -> None:
-        for name in ("d_s", "d_t"):
+        for name, (lo, hi) in (("d_s", D_S_RANGE), ("d_t", D_T_RANGE)):
             value = float(getattr(self, name))
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite distance [m], got {value!r}")
+            if not _in_range(value, lo, hi):
+                raise ValueError(f"{name} (sensor distance [m]) must lie in [{lo:g}, {hi:g}] m, "
+                                 f"got {value!r}")  # fmt: skip
             object.__setattr__(self, name, value)
 
 

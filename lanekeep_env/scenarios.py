@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .controller import SIGNALS
-from .params import ACTUATOR_HZ_RANGE, MU_RANGE, V_RANGE
+from .params import ACTUATOR_HZ_RANGE, D_S_RANGE, MU_RANGE, V_RANGE
 from .requirements import REQUIREMENTS
 from .road import ROAD_TYPES
 from .signals import signal as _signal
@@ -261,8 +261,8 @@ class Scenario:
             f"event_time_range (within the episode: episode_steps {self.episode_steps} x dt "
             f"{self.dt:g} s = {duration:g} s)", self.event_time_range, 0, duration))  # fmt: skip
         s(self, "dy0_max", _num("dy0_max", self.dy0_max, 0.0, 0.5))
-        s(self, "d_s", _num("d_s", self.d_s, -10.0, 30.0))
-        s(self, "d_t", _num("d_t", self.d_t, 0.0, 10.0))
+        s(self, "d_s", _num("d_s", self.d_s, *D_S_RANGE))
+        s(self, "d_t", _num("d_t", self.d_t, 0.0, 10.0))  # a real sensor behind the CG
         s(self, "delta_max", _num("delta_max", self.delta_max, 0.0, 0.6, lo_open=True))
         s(self, "delta_rate_max", _num("delta_rate_max", self.delta_rate_max, 0, math.inf,
                                        lo_open=True))  # fmt: skip
