@@ -11,4 +11,4 @@ rm -rf runs/demo
 mkdir -p runs/demo
 .venv/bin/lanekeep train --algo ppo --preset robust --seed 0 --out runs/demo/ppo_robust
 .venv/bin/lanekeep report runs/demo/ppo_robust case1 case2 vla3 lqg --eval-v 40 --out runs/demo/report
-echo "open runs/demo/report/report.md"
+echo "open runs/demo/report/report.html (or report.md)"
