@@ -80,27 +80,36 @@ def _save_checkpoint(model, run_dir: Path, wall_time_s: float, keep: int | None 
     return final
 
 
-def _truncate_log(path: Path, steps: int) -> None:
-    """Drop the rows of a CSV log written after ``steps`` (they belong to lost progress)."""
+def _truncate_log(path: Path, steps: int, column: str | None = None) -> None:
+    """Drop the rows of a CSV log written after ``steps`` (they belong to lost progress).
+
+    ``column`` names the step column (default: the first); rows without a number there
+    (SB3's ``progress.csv`` leaves cells empty) count as step -1 and are kept.
+    """
     if not path.exists():
         return
     lines = path.read_text().splitlines(keepends=True)
     if not lines:
         path.unlink()
         return
-    keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and int(ln.split(",")[0]) <= steps]
-    tmp = path.with_suffix(".tmp")
+    header = lines[0].rstrip("\n").split(",")
+    if column is not None and column not in header:
+        return
+    col = 0 if column is None else header.index(column)
+
+    def step(line: str) -> float:
+        cells = line.rstrip("\n").split(",")
+        try:
+            return float(cells[col])
+        except (IndexError, ValueError):
+            return -1.0
+
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and step(ln) <= steps]
+    if len(keep) == len(lines):
+        return
+    tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text("".join(keep))
     tmp.replace(path)
-
-
-def _csv_float(line: str, col: int) -> float:
-    """Column ``col`` of a CSV line as a number (-1 when absent or empty)."""
-    cells = line.rstrip("\n").split(",")
-    try:
-        return float(cells[col])
-    except (IndexError, ValueError):
-        return -1.0
 
 
 def _truncate_tensorboard(tb: Path, steps: int) -> None:
@@ -125,18 +134,7 @@ def _truncate_tensorboard(tb: Path, steps: int) -> None:
             writer.flush()
         tmp.replace(f)
     for f in tb.rglob("progress.csv"):
-        lines = f.read_text().splitlines(keepends=True)
-        if not lines:
-            continue
-        header = lines[0].rstrip("\n").split(",")
-        if "time/total_timesteps" not in header:
-            continue
-        col = header.index("time/total_timesteps")
-        kept = [lines[0]] + [ln for ln in lines[1:] if _csv_float(ln, col) <= steps]
-        if len(kept) != len(lines):
-            tmp = f.with_name(".progress.csv.tmp")
-            tmp.write_text("".join(kept))
-            tmp.replace(f)
+        _truncate_log(f, steps, "time/total_timesteps")
 
 
 class TrainingInterrupted(KeyboardInterrupt):

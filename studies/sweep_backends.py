@@ -184,19 +184,31 @@ def _worker_environ() -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------- local
-def _run_one(spec_data: dict, sweep_dir: str, cell_data: dict) -> int:
-    """Run one cell in this worker: 0 done, 1 error (traceback in ``error.log``), 128 +
-    signal when interrupted."""
+def _logged_run(spec_data: dict, sweep_dir: str, cell_data: dict) -> dict:
+    """:func:`run_cell`, keeping the traceback of a failure in the cell's ``error.log``
+    (and removing an old one on success); both backends run cells through it."""
     d = Path(sweep_dir) / "cells" / cell_data["id"]
     try:
-        run_cell(spec_data, sweep_dir, cell_data)
-    except KeyboardInterrupt as exc:
-        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+        info = run_cell(spec_data, sweep_dir, cell_data)
+    except KeyboardInterrupt:
+        raise
     except Exception:
         d.mkdir(parents=True, exist_ok=True)
         (d / "error.log").write_text(traceback.format_exc())
-        return 1
+        raise
     (d / "error.log").unlink(missing_ok=True)
+    return info
+
+
+def _run_one(spec_data: dict, sweep_dir: str, cell_data: dict) -> int:
+    """Run one cell in this worker: 0 done, 1 error (traceback in ``error.log``), 128 +
+    signal when interrupted."""
+    try:
+        _logged_run(spec_data, sweep_dir, cell_data)
+    except KeyboardInterrupt as exc:
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    except Exception:
+        return 1
     return 0
 
 
@@ -290,21 +302,6 @@ def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: 
 
 
 # --------------------------------------------------------------------------- ray
-def _ray_cell(spec_data: dict, sweep_dir: str, cell_data: dict) -> dict:
-    """The Ray task: one cell, its traceback kept in ``error.log`` as the local backend does."""
-    d = Path(sweep_dir) / "cells" / cell_data["id"]
-    try:
-        info = run_cell(spec_data, sweep_dir, cell_data)
-    except KeyboardInterrupt:
-        raise
-    except BaseException:
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "error.log").write_text(traceback.format_exc())
-        raise
-    (d / "error.log").unlink(missing_ok=True)
-    return info
-
-
 def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
             display: SweepDisplay, address: str | None = None) -> Outcome:  # fmt: skip
     """Run ``cells`` as Ray tasks (1 CPU each): on the cluster at ``address``, else on a new
@@ -325,7 +322,7 @@ def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: in
         if address is None:
             kw["num_cpus"] = workers
         ray.init(address=address, **kw)
-    task = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
+    task = ray.remote(num_cpus=1, max_retries=0)(_logged_run)
     outcome = Outcome()
     refs = {}
     try:

@@ -175,7 +175,8 @@ def test_exactly_linear_policy_is_the_pd_controller(pd_policy):
 
 
 def test_audit_margins_of_linear_policy_equal_the_classical_controller(pd_policy):
-    audit = pytest.importorskip("studies.audit")
+    from studies import audit
+
     lin = linearize(pd_policy, V)
     ctrl = _known_pd(pd_policy)
     a = audit.audit_point(ctrl, V, 1.0, 10.0, K=lin.controller)

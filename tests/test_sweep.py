@@ -247,7 +247,6 @@ def _results(out: Path) -> dict[str, tuple]:
 
 @pytest.mark.slow
 def test_issue_spec_on_both_backends_gives_the_same_cells(tmp_path: Path) -> None:
-    pytest.importorskip("ray")
     spec = _write_spec(tmp_path / "spec.yml", ISSUE_SPEC)
     t0 = time.monotonic()
     local = run_sweep(spec, tmp_path / "local", workers=2, progress=True, reps=500)
