@@ -206,7 +206,7 @@ class FixedSeedEvalCallback(BaseCallback):
     AUDIT_FIELDS = (
         "meets_requirement", "meets_loop_requirements", "stable_points", "points",
         "worst_disk_alpha", "worst_phase_margin_deg", "worst_gain_margin_up_db",
-        "worst_gain_margin_down_db", "least_damping", "worst_H_ratio",
+        "worst_gain_margin_down_db", "least_damping", "worst_H_ratio", "worst_step_action",
     )  # fmt: skip
 
     def __init__(
@@ -260,7 +260,15 @@ class FixedSeedEvalCallback(BaseCallback):
         self._next = (int(self.model.num_timesteps) // self.eval_freq + 1) * self.eval_freq
         if self.log_path.exists():
             with self.log_path.open() as fh:
-                rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+                reader = csv.DictReader(fh)
+                rows = [{k: float(v) for k, v in r.items()} for r in reader]
+                header = tuple(reader.fieldnames or ())
+            if header and header != self.fields:
+                # a run written before a column was added: keep the file's columns
+                missing = sorted(set(header) - set(self.fields))
+                if missing or header[0] != "steps":
+                    raise ValueError(f"{self.log_path}: unexpected columns {missing or header}")
+                self.fields = header
             if rows:
                 self.best_row = max(rows, key=self._key)
                 self.best_key = self._key(self.best_row)

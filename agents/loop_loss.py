@@ -39,7 +39,20 @@ Penalties (:func:`loop_penalty`)
     ``disk``: ``(alpha_min - alpha) / alpha_min``; ``damping``: ``(zeta_min - zeta) /
     zeta_min``; ``H``: ``H_ratio - H_ratio_max``; ``phase``: ``(pm_min - pm) / pm_min``;
     ``gain``: ``(gm_min_db - gm_db) / gm_min_db`` for the upper margin and the same for the
-    lower one (``-20 log10 gm_down``). Summed over the points (the worst point dominates).
+    lower one (``-20 log10 gm_down``); ``step_action``: ``(step_action - step_action_max) /
+    step_action_max`` above 0. Summed over the points (the worst point dominates).
+Nominal-step action (``step_action``)
+    The peak ``max_k |a* + K dxi_k / delta_max|`` of the linearized policy's normalized
+    action (trim ``a*`` included) over the first ``step_horizon_s`` of the linear closed
+    loop's response to the nominal curvature step ``0.2 g / v^2`` (eq. 10), from rest at the
+    operating point (state matrix above; the step enters the plant and the ``rho_ref``
+    signal). It measures how far the nominal step drives the policy from its operating
+    point in the units of its squash or clip: a ``tanh`` squash (SAC) departs from its
+    linearization by ``1 - tanh(x)/x`` at an excursion ``x`` of its argument (10 % at
+    ``x = 0.57``, near zero trim ``x`` is the normalized action), a clip (PPO) acts from
+    ``|a| = 1``. Its penalty (weight 0 unless a preset asks) keeps the nominal step inside
+    the range where the linearization, and so the audit, describes the policy
+    (:mod:`agents.validity`).
 """
 
 from __future__ import annotations
@@ -75,8 +88,12 @@ __all__ = [
     "policy_gain",
 ]
 
-_TARGET_KEYS = ("rho_max", "alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db")
-_WEIGHT_KEYS = ("stability", "disk", "damping", "H", "phase", "gain")
+_TARGET_KEYS = ("rho_max", "alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db",
+                "step_action_max")  # fmt: skip
+_WEIGHT_KEYS = ("stability", "disk", "damping", "H", "phase", "gain", "step_action")
+#: Requirement keys of the checkpoint choice; ``step_action_max`` is optional (no default).
+_REQUIREMENT_KEYS = ("alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db",
+                     "step_action_max")  # fmt: skip
 #: Least closed-loop damping the training asks [-]: a fixed stand-in for the audit's
 #: speed-dependent requirement (the open-loop car's D_p of eq. 22, ``Requirements`` notes).
 ZETA_MIN = 0.3
@@ -101,9 +118,11 @@ def default_requirements() -> dict[str, float]:
 
 def default_targets() -> dict[str, float]:
     """The default training targets: :func:`default_requirements` plus
-    :data:`TARGET_HEADROOM`, and the spectral-radius bound ``rho_max`` 0.995."""
+    :data:`TARGET_HEADROOM`, the spectral-radius bound ``rho_max`` 0.995 and the nominal
+    step's peak action ``step_action_max`` 1 (the clip; its weight is 0 by default)."""
     req = default_requirements()
-    return {"rho_max": 0.995, **{k: req[k] + TARGET_HEADROOM[k] for k in req}}
+    return {"rho_max": 0.995, "step_action_max": 1.0,
+            **{k: req[k] + TARGET_HEADROOM[k] for k in req}}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -117,10 +136,11 @@ class LoopSpec:
     targets : dict
         ``rho_max`` (closed-loop spectral radius bound, < 1), ``alpha_min`` (disk margin),
         ``zeta_min`` (least closed-loop damping), ``H_ratio_max`` (``||H|| / bound``),
-        ``pm_min_deg`` [deg], ``gm_min_db`` [dB].
+        ``pm_min_deg`` [deg], ``gm_min_db`` [dB], ``step_action_max`` (peak normalized
+        action of the nominal step, module docstring).
     weights : dict
         Weight of each penalty (``stability``, ``disk``, ``damping``, ``H``, ``phase``,
-        ``gain``), >= 0.
+        ``gain``, ``step_action``; the last 0 by default), >= 0.
     mode : str
         ``"augment"``: the loop loss is added to the actor loss of SB3's own optimizer
         steps (every ``every``-th step its gradient, times ``coef``, clipped to
@@ -160,7 +180,8 @@ class LoopSpec:
         ``gm_min_db`` up and down, disk alpha >= ``alpha_min``, least damping >= ``zeta_min``,
         ``||H|| / bound <= H_ratio_max`` (defaults: :func:`default_requirements`, the
         PM, GM and disk margin of ``REQUIREMENTS``, damping :data:`ZETA_MIN`,
-        ||H|| <= bound (17)).
+        ||H|| <= bound (17)); optional ``step_action_max``: the nominal step's peak
+        normalized action at most this at every point.
         The default ``targets`` are these plus :data:`TARGET_HEADROOM`
         (:func:`default_targets`).
     n_omega : int
@@ -168,6 +189,11 @@ class LoopSpec:
     damping_band_fraction : float
         Poles up to this fraction of the actuator bandwidth count for the damping (the
         audit's, ``Requirements.damping_band_fraction``).
+    step_horizon_s : float
+        Length of the nominal step response of ``step_action`` [s]. The peak comes from
+        the curvature feedforward within a few samples of the step (robust PPO at
+        v = 40, mu = 1, 5 Hz: 0.083 rad 0.06 s after the step, 0.010 rad in the steady
+        curve); each second costs about 10 ms per loss evaluation at 12 plants.
     """
 
     v: tuple[float, ...] = (40.0,)
@@ -176,6 +202,7 @@ class LoopSpec:
     targets: Mapping[str, float] = field(default_factory=default_targets)
     weights: Mapping[str, float] = field(default_factory=lambda: {
         "stability": 10.0, "disk": 1.0, "damping": 1.0, "H": 1.0, "phase": 1.0, "gain": 1.0,
+        "step_action": 0.0,
     })  # fmt: skip
     requirements: Mapping[str, float] = field(default_factory=default_requirements)
     mode: str = "augment"
@@ -190,6 +217,7 @@ class LoopSpec:
     learning_rate: float = 3e-4
     n_omega: int = 1500
     damping_band_fraction: float = REQUIREMENTS.damping_band_fraction
+    step_horizon_s: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v", tuple(check_v(x) for x in self.v))
@@ -206,7 +234,7 @@ class LoopSpec:
             for k, x in table.items():
                 if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
                     raise ValueError(f"loop.{name}.{k} must be a finite number >= 0, got {x!r}")
-        req_keys = ("alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db")
+        req_keys = _REQUIREMENT_KEYS
         unknown = sorted(set(self.requirements) - set(req_keys))
         if unknown:
             raise ValueError(f"loop.requirements: unknown key(s) {unknown}; allowed: "
@@ -220,8 +248,11 @@ class LoopSpec:
         w = {**LoopSpec.__dataclass_fields__["weights"].default_factory(), **self.weights}
         if not 0 < t["rho_max"] < 1:
             raise ValueError(f"loop.targets.rho_max must lie in (0, 1), got {t['rho_max']}")
-        for k in ("alpha_min", "zeta_min", "pm_min_deg", "gm_min_db"):
+        for k in ("alpha_min", "zeta_min", "pm_min_deg", "gm_min_db", "step_action_max"):
             check_positive(f"loop.targets.{k}", t[k])
+        if "step_action_max" in req:
+            check_positive("loop.requirements.step_action_max", req["step_action_max"])
+        check_positive("loop.step_horizon_s", self.step_horizon_s)
         object.__setattr__(self, "targets", t)
         object.__setattr__(self, "weights", w)
         check_positive("loop.coef", self.coef)
@@ -321,12 +352,13 @@ class LoopModel:
             Pd = np.zeros((len(self.omega), S), complex)
             Pr = np.zeros((len(self.omega), S), complex)
             Cs = np.zeros((S, P.nstates))
+            Dr = np.zeros((S, 1))  # the signals' direct response to rho_ref
             for j, s in enumerate(sig):
                 if s in FEEDBACK_INPUTS:
                     Pd[:, j], Pr[:, j] = Pf[:, out[s], 0], Pf[:, out[s], 1]
-                    Cs[j] = P.C[out[s]]
+                    Cs[j], Dr[j, 0] = P.C[out[s]], P.D[out[s], 1]
                 elif s == "rho_ref":
-                    Pr[:, j] = 1.0
+                    Pr[:, j], Dr[j, 0] = 1.0, 1.0
             self.plants.append({
                 "point": (v, mu, hz),
                 "Pd": torch.as_tensor(Pd, dtype=c128), "Pr": torch.as_tensor(Pr, dtype=c128),
@@ -334,9 +366,12 @@ class LoopModel:
                 "dyS_r": torch.as_tensor(Pf[:, out["dy_S"], 1], dtype=c128),
                 "Ap": torch.as_tensor(P.A, dtype=f64), "Bd": torch.as_tensor(P.B[:, :1], dtype=f64),
                 "Cs": torch.as_tensor(Cs, dtype=f64),
+                "Br": torch.as_tensor(P.B[:, 1:2], dtype=f64), "Dr": torch.as_tensor(Dr, dtype=f64),
+                "rho_nominal": REQUIREMENTS.rho_ref_max(v),
                 "bound": REQUIREMENTS.bound17(v),
                 "band": spec.damping_band_fraction * 2 * math.pi * hz,
             })  # fmt: skip
+        self.step_samples = max(1, round(spec.step_horizon_s / dt))
 
 
 def _interp_crossings(x: Any):
@@ -389,7 +424,32 @@ def _eig_metrics(A, dt: float, band: float):
     return rho, -sj.real / torch.abs(sj)
 
 
-def loop_metrics(model: LoopModel, K) -> list[dict[str, Any]]:
+def _step_action_peaks(model: LoopModel, K, A_cl: list, a_star: float):
+    """``step_action`` of the module docstring at every plant (closed-loop state matrices
+    ``A_cl``, stacked: one batched recursion over the horizon)."""
+    import torch
+
+    KC, KD = K @ model.C_o, K @ model.D_oy
+    A = torch.stack(A_cl)
+    B, C, D = [], [], []
+    for p in model.plants:
+        KDr = KD @ p["Dr"]  # (1, 1)
+        B.append(p["rho_nominal"] * torch.cat(
+            [p["Br"] + p["Bd"] @ KDr, model.B_oy @ p["Dr"] + model.B_od @ KDr], dim=0))  # fmt: skip
+        C.append(torch.cat([KD @ p["Cs"], KC], dim=1))
+        D.append(p["rho_nominal"] * KDr)  # fmt: skip
+    B, C, D = torch.stack(B), torch.stack(C), torch.stack(D)
+    x = torch.zeros_like(B)
+    peak = torch.zeros((len(A_cl),), dtype=torch.float64)
+    delta_max = float(model.builder.delta_max)
+    for _ in range(model.step_samples):
+        a = torch.abs(a_star + ((C @ x) + D)[:, 0, 0] / delta_max)
+        peak = torch.maximum(peak, a)
+        x = A @ x + B
+    return peak
+
+
+def loop_metrics(model: LoopModel, K, a_star: float = 0.0) -> list[dict[str, Any]]:
     """The metrics of the module docstring at every training plant, as torch scalars.
 
     Parameters
@@ -398,6 +458,9 @@ def loop_metrics(model: LoopModel, K) -> list[dict[str, Any]]:
     K : torch.Tensor (dim,)
         ``delta_max * d a / d o`` [rad per observation unit], float64, possibly carrying a
         graph to the weights.
+    a_star : float
+        The policy's normalized action at the operating point (its trim), for
+        ``step_action``.
     """
     import torch
 
@@ -409,7 +472,7 @@ def loop_metrics(model: LoopModel, K) -> list[dict[str, Any]]:
     KC = K @ model.C_o
     KD = K @ model.D_oy
     dt = model.dt
-    out = []
+    out, A_cl = [], []
     for p in model.plants:
         L = -(Cy * p["Pd"]).sum(dim=1)
         onepL = 1.0 + L
@@ -425,6 +488,7 @@ def loop_metrics(model: LoopModel, K) -> list[dict[str, Any]]:
             torch.cat([model.B_oy @ p["Cs"] + model.B_od @ KDC, model.A_o + model.B_od @ KC],
                       dim=1),
         ], dim=0)  # fmt: skip
+        A_cl.append(A)
         rho, min_damping = _eig_metrics(A, dt, p["band"])
         # margins from the frequency response (log-linear interpolation)
         g = torch.log(torch.abs(L))
@@ -451,6 +515,8 @@ def loop_metrics(model: LoopModel, K) -> list[dict[str, Any]]:
             "disk_alpha": alpha, "H_ratio": H_ratio, "min_damping": min_damping,
             "phase_margin_deg": pm, "gain_margin_up": gm_up, "gain_margin_down": gm_down,
         })  # fmt: skip
+    for m, peak in zip(out, _step_action_peaks(model, K, A_cl, float(a_star)), strict=True):
+        m["step_action"] = peak
     return out
 
 
@@ -481,6 +547,10 @@ def loop_penalty(metrics: Sequence[Mapping[str, Any]], spec: LoopSpec):
         if _f(m["gain_margin_down"]) > 0:
             down_db = -20 * torch.log10(m["gain_margin_down"])
             terms["gain"] = terms["gain"] + relu((gmin - down_db) / gmin) ** 2
+        if "step_action" in m and w["step_action"] > 0:
+            amax = t["step_action_max"]
+            terms["step_action"] = terms["step_action"] + relu(
+                (m["step_action"] - amax) / amax) ** 2  # fmt: skip
     total = sum(w[k] * terms[k] for k in _WEIGHT_KEYS)
     return total, {k: _f(v) for k, v in terms.items()}
 

@@ -93,9 +93,9 @@ class LoopRegularizer:
         mean, var, clip, eps = self._stats()
         out = []
         for lm, o_star in self.models:
-            K, _ = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
-                               self.delta_max, create_graph=create_graph)  # fmt: skip
-            out += loop_metrics(lm, K)
+            K, a_star = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
+                                    self.delta_max, create_graph=create_graph)  # fmt: skip
+            out += loop_metrics(lm, K, a_star)
         return out
 
     def loss(self, samples: np.ndarray | None = None):
@@ -106,9 +106,9 @@ class LoopRegularizer:
         mean, var, clip, eps = self._stats()
         ms, Ks = [], []
         for lm, o_star in self.models:
-            K, _ = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
-                               self.delta_max, create_graph=True)  # fmt: skip
-            ms += loop_metrics(lm, K)
+            K, a_star = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
+                                    self.delta_max, create_graph=True)  # fmt: skip
+            ms += loop_metrics(lm, K, a_star)
             Ks.append(K)
         loss, terms = loop_penalty(ms, self.spec)
         if samples is not None and self.spec.smoothness > 0:
@@ -218,12 +218,14 @@ def meets(summary: dict[str, float], requirements: dict[str, float]) -> bool:
         and summary["worst_disk_alpha"] >= r["alpha_min"]
         and summary["least_damping"] >= r["zeta_min"]
         and summary["worst_H_ratio"] <= r["H_ratio_max"]
+        and summary.get("worst_step_action", 0.0) <= r.get("step_action_max", math.inf)
     )
 
 
 def audit_summary(metrics) -> dict[str, float]:
     """Worst values over the points: stable count, disk alpha, phase margin [deg], gain
-    margins [dB], least damping, ||H|| / bound (the checkpoint score is the worst alpha)."""
+    margins [dB], least damping, ||H|| / bound, the largest nominal-step action
+    (``step_action``; the checkpoint score is the worst alpha)."""
 
     def f(x) -> float:
         return float(x.detach()) if hasattr(x, "detach") else float(x)
@@ -241,6 +243,8 @@ def audit_summary(metrics) -> dict[str, float]:
              else -math.inf for m in stable), default=0.0),
         "least_damping": min((f(m["min_damping"]) for m in stable), default=0.0),
         "worst_H_ratio": max((f(m["H_ratio"]) for m in stable), default=math.inf),
+        "worst_step_action": max((f(m["step_action"]) for m in stable if "step_action" in m),
+                                 default=math.inf),
     }  # fmt: skip
     if len(stable) < len(metrics):
         worst["worst_disk_alpha"] = 0.0

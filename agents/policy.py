@@ -178,6 +178,9 @@ class LearnedController(Controller):
         self.inputs = tuple(self.policy.builder.signals)
         #: The sensor positions the policy was trained with (analyses place S and T there).
         self.required_geometry = SensorGeometry(d_s=self.policy.d_s, d_t=self.policy.d_t)
+        #: Its command clip (PPO's action clip; a tanh squash reaches it only in float
+        #: rounding, deep in saturation).
+        self.output_limit = float(self.policy.delta_max)
         self._started = False
         self._last = 0.0
         self._lti_cache: dict[float, ct.StateSpace] = {}

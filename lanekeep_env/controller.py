@@ -82,9 +82,13 @@ class Controller(ABC):
     sources : dict
         Where each parameter comes from (paper section / equation, or the stated criterion
         it was chosen by).
+    output_limit : float or None
+        The command [rad] at which the controller's own output saturates (a learned
+        policy's output clip ``delta_max``), or None if it has none.
     """
 
     name: str = "controller"
+    output_limit: float | None = None
     inputs: tuple[str, ...] = ("dy_S",)
     required_geometry: SensorGeometry | None = None
     parameters: Mapping[str, object] = MappingProxyType({})  # read-only default

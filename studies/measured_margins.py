@@ -38,8 +38,14 @@ Decay (the stability criterion)
     ``T/2`` the faster modes have died out and the slowest (the one that crosses at a
     margin) dominates both late windows, so the last
     condition asks its growth rate to be below ``ln(decay_ratio) / (T/2)``: with
-    ``decay_ratio = 0.99`` that bias is under 1e-3 1/s for the horizons here, and a limit
-    cycle (an unstable linear loop bounded by a saturating policy) does not decay.
+    ``decay_ratio = 0.99`` that bias is under 1e-3 1/s for the horizons here. A limit
+    cycle (an unstable linear loop bounded by a saturating policy) reached from a larger
+    start shrinks towards its amplitude and can pass that ratio (measured: the speed-scheduled
+    robust PPO at v = 40, mu = 0.9, 5 Hz, k = 3.83 > the linear margin 3.35, a 0.097 m
+    oscillation on its 0.1 rad clip, last window 1 % below the middle one). So a loop whose
+    controller output reaches its own limit (:attr:`Controller.output_limit`, a policy's
+    clip) in the last window does not decay either: a decayed response is back in the
+    range where the policy is its linear law, at a 1 % pulse far from the clip.
 Horizon and window
     Long enough for the slowest mode the linear audit reports and for the slowest
     oscillation that can go unstable: ``T = max(settle_factor / sigma_min, n_periods * P)``
@@ -278,7 +284,8 @@ def simulate(
     geometry: SensorGeometry | None = None,
     limits: bool = False,
     base: Scenario | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    commands: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Run ``len(gains)`` perturbed closed loops side by side in the batched env.
 
     Parameters
@@ -295,6 +302,8 @@ def simulate(
         Simulated time [s].
     substeps : int
         Env steps per control period (the env runs at ``dt / substeps``).
+    commands : bool
+        Also return the controller's own outputs.
 
     Returns
     -------
@@ -302,6 +311,9 @@ def simulate(
         True ``dy_S`` [m] of each loop at the control instants ``0, dt, ..., horizon``.
     alive : ndarray of bool (n,)
         The car stayed on the road (no lane departure) for the whole horizon.
+    u : ndarray (n, ticks + 1)
+        With ``commands``: the controller's output [rad] at each control instant (before
+        the gain and the delay; the last column is 0).
     """
     from lanekeep_env.vector_env import LaneKeepVectorEnv
     from studies.resolve import controller_geometry
@@ -326,6 +338,7 @@ def simulate(
     )  # fmt: skip
     act = controller.batch(n, v=v, dt=dt)
     hist = np.zeros((n, ticks + 1))  # controller outputs, times k
+    u = np.zeros((n, ticks + 1)) if commands else None
     dy = np.empty((n, ticks + 1))
     alive = np.ones(n, dtype=bool)
     rows = np.arange(n)
@@ -334,7 +347,10 @@ def simulate(
         if i % M == 0:
             j = i // M
             dy[:, j] = info["dy_S"]
-            hist[:, j] = gains * act(info["measured"])
+            out = act(info["measured"])
+            hist[:, j] = gains * out
+            if u is not None:
+                u[:, j] = out
         src = (i - delays) // M
         a = np.where(src >= 0, hist[rows, np.maximum(src, 0)], 0.0) * scale
         np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
@@ -342,15 +358,22 @@ def simulate(
         alive &= ~term
     dy[:, ticks] = info["dy_S"]
     env.close()
-    return dy, alive & np.isfinite(dy).all(axis=1)
+    alive = alive & np.isfinite(dy).all(axis=1)
+    return (dy, alive, u) if commands else (dy, alive)
 
 
 def decays(
     dy: np.ndarray, alive: np.ndarray, dt: float, window_s: float, first_start_s: float,
-    decay_ratio: float,
+    decay_ratio: float, *, u: np.ndarray | None = None, output_limit: float | None = None,
 ) -> np.ndarray:  # fmt: skip
-    """The stability criterion of the module docstring, per row of ``dy`` (n, ticks + 1)."""
+    """The stability criterion of the module docstring, per row of ``dy`` (n, ticks + 1);
+    with the controller's outputs ``u`` (same shape) and its ``output_limit`` [rad], a row
+    whose ``|u|`` reaches the limit in the last window does not decay."""
     w = max(2, round(window_s / dt))
+    if u is not None and output_limit is not None:
+        # the last window of samples ending at the final state (u has no final command)
+        late = np.abs(u[:, -w - 1 : -1]) >= output_limit * (1 - 1e-9)
+        alive = alive & ~late.any(axis=1)
     k0 = round(first_start_s / dt)
     n = dy.shape[1]
     first = np.ptp(dy[:, k0 : k0 + w], axis=1)
@@ -486,10 +509,12 @@ def measure_point(
         pulse_s=st.pulse_s, geometry=geom, limits=st.limits, base=base,
     )  # fmt: skip
 
+    limit = getattr(controller, "output_limit", None)
+
     def run(gains, delays, substeps=1):
-        dy, alive = simulate(controller, v, mu, actuator_hz, gains, delays,
-                             substeps=substeps, **common)  # fmt: skip
-        return decays(dy, alive, dt, W, first_start, st.decay_ratio)
+        dy, alive, u = simulate(controller, v, mu, actuator_hz, gains, delays,
+                                substeps=substeps, commands=True, **common)  # fmt: skip
+        return decays(dy, alive, dt, W, first_start, st.decay_ratio, u=u, output_limit=limit)
 
     n = int(st.n_gains)
     d_max = min(max(st.delay_max_s, 2 * (lin.delay_margin_s or 0.0)), 5.0)

@@ -66,6 +66,17 @@ def _audit_values(p) -> dict[str, float]:
     }  # fmt: skip
 
 
+def _central_difference(loss, param, idx, h: float = 1e-6) -> float:
+    """``d loss / d param[idx]`` by central differences (the weight restored)."""
+    x0 = float(param.data[idx])
+    param.data[idx] = x0 + h
+    up = float(loss().detach())
+    param.data[idx] = x0 - h
+    down = float(loss().detach())
+    param.data[idx] = x0
+    return (up - down) / (2 * h)
+
+
 @pytest.fixture(scope="module")
 def tanh_pd():
     """The PD law behind a tanh unit: a nonlinear network whose Jacobian at o* is known."""
@@ -152,18 +163,74 @@ def test_loss_gradient_equals_finite_differences(tanh_pd):
     names = pol.builder.names
     checks = [(W, (0, names.index(n))) for n in ("dy_S[k]", "dy_S[k-1]", "delta[k-1]")]
     checks.append((A, (0, 0)))
-    h = 1e-6
     for param, idx in checks:
         g = float(param.grad[idx])
-        x0 = float(param.data[idx])
-        param.data[idx] = x0 + h
-        up = float(loss().detach())
-        param.data[idx] = x0 - h
-        down = float(loss().detach())
-        param.data[idx] = x0
-        fd = (up - down) / (2 * h)
+        fd = _central_difference(loss, param, idx)
         assert abs(fd) > 1e-6  # the weight matters
         assert g == pytest.approx(fd, rel=1e-4, abs=1e-8), idx
+
+
+@pytest.mark.parametrize("bias", [0.0, 0.2])
+def test_step_action_equals_the_forced_response_of_the_linear_loop(bias):
+    """``step_action`` (a torch recursion in the loss) against python-control's
+    ``forced_response`` of the linearization's closed loop (:func:`agents.validity.
+    linear_step_response`), the trim added: at every plant within 1e-6."""
+    from agents.linearize import linearize
+    from agents.validity import linear_step_response
+    from lanekeep_env.requirements import REQUIREMENTS
+
+    pol = reference_policy(W_PD, bias=bias, env=ENV_PD)
+    fn, kind = actor_forward(pol.model, "ppo")
+    K, a_star = policy_gain(fn, kind, operating_observation(pol, V), pol.obs_mean,
+                            pol.obs_var, pol.clip_obs, pol.epsilon, pol.delta_max)  # fmt: skip
+    assert a_star == pytest.approx(bias, abs=1e-7)
+    ms = loop_metrics(_model(pol), K, a_star)
+    lin = linearize(pol, V)
+    for m in ms:
+        _, mu, hz = m["point"]
+        r = linear_step_response(
+            lin, REQUIREMENTS.rho_ref_max(V), mu=mu, bandwidth_hz=hz, step_time=lin.dt,
+            duration=SPEC.step_horizon_s + lin.dt,
+        )  # fmt: skip
+        want = np.max(np.abs(a_star + r["delta"][1:] / pol.delta_max))
+        assert want > abs(a_star) + 1e-3  # the step moves the action
+        assert float(m["step_action"].detach()) == pytest.approx(want, rel=1e-6), m["point"]
+
+
+def test_step_action_penalty_and_its_gradient():
+    """The ``step_action`` term: the squared relative excess over ``step_action_max``,
+    summed over the points; its gradient against central differences (float64)."""
+    pol = reference_policy(W_PD, env=ENV_PD)
+    model = copy.deepcopy(pol.model)
+    model.policy.double()
+    fn, kind = actor_forward(model, "ppo")
+    o = operating_observation(pol, V)
+    lm = _model(pol)
+    zero = {k: 0.0 for k in ("stability", "disk", "damping", "H", "phase", "gain")}
+    peaks = [float(m["step_action"].detach()) for m in loop_metrics(lm, _gain(pol))]
+    amax = 0.5 * min(peaks)  # every point above the target
+    spec = LoopSpec(v=(V,), mu=SPEC.mu, actuator_hz=SPEC.actuator_hz, n_omega=SPEC.n_omega,
+                    weights={**zero, "step_action": 1.0},
+                    targets={"step_action_max": amax})  # fmt: skip
+
+    def loss() -> torch.Tensor:
+        K, a = policy_gain(fn, kind, o, pol.obs_mean, pol.obs_var, pol.clip_obs, pol.epsilon,
+                           pol.delta_max, dtype=torch.float64)  # fmt: skip
+        return loop_penalty(loop_metrics(lm, K, a), spec)[0]
+
+    got = loss()
+    want = sum(((x - amax) / amax) ** 2 for x in peaks)
+    assert float(got.detach()) == pytest.approx(want, rel=1e-5)
+    model.policy.zero_grad()
+    got.backward()
+    w = model.policy.action_net.weight
+    idx = (0, pol.builder.names.index("rho_ref[k]"))
+    g = float(w.grad[idx])
+    fd = _central_difference(loss, w, idx)
+    assert abs(fd) > 1e-3
+    assert g == pytest.approx(fd, rel=1e-5)
+    with pytest.raises(ValueError, match="step_action_max"):
+        LoopSpec(targets={"step_action_max": 0.0})
 
 
 def test_spec_validation():

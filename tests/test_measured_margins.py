@@ -141,6 +141,26 @@ def test_decay_criterion():
     assert not decays(dy, np.zeros(5, dtype=bool), 0.02, 6.0, 2.0, 0.99).any()
 
 
+def test_a_limit_cycle_on_the_policy_clip_shrinking_from_above_does_not_decay():
+    """An unstable loop bounded by the policy's output clip, reached from a larger start:
+    its amplitude shrinks towards the cycle's (0.1 m), fast enough for the window ratio.
+    Only the controller output reaching its limit in the last window tells it from a
+    decaying loop; a decaying loop whose clip acted early (not late) still decays."""
+    t = np.arange(0, 40, 0.02)
+    cycle = (0.1 + 0.02 * np.exp(-0.1 * t)) * np.sin(3 * t)
+    decay = np.exp(-0.05 * t) * np.sin(3 * t)
+    dy = np.stack([cycle, decay])
+    limit = 0.1
+    u = np.stack([np.clip(10 * cycle, -limit, limit),  # on the clip to the end
+                  np.clip(0.5 * decay, -limit, limit)])  # on the clip only early  # fmt: skip
+    u[:, -1] = 0.0  # simulate() has no command at the final instant
+    alive = np.ones(2, dtype=bool)
+    assert decays(dy, alive, 0.02, 4.0, 2.0, 0.99).tolist() == [True, True]  # the ratio alone
+    got = decays(dy, alive, 0.02, 4.0, 2.0, 0.99, u=u, output_limit=limit)
+    assert got.tolist() == [False, True]
+    assert decays(dy, alive, 0.02, 4.0, 2.0, 0.99, u=u, output_limit=None).tolist() == [True, True]
+
+
 def test_decay_floor_is_relative_to_the_offset_a_trim_settles_at():
     """A small pulse response riding on a large settled offset (a policy's trim) decays to
     the float32 rounding of that offset, not of the pulse: it counts as decayed; a growing

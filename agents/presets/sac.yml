@@ -55,23 +55,24 @@ default:
     # As PPO's robust preset: the actor is linear in the normalized observation (its mean
     # a = tanh(W o + b); the critics stay 64-64 MLPs), the loop loss added to every 5th actor
     # step (SAC takes 2 per vector step). Steering scale 0.25 rad (log_std_init -4.9 keeps
-    # the exploration in radians as -4.0 at 0.1 rad): at 0.1 rad (loss every 10th step,
-    # 150k steps) the loop targets were met from 20k steps on, but tanh bent the policy away
-    # from its linearization from 44 % of the nominal step, and after 110k steps the margins
-    # collapsed (PM < 0 at 120k). With 0.25 rad (seed 0, 100k steps): every evaluation meets
-    # the loop requirements, worst PM 44.9 deg, alpha 0.79, ||H|| 0.73 x bound, but the
-    # linearization holds only to 65 % of the nominal step (README). Tried (seed 0, 150k
-    # steps) and dropped: the reference's 64-64 ReLU actor with the loss in every 25th actor
-    # step: worst disk alpha 1.30 and PM 70 deg at its linearization, but ||H|| 10.4 x bound
-    # (17) and a linearization that parts from the policy at 0.03 % of the nominal step (a
-    # ReLU net is linear only for tiny inputs; the loss did not shape it). Also tried (seed 0,
-    # 100k steps, 732 s): delta_max 0.5 with log_std_init -5.6 (the same exploration in
-    # radians), so that tanh works nearer its linear part: the linearization then holds to
-    # 74 % of the nominal step and the margins measured in the env agree with the linear ones
-    # within 2.3 % at 24/24 points (1 % and 100 % excitation), but one episode with mu steps
-    # peaks at 0.152 m (> 0.15 m), so 0.25 rad stays.
+    # the exploration in radians as -4.0 at 0.1 rad). The step_action term keeps the
+    # linearized loop's nominal curvature step within |a| <= 0.4 (target; the checkpoint
+    # choice asks <= 0.5), where tanh is within 7.6 % of its linearization: without it
+    # (seed 0, 100k steps) the policy steered 0.18 rad into the nominal step (its linear
+    # law: |a| = 0.92) and the linearization held only to 65 % of that step; with it
+    # (100k steps, 758 s) to 154 %, with every evaluation meeting the loop requirements and
+    # the best at 60k steps, hence 60k steps here (the same evaluations up to there).
+    # Tried and dropped (seed 0): 0.1 rad (loss every 10th step, 150k steps): loop targets
+    # met from 20k steps on, linearization held to 44 %, margins collapsed after 110k
+    # (PM < 0 at 120k); the reference's 64-64 ReLU actor with the loss in every 25th actor
+    # step (150k steps): worst disk alpha 1.30 and PM 70 deg at its linearization, but
+    # ||H|| 10.4 x bound (17) and a linearization that parts from the policy at 0.03 % of
+    # the nominal step (a ReLU net is linear only for tiny inputs); delta_max 0.5 with
+    # log_std_init -5.6 (100k steps) and no step_action term: the policy steered 0.33 rad
+    # into the nominal step, the linearization held to 74 %, and one episode with mu steps
+    # peaked at 0.152 m (> 0.15 m).
     n_envs: 4
-    steps: !!float 1.0e5
+    steps: !!float 6.0e4
     eval_freq: 10000
     hyperparams:
       learning_rate: !!float 1e-3
@@ -102,10 +103,12 @@ default:
       mu: [0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
       actuator_hz: [5.0, 10.0]
       targets: {rho_max: 0.995, alpha_min: 0.6, zeta_min: 0.35, H_ratio_max: 0.7,
-                pm_min_deg: 42.0, gm_min_db: 7.5}
+                pm_min_deg: 42.0, gm_min_db: 7.5, step_action_max: 0.4}
+      requirements: {step_action_max: 0.5}
       mode: augment
       coef: 10.0
-      weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0}
+      weights: {stability: 10.0, disk: 1.0, damping: 1.0, H: 1.0, phase: 1.0, gain: 1.0,
+                step_action: 1.0}
       grad_clip: 0.5
       every: 5
       n_omega: 800
