@@ -9,8 +9,10 @@ discrete system
           \\begin{bmatrix}\\Phi & \\Gamma\\\\ 0 & I\\end{bmatrix}
           = \\exp\\left(\\begin{bmatrix}A & B\\\\ 0 & 0\\end{bmatrix} dt\\right)
 
-is exact (no ODE solver). ``A, B, C`` come from :func:`~lanekeep_env.plant.lateral_plant_ss`,
-the one source of truth shared with the analysis. The plant has no feedthrough (D = 0), so
+is exact (no ODE solver). ``A, B, C`` come from
+:func:`~lanekeep_env.plant.lateral_plant_matrices`, the matrices of
+:func:`~lanekeep_env.plant.lateral_plant_ss`, the one source of truth shared with the
+analysis. The plant has no feedthrough (D = 0), so
 the outputs at the end of a step are ``y_{k+1} = C x_{k+1} = C Phi x_k + C Gamma u_k``;
 :func:`step_matrix` stacks both maps into one matrix so that one (batched) product advances
 the state and evaluates the outputs.
@@ -27,7 +29,7 @@ import numpy as np
 import scipy.linalg
 
 from .params import ActuatorParams, SensorGeometry, VehicleParams
-from .plant import PLANT_OUTPUTS, PLANT_STATES, lateral_plant_ss
+from .plant import PLANT_OUTPUTS, PLANT_STATES, lateral_plant_matrices
 
 __all__ = [
     "N_INPUTS",
@@ -45,6 +47,7 @@ N_STATES = len(PLANT_STATES)
 #: Plant inputs: ``delta`` [rad], ``rho_ref`` [1/m].
 N_INPUTS = 2
 _CACHE_SIZE = 32768
+_STEP_ROWS = [PLANT_OUTPUTS.index(name) for name in STEP_OUTPUTS]
 
 
 def discretize_zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,18 +79,17 @@ def discretize_zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray,
 def _step_matrix_cached(
     v: float, mu: float, bandwidth_hz: float, dt: float, d_s: float, d_t: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    sys = lateral_plant_ss(
+    A, B, C_all, D = lateral_plant_matrices(
         v,
         mu,
         VehicleParams.table1(),
         SensorGeometry(d_s=d_s, d_t=d_t),
         ActuatorParams(bandwidth_hz=bandwidth_hz),
     )
-    if np.any(sys.D != 0.0):  # the stacking below relies on D = 0
+    if np.any(D != 0.0):  # the stacking below relies on D = 0
         raise RuntimeError("lateral_plant_ss has a feedthrough term; step_matrix assumes D = 0")
-    Phi, Gamma = discretize_zoh(sys.A, sys.B, dt)
-    rows = [PLANT_OUTPUTS.index(name) for name in STEP_OUTPUTS]
-    C = sys.C[rows]
+    Phi, Gamma = discretize_zoh(A, B, dt)
+    C = C_all[_STEP_ROWS]
     G = np.vstack([np.hstack([Phi, Gamma]), C @ np.hstack([Phi, Gamma])])
     G.setflags(write=False)
     C.setflags(write=False)

@@ -118,6 +118,7 @@ __all__ = [
     "LaneKeepEnv",
     "apply_episode_options",
     "initial_state",
+    "parse_action",
     "parse_actions",
 ]
 __doc__ = __doc__.replace(
@@ -128,16 +129,22 @@ OBS_BOUND = 1000.0
 _DYCG = PLANT_STATES.index("dy_CG")
 
 
+def parse_action(action: Any) -> float:
+    """The single env's action (shape (1,)) as a float, checked as :func:`parse_actions`
+    does; the common case (a finite float array of shape (1,)) without building an array."""
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+        a = float(action[0])
+        if math.isfinite(a):
+            return a
+    return float(parse_actions(action, (1,))[0])
+
+
 def parse_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as a float64 array of exactly ``shape``, or a ``ValueError`` naming the
     expected shape: real numbers only (no strings, complex or object arrays), no reshaping
     of a wrong shape, every entry finite."""
     if type(action) is np.ndarray and action.shape == shape and action.dtype.kind == "f":
-        if shape == (1,):  # the single env's step: the common case, kept cheap
-            a = float(action[0])
-            if math.isfinite(a):
-                return np.array((a,))
-        elif np.isfinite(action).all():
+        if np.isfinite(action).all():
             return action.astype(np.float64).reshape(-1)
     arr = None
     if not isinstance(action, (str, bytes)):
@@ -267,9 +274,10 @@ class LaneKeepEnv(gym.Env):
         self._ended: bool | None = False  # None: ended and warned
         self._last: dict[str, Any] | None = None
         self._batch = Batch(sc, 1)
-        self._a = np.zeros(1)
         self._row0 = np.zeros(1, dtype=np.int64)
         _, self._out, self._done = self._batch.new_outputs()
+        self._out_col, self._done_col = self._out[:, 0], self._done[:, 0]  # views
+        self._measured = self._batch.measured
         self._obs_shape = (1, self.observation_builder.dim)
         self._rng_live = False  # the kernel holds the stream of np_random (see np_random)
 
@@ -335,16 +343,16 @@ class LaneKeepEnv(gym.Env):
                             "the model keeps integrating, but call reset() to start a new "
                             "episode")  # fmt: skip
             self._ended = None
-        self._a[0] = parse_actions(action, (1,))[0]
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
-        _, out, done = self._batch.step(self._a, outputs=(obs, self._out, self._done))
-        vals = out.ravel().tolist()
-        self._last = info = self._info(vals)
+        self._batch.step_one(parse_action(action), obs, self._out, self._done)
+        vals = self._out_col.tolist()
+        self._last = info = dict(zip(INFO, vals))  # noqa: B905  (the first len(INFO) rows)
+        info["measured"] = dict(zip(self._measured, vals[O_MEAS:]))  # noqa: B905
         if self._renderer is not None:
             self._renderer.record(info)
         if self.render_mode == "human":
             self.render()
-        terminated, truncated = bool(done[0, 0]), bool(done[1, 0])
+        terminated, truncated = self._done_col.tolist()
         if self._ended is False:
             self._ended = terminated or truncated
         return obs[0], vals[O_REW], terminated, truncated, info

@@ -56,6 +56,7 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -888,6 +889,9 @@ class Batch:
         t = threads if threads is not None else len(os.sched_getaffinity(0))
         self.threads = max(1, min(int(t), n // 256 or 1)) if n >= parallel_from else 1
         self._pool: ThreadPoolExecutor | None = None
+        self._a1 = np.zeros(1)  # the action of step_one
+        self._step1 = None  # step_one's compiled step_range and the tables it saw
+        self._step1_tables: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ generators
     def close(self) -> None:
@@ -1006,6 +1010,27 @@ class Batch:
         if nmiss:
             self._after_misses(obs, out, done)
         return obs, out, done
+
+    def step_one(self, action: float, obs, out, done) -> None:
+        """:meth:`step` of a batch of one env (the single env's step, its Python overhead cut
+        to the one compiled call): ``action`` a finite float, the blocks written in place."""
+        t = self.table
+        self._a1[0] = action
+        args = (0, 1, self._a1, MODE_NONE, self.f, self.i, self.rng, t.P, self.cf, self.ci, t.H,
+                self.buf, obs, out, done)  # fmt: skip
+        if self._step1 is None or t.P is not self._step1_tables[0] or t.H is not \
+                self._step1_tables[1]:  # fmt: skip
+            nmiss = step_range(*args)  # compiles or loads the overload for these types
+            # its compiled entry point, without the dispatcher's type resolution (a third
+            # of the call's cost); the arrays keep their types: obs is always a fresh
+            # (1, dim) float32 block, the others are this batch's own, and the table's two
+            # (reallocated when it grows) are checked by identity
+            self._step1 = step_range.get_overload(tuple(numba.typeof(x) for x in args))
+            self._step1_tables = (t.P, t.H)
+        else:
+            nmiss = self._step1(*args)
+        if nmiss:
+            self._after_misses(obs, out, done)
 
     def _after_misses(self, obs, out, done) -> None:
         """Table the new matrices of this step; finish the resets that waited for one."""

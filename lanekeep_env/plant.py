@@ -35,7 +35,9 @@ __all__ = [
     "PLANT_OUTPUTS",
     "PLANT_STATES",
     "SINGLE_TRACK_OUTPUTS",
+    "actuator_matrices",
     "actuator_ss",
+    "lateral_plant_matrices",
     "lateral_plant_ss",
     "single_track_matrices",
     "single_track_ss",
@@ -118,6 +120,19 @@ def _acceleration_rows(
     return C, D
 
 
+def _single_track_outputs(
+    A: np.ndarray, B: np.ndarray, v: float, g: SensorGeometry
+) -> tuple[np.ndarray, np.ndarray]:
+    """Output matrices (C, D) of :data:`SINGLE_TRACK_OUTPUTS` over ``beta, r``."""
+    C = np.zeros((6, 2))
+    D = np.zeros((6, 1))
+    C[0, 0] = C[1, 1] = 1.0  # beta, r
+    C[2], D[2, 0] = A[1], B[1, 0]  # psi_ddot = r_dot
+    for i, d in ((3, 0.0), (4, g.d_s), (5, -g.d_t)):  # ay_CG (eq. 6), ay_S (eq. 7), ay_T
+        C[i], D[i] = _acceleration_rows(A, B, v, d)
+    return C, D
+
+
 def single_track_ss(
     v: float,
     mu: float,
@@ -131,19 +146,8 @@ def single_track_ss(
     ddot y_CG + d_S psi_ddot, ``ay_T`` = ddot y_CG - d_T psi_ddot [m/s^2]. The transfer
     functions from ``delta_f`` to these outputs are eqs. (2), (4), (5), (6), (7) and V_T.
     """
-    g = geometry or SensorGeometry()
     A, B = single_track_matrices(v, mu, vehicle)
-    v = float(v)
-    rows = [
-        (np.array([1.0, 0.0]), 0.0),  # beta
-        (np.array([0.0, 1.0]), 0.0),  # r
-        (A[1], B[1, 0]),  # psi_ddot = r_dot
-        _acceleration_rows(A, B, v, 0.0),  # ay_CG, eq. (6)
-        _acceleration_rows(A, B, v, g.d_s),  # ay_S, eq. (7)
-        _acceleration_rows(A, B, v, -g.d_t),  # ay_T
-    ]
-    C = np.vstack([np.atleast_1d(c) for c, _ in rows])
-    D = np.array([[float(np.squeeze(d))] for _, d in rows])
+    C, D = _single_track_outputs(A, B, float(v), geometry or SensorGeometry())
     return ct.ss(
         A,
         B,
@@ -156,6 +160,16 @@ def single_track_ss(
     )
 
 
+def actuator_matrices(actuator: ActuatorParams | None = None) -> tuple[np.ndarray, ...]:
+    """``(A, B, C)`` of the steering actuator of eq. (8) (:func:`actuator_ss`)."""
+    a = actuator or ActuatorParams()
+    w = a.omega_a
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-(w**3), -2.0 * w**2, -2.0 * w]])
+    B = np.array([[0.0], [0.0], [w**3]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    return A, B, C
+
+
 def actuator_ss(actuator: ActuatorParams | None = None) -> ct.StateSpace:
     """Steering actuator A(s), eq. (8): third-order Butterworth, unit DC gain.
 
@@ -165,11 +179,7 @@ def actuator_ss(actuator: ActuatorParams | None = None) -> ct.StateSpace:
     and its derivatives (``delta_f``, ``delta_f_dot``, ``delta_f_ddot``); input ``delta``
     (commanded angle [rad]), output ``delta_f`` [rad].
     """
-    a = actuator or ActuatorParams()
-    w = a.omega_a
-    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-(w**3), -2.0 * w**2, -2.0 * w]])
-    B = np.array([[0.0], [0.0], [w**3]])
-    C = np.array([[1.0, 0.0, 0.0]])
+    A, B, C = actuator_matrices(actuator)
     return ct.ss(
         A,
         B,
@@ -180,6 +190,61 @@ def actuator_ss(actuator: ActuatorParams | None = None) -> ct.StateSpace:
         outputs=["delta_f"],
         name="actuator",
     )
+
+
+def lateral_plant_matrices(
+    v: float,
+    mu: float,
+    vehicle: VehicleParams | None = None,
+    geometry: SensorGeometry | None = None,
+    actuator: ActuatorParams | None = None,
+    *,
+    ideal_actuator: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C, D)`` of :func:`lateral_plant_ss` as plain arrays (same arguments, same
+    states, inputs and outputs): the env's discretization builds from these, without the
+    cost of a named ``StateSpace`` (about 0.4 ms, 15 times the matrix exponential)."""
+    g = geometry or SensorGeometry()
+    Ac, Bc = single_track_matrices(v, mu, vehicle)
+    v = float(v)
+    Cc, Dc = _single_track_outputs(Ac, Bc, v, g)
+
+    # Vehicle + kinematics, input delta_f and rho_ref: states beta, r, dpsi, dy_CG.
+    Av = np.zeros((4, 4))
+    Av[:2, :2] = Ac
+    Av[2, 1] = 1.0  # dpsi_dot = r - v rho_ref
+    Av[3, 0] = v  # dy_CG_dot = v (beta + dpsi)
+    Av[3, 2] = v
+    Bv_delta = np.zeros((4, 1))
+    Bv_delta[:2] = Bc
+    Bv_rho = np.array([[0.0], [0.0], [-v], [0.0]])
+
+    out = {name: i for i, name in enumerate(SINGLE_TRACK_OUTPUTS)}
+    Cv = np.zeros((len(PLANT_OUTPUTS), 4))
+    Dv = np.zeros((len(PLANT_OUTPUTS), 1))  # feedthrough from delta_f
+    idx = {name: i for i, name in enumerate(PLANT_OUTPUTS)}
+    Cv[idx["dy_S"], [2, 3]] = [g.d_s, 1.0]
+    Cv[idx["dy_T"], [2, 3]] = [-g.d_t, 1.0]
+    Cv[idx["dy_CG"], 3] = 1.0
+    Cv[idx["dpsi"], 2] = 1.0
+    Cv[idx["r"], 1] = 1.0
+    Cv[idx["beta"], 0] = 1.0
+    for name in ("ay_S", "ay_CG", "ay_T"):
+        Cv[idx[name], :2] = Cc[out[name]]
+        Dv[idx[name]] = Dc[out[name]]
+    Dv[idx["delta_f"]] = 1.0
+
+    if ideal_actuator:
+        return Av, np.hstack([Bv_delta, Bv_rho]), Cv, np.hstack([Dv, np.zeros_like(Dv)])
+    Aa, Ba, Ca = actuator_matrices(actuator)
+    A = np.zeros((7, 7))
+    A[:4, :4], A[:4, 4:], A[4:, 4:] = Av, Bv_delta @ Ca, Aa
+    B = np.zeros((7, 2))
+    B[:4, 1:], B[4:, :1] = Bv_rho, Ba
+    C = np.zeros((len(PLANT_OUTPUTS), 7))
+    C[:, :4], C[:, 4:] = Cv, Dv @ Ca
+    D = np.zeros((len(PLANT_OUTPUTS), 2))
+    return A, B, C, D
 
 
 def lateral_plant_ss(
@@ -221,47 +286,10 @@ def lateral_plant_ss(
         States :data:`PLANT_STATES` (or the first four), inputs :data:`PLANT_INPUTS`
         (``delta`` [rad], ``rho_ref`` [1/m]), outputs :data:`PLANT_OUTPUTS`.
     """
-    g = geometry or SensorGeometry()
-    car = single_track_ss(v, mu, vehicle, g)
-    v = float(v)
-    Ac, Bc = car.A, car.B  # (2, 2), (2, 1)
-
-    # Vehicle + kinematics, input delta_f and rho_ref: states beta, r, dpsi, dy_CG.
-    Av = np.zeros((4, 4))
-    Av[:2, :2] = Ac
-    Av[2, 1] = 1.0  # dpsi_dot = r - v rho_ref
-    Av[3, 0] = v  # dy_CG_dot = v (beta + dpsi)
-    Av[3, 2] = v
-    Bv_delta = np.zeros((4, 1))
-    Bv_delta[:2] = Bc
-    Bv_rho = np.array([[0.0], [0.0], [-v], [0.0]])
-
-    out = {name: i for i, name in enumerate(SINGLE_TRACK_OUTPUTS)}
-    Cv = np.zeros((len(PLANT_OUTPUTS), 4))
-    Dv = np.zeros((len(PLANT_OUTPUTS), 1))  # feedthrough from delta_f
-    idx = {name: i for i, name in enumerate(PLANT_OUTPUTS)}
-    Cv[idx["dy_S"], [2, 3]] = [g.d_s, 1.0]
-    Cv[idx["dy_T"], [2, 3]] = [-g.d_t, 1.0]
-    Cv[idx["dy_CG"], 3] = 1.0
-    Cv[idx["dpsi"], 2] = 1.0
-    Cv[idx["r"], 1] = 1.0
-    Cv[idx["beta"], 0] = 1.0
-    for name in ("ay_S", "ay_CG", "ay_T"):
-        Cv[idx[name], :2] = car.C[out[name]]
-        Dv[idx[name]] = car.D[out[name]]
-    Dv[idx["delta_f"]] = 1.0
-
-    if ideal_actuator:
-        A, B = Av, np.hstack([Bv_delta, Bv_rho])
-        C, D = Cv, np.hstack([Dv, np.zeros_like(Dv)])
-        states = list(PLANT_STATES[:4])
-    else:
-        act = actuator_ss(actuator)
-        A = np.block([[Av, Bv_delta @ act.C], [np.zeros((3, 4)), act.A]])
-        B = np.block([[np.zeros((4, 1)), Bv_rho], [act.B, np.zeros((3, 1))]])
-        C = np.hstack([Cv, Dv @ act.C])
-        D = np.zeros((len(PLANT_OUTPUTS), 2))
-        states = list(PLANT_STATES)
+    A, B, C, D = lateral_plant_matrices(
+        v, mu, vehicle, geometry, actuator, ideal_actuator=ideal_actuator
+    )
+    states = list(PLANT_STATES[:4]) if ideal_actuator else list(PLANT_STATES)
     return ct.ss(
         A,
         B,

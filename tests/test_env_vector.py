@@ -127,3 +127,26 @@ def test_batched_reset_with_options_equals_single_envs() -> None:
             assert r == rew_v[i]
             for key in ("v", "mu", "rho_ref", "dy_S", "ay_S"):
                 assert info[key] == info_v[key][i], key
+
+
+def test_single_env_fast_step_survives_matrix_table_growth() -> None:
+    """The single env's step (the compiled step's entry point, bound to the matrix table it
+    saw) equals the batched env's while the table grows past its first allocation."""
+    kw = dict(episode_steps=5, event_time_range=(0.02, 0.08), mu_steps=(0, 2))
+    single = LaneKeepEnv("train", **kw)
+    venv = LaneKeepVectorEnv(1, "train", **kw)
+    o, _ = single.reset(seed=3)
+    ov, _ = venv.reset(seed=3)
+    first_table = single._batch.table.P
+    rng = np.random.default_rng(1)
+    for _ in range(600):
+        a = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
+        o, r, te, tr, _ = single.step(a[0])
+        ov, rv, tev, trv, _ = venv.step(a)
+        np.testing.assert_array_equal(o, ov[0])
+        assert (r, te, tr) == (rv[0], tev[0], trv[0])
+        if te or tr:
+            o, _ = single.reset()
+            ov, _, _, _, _ = venv.step(a)  # the vector env's autoreset step
+            np.testing.assert_array_equal(o, ov[0])
+    assert single._batch.table.P is not first_table  # the table was reallocated
