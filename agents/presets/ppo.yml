@@ -26,23 +26,25 @@ default:
     # steady-state need at v = 40 on mu = 0.5 is about 0.014 rad). Reward: dy_S weighted
     # 3x, no jerk term (it dominated the cost under sensor noise and kept the policy
     # sluggish). Best model chosen every 50k steps on 5 nominal episodes with mu steps.
-    # n_envs 4 on the batched env (vec_env default; the same run as the DummyVecEnv):
-    # seed 0 meets the requirement at 1.2M steps. More envs train faster per step but, on
-    # seed 0, reached it later or not at all: with n_envs x n_steps 32 x 64, 64 x 128 (at
-    # 1.3M steps) and 16 x 512 (at 1.1M) every evaluation episode still left the lane;
-    # 64 x 32 gave 0.42 m at 1.3M steps and 0.16 m at 2M (resumed from 1.3M); 16 x 128
-    # came closest: no departure from 850k steps on, best 0.161 m (at 1.05M); 8 x 256
-    # met it at 1.25M steps (in 162 s on the shared machine, 4 x 512 at 1.2M needs about
-    # 220 s), but that best model reached 0.170 m on the benchmark's 20 constant-mu
-    # episodes (train_reference.py; 4 x 512: 0.104 m).
-    n_envs: 4
+    # 16 envs x 128 steps on the batched env (2048 samples per update, as 4 x 512) with
+    # learning rate 6e-4: seed 0 first meets the requirement at 900k steps, 77 s of
+    # training with another training beside it; its best model (1.2M steps) meets 0.15 m
+    # on train_reference.py's 40 episodes. Before (4 x 512, lr 3e-4): met at 1.2M steps,
+    # fewer steps per second. Tried (seed 0): with lr 3e-4 more envs reached it later or
+    # not at all (32 x 64, 64 x 128 at 1.3M and 16 x 512 at 1.1M steps: every evaluation
+    # episode still left the lane; 64 x 32: 0.42 m at 1.3M and 0.16 m at 2M; 16 x 128:
+    # best 0.161 m at 1.05M; 16 x 256 with batch 1024: 0.151 m at 1.9M); 8 x 256 met it
+    # at 1.25M but its best model reached 0.170 m on the 20 constant-mu episodes, and
+    # with lr 5e-4 left the lane at every evaluation up to 1.1M; 4 x 512 with lr 6e-4 had
+    # not met it by 900k steps.
+    n_envs: 16
     steps: !!float 1.3e6
     eval_freq: 50000
     hyperparams:
-      n_steps: 512
+      n_steps: 128
       batch_size: 512
       n_epochs: 10
-      learning_rate: !!float 3e-4
+      learning_rate: !!float 6e-4
       gamma: 0.99
       gae_lambda: 0.95
       ent_coef: 0.0
