@@ -36,7 +36,8 @@ default:
     # best 0.161 m at 1.05M; 16 x 256 with batch 1024: 0.151 m at 1.9M); 8 x 256 met it
     # at 1.25M but its best model reached 0.170 m on the 20 constant-mu episodes, and
     # with lr 5e-4 left the lane at every evaluation up to 1.1M; 4 x 512 with lr 6e-4 had
-    # not met it by 900k steps.
+    # not met it by 900k steps; 32 x 64 with lr 6e-4 (faster per step): best 0.170 m at
+    # 1.5M steps.
     n_envs: 16
     steps: !!float 1.3e6
     eval_freq: 50000
