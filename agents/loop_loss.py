@@ -449,7 +449,9 @@ def _step_action_peaks(model: LoopModel, K, A_cl: list, a_star: float):
     return peak
 
 
-def loop_metrics(model: LoopModel, K, a_star: float = 0.0) -> list[dict[str, Any]]:
+def loop_metrics(
+    model: LoopModel, K, a_star: float = 0.0, *, step_action: bool = True
+) -> list[dict[str, Any]]:
     """The metrics of the module docstring at every training plant, as torch scalars.
 
     Parameters
@@ -461,6 +463,9 @@ def loop_metrics(model: LoopModel, K, a_star: float = 0.0) -> list[dict[str, Any
     a_star : float
         The policy's normalized action at the operating point (its trim), for
         ``step_action``.
+    step_action : bool
+        Compute ``step_action`` (about 10 ms at 12 plants; the training loss skips it when
+        its weight is 0).
     """
     import torch
 
@@ -515,8 +520,9 @@ def loop_metrics(model: LoopModel, K, a_star: float = 0.0) -> list[dict[str, Any
             "disk_alpha": alpha, "H_ratio": H_ratio, "min_damping": min_damping,
             "phase_margin_deg": pm, "gain_margin_up": gm_up, "gain_margin_down": gm_down,
         })  # fmt: skip
-    for m, peak in zip(out, _step_action_peaks(model, K, A_cl, float(a_star)), strict=True):
-        m["step_action"] = peak
+    if step_action:
+        for m, peak in zip(out, _step_action_peaks(model, K, A_cl, float(a_star)), strict=True):
+            m["step_action"] = peak
     return out
 
 

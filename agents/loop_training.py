@@ -108,7 +108,7 @@ class LoopRegularizer:
         for lm, o_star in self.models:
             K, a_star = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
                                     self.delta_max, create_graph=True)  # fmt: skip
-            ms += loop_metrics(lm, K, a_star)
+            ms += loop_metrics(lm, K, a_star, step_action=self.spec.weights["step_action"] > 0)
             Ks.append(K)
         loss, terms = loop_penalty(ms, self.spec)
         if samples is not None and self.spec.smoothness > 0:

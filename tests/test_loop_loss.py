@@ -229,6 +229,10 @@ def test_step_action_penalty_and_its_gradient():
     fd = _central_difference(loss, w, idx)
     assert abs(fd) > 1e-3
     assert g == pytest.approx(fd, rel=1e-5)
+    skipped = loop_metrics(lm, _gain(pol), step_action=False)  # as the loss with weight 0
+    assert all("step_action" not in m for m in skipped)
+    assert float(loop_penalty(skipped, SPEC)[0].detach()) == pytest.approx(
+        float(loop_penalty(loop_metrics(lm, _gain(pol)), SPEC)[0].detach()), rel=1e-12)
     with pytest.raises(ValueError, match="step_action_max"):
         LoopSpec(targets={"step_action_max": 0.0})
 
