@@ -424,12 +424,12 @@ def _eig_metrics(A, dt: float, band: float):
     return rho, -sj.real / torch.abs(sj)
 
 
-def _step_action_peaks(model: LoopModel, K, A_cl: list, a_star: float):
-    """``step_action`` of the module docstring at every plant (closed-loop state matrices
-    ``A_cl``, stacked: one batched recursion over the horizon)."""
+def _step_action_peaks(model: LoopModel, KC, KD, A_cl: list, a_star: float):
+    """``step_action`` of the module docstring at every plant (``KC = K C_o``, ``KD = K
+    D_oy``, closed-loop state matrices ``A_cl``, stacked: one batched recursion over the
+    horizon)."""
     import torch
 
-    KC, KD = K @ model.C_o, K @ model.D_oy
     A = torch.stack(A_cl)
     B, C, D = [], [], []
     for p in model.plants:
@@ -521,7 +521,8 @@ def loop_metrics(
             "phase_margin_deg": pm, "gain_margin_up": gm_up, "gain_margin_down": gm_down,
         })  # fmt: skip
     if step_action:
-        for m, peak in zip(out, _step_action_peaks(model, K, A_cl, float(a_star)), strict=True):
+        peaks = _step_action_peaks(model, KC, KD, A_cl, float(a_star))
+        for m, peak in zip(out, peaks, strict=True):
             m["step_action"] = peak
     return out
 

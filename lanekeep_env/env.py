@@ -308,7 +308,7 @@ class LaneKeepEnv(gym.Env):
     def _info(self, vals: list[float]) -> dict[str, Any]:
         """The info of one output block (``vals``: its rows): :data:`INFO`, measurements."""
         info = dict(zip(INFO, vals))  # noqa: B905  (the first len(INFO) rows)
-        info["measured"] = dict(zip(self._batch.measured, vals[O_MEAS:]))  # noqa: B905
+        info["measured"] = dict(zip(self._measured, vals[O_MEAS:]))  # noqa: B905
         return info
 
     # ------------------------------------------------------------------ gym API
@@ -346,8 +346,7 @@ class LaneKeepEnv(gym.Env):
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
         self._batch.step_one(parse_action(action), obs, self._out, self._done)
         vals = self._out_col.tolist()
-        self._last = info = dict(zip(INFO, vals))  # noqa: B905  (the first len(INFO) rows)
-        info["measured"] = dict(zip(self._measured, vals[O_MEAS:]))  # noqa: B905
+        self._last = info = self._info(vals)
         if self._renderer is not None:
             self._renderer.record(info)
         if self.render_mode == "human":
