@@ -42,8 +42,9 @@ looked up in them by name (numba reads them as compile-time constants). See
 
 Speed (``benchmarks/env_throughput.py``): the step of an env is one pass over a packed
 record of 48 doubles per distinct matrix (384 bytes instead of the 1080 of the full 15 x
-9 stacked map, so that the table of a preset stays in the L2 cache); the single env's
-step is dominated by the call (numba checks and unboxes each array argument).
+9 stacked map, so that the table of a preset stays in the L2 cache), prefetched two envs
+ahead; the single env's step is dominated by the call (numba checks and unboxes each
+array argument).
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -58,7 +59,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
-from numba import njit
+from llvmlite import binding as llvm_binding
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from . import signals
 from .discretize import N_STATES, STEP_OUTPUTS, cache_key, output_matrix, step_matrix
@@ -220,6 +225,33 @@ K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG = _cols(
     "at_obs_sig")  # fmt: skip
 _ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = _cols(ROAD_TYPES, "straight", "steps", "reversal")
 _TAB_MAX = 1 << 20  # largest precomputed grid table of a drawn value
+
+# ---------------------------------------------------------------- cache prefetch
+#: Envs ahead whose step record :func:`step_range` prefetches: the records are read in the
+#: envs' random order of matrices (+5 % steps/s at N = 4096, nominal scenario, 2046 records;
+#: median of ten alternating in-process measurements against the kernel without it).
+_PREFETCH_AHEAD = 2
+#: LLVM's name of the intrinsic: opaque pointers from LLVM 15 on.
+_PREFETCH_NAME = "llvm.prefetch." + ("p0" if llvm_binding.llvm_version_info >= (15,) else "p0i8")
+
+
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """Hint the CPU to load the cache line of the flat element ``idx`` of the C-contiguous
+    array ``arr`` (LLVM's ``prefetch``: read, keep in all cache levels); no effect on values."""
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), ir.IntType(8).as_pointer())
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, _PREFETCH_NAME)
+        builder.call(fn, [ptr, i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
 
 # ---------------------------------------------------------------- PCG64 (numpy's)
 _M32 = np.uint64(0xFFFFFFFF)
@@ -610,6 +642,10 @@ def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE):
     S, ny, dinv = CI[K_S], CI[K_NY], CF[C_DINV]
     nmiss = 0
     for i in range(lo, hi):
+        if i + _PREFETCH_AHEAD < hi:  # the step record of a later env, into the cache
+            m_next = I[i + _PREFETCH_AHEAD, I_MAT] * NP
+            for line in range(0, NP, 8):
+                _prefetch(P, m_next + line)
         if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
             nmiss += _reset_env(i, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE)
             continue
