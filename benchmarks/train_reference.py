@@ -5,8 +5,9 @@ Three parts, each printed as a table (and written to ``DIR/benchmark.json``):
 Training throughput (``--throughput-steps N``, PPO)
     The reference PPO preset trained for N steps without evaluations, twice in this run:
     as it was before training ran on the batched env (``DummyVecEnv`` of 4 single envs,
-    ``n_steps`` 512, :data:`BEFORE`) and as the preset is now. Steps per second of
-    ``model.learn`` (``summary.json``'s ``wall_time_s``); their ratio is the speed-up.
+    ``n_steps`` 512, minibatches of 512, :data:`BEFORE`) and as the preset is now. Steps
+    per second of ``model.learn`` (``summary.json``'s ``wall_time_s``); their ratio is the
+    speed-up.
 Time to the requirement
     For each algorithm (default PPO and SAC), as a subprocess whose wall time is measured::
 
@@ -51,8 +52,11 @@ VARIANTS = {
     "nominal, v=40, constant mu": {"v_range": [V, V], "mu_steps": [0, 0]},
     "nominal, v=40, 0-2 mu steps": {"v_range": [V, V], "mu_steps": [0, 2]},
 }
-#: The reference PPO preset's training envs before the batched env (command-line flags).
-BEFORE = ["--vec-env", "dummy", "--n-envs", "4", "--params", "n_steps:512"]
+#: The reference PPO preset as it was before training ran on the batched env (command-line
+#: flags over today's preset): a DummyVecEnv of 4 envs x 512 steps, minibatches of 512,
+#: learning rate 3e-4 (the minibatch size sets the gradient steps per sample).
+BEFORE = ["--vec-env", "dummy", "--n-envs", "4",
+          "--params", "n_steps:512", "batch_size:512", "learning_rate:3e-4"]  # fmt: skip
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -163,21 +163,29 @@ def main(argv: list[str] | None = None) -> int:
             wall = r["wall_time_cli_s"] or r["wall_time_training_s"]
             print(f"steps {r['steps']}, wall time {wall:.0f} s")
             for var, ev in r["env"].items():
-                print(f"env {var}: departures {ev['failures']}, max peak "
-                      f"{ev['max_peak_dy_S_m']:.3f} m, mean peak {ev['mean_peak_dy_S_m']:.3f} m")
-        print(f"audit: stable {a['stable']}/{a['points']}, PM >= {a['worst_phase_margin_deg']:.1f} "
-              f"deg, GM up >= {a['worst_gain_margin_up_db']:.2f} dB, GM down <= "
-              f"{a['worst_gain_margin_down_db']:.2f} dB, disk alpha >= {a['worst_disk_alpha']:.3f},"
-              f" damping >= {a['least_damping']:.3f} (>= car D_p at {a['damping_at_least_car']}),"
-              f" ||H||/bound <= {a['worst_H_ratio']:.3f}, every verdict at {a['all_verdicts']}")
+                print(
+                    f"env {var}: departures {ev['failures']}, max peak "
+                    f"{ev['max_peak_dy_S_m']:.3f} m, mean peak {ev['mean_peak_dy_S_m']:.3f} m"
+                )
+        print(
+            f"audit: stable {a['stable']}/{a['points']}, PM >= {a['worst_phase_margin_deg']:.1f} "
+            f"deg, GM up >= {a['worst_gain_margin_up_db']:.2f} dB, GM down <= "
+            f"{a['worst_gain_margin_down_db']:.2f} dB, disk alpha >= {a['worst_disk_alpha']:.3f},"
+            f" damping >= {a['least_damping']:.3f} (>= car D_p at {a['damping_at_least_car']}),"
+            f" ||H||/bound <= {a['worst_H_ratio']:.3f}, every verdict at {a['all_verdicts']}"
+        )
         if "validity" in r:
-            print(f"validity: closed loop parts at {r['validity']['parting_fraction']} x the "
-                  f"nominal step; {r['validity']['verdict']}")
+            print(
+                f"validity: closed loop parts at {r['validity']['parting_fraction']} x the "
+                f"nominal step; {r['validity']['verdict']}"
+            )
         if "margins" in r:
             m = r["margins"]
-            print(f"measured margins: worst relative difference "
-                  f"{m['worst_relative_difference']:.3f}, confirmed "
-                  f"{m['confirmed']}/{len(m['points'])}")
+            print(
+                f"measured margins: worst relative difference "
+                f"{m['worst_relative_difference']:.3f}, confirmed "
+                f"{m['confirmed']}/{len(m['points'])}"
+            )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "benchmark.json").write_text(
         json.dumps(results, indent=1, default=lambda x: None if isinstance(x, float)

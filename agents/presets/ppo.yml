@@ -26,10 +26,18 @@ default:
     # steady-state need at v = 40 on mu = 0.5 is about 0.014 rad). Reward: dy_S weighted
     # 3x, no jerk term (it dominated the cost under sensor noise and kept the policy
     # sluggish). Best model chosen every 50k steps on 5 nominal episodes with mu steps.
-    # 16 envs x 128 steps on the batched env (2048 samples per update, as 4 x 512) with
-    # learning rate 6e-4: seed 0 first meets the requirement at 900k steps, 77 s of
-    # training with another training beside it; its best model (1.2M steps) meets 0.15 m
-    # on train_reference.py's 40 episodes. Before (4 x 512, lr 3e-4): met at 1.2M steps,
+    # 32 envs x 128 steps on the batched env (4096 samples per update), minibatches of
+    # 1024, learning rate 8e-4: 40 gradient steps per 4096 samples, half of 16 x 128 with
+    # minibatches of 512 (the earlier preset), and half as many policy calls per sample.
+    # seed 0 first meets the requirement at 1.7M steps; its best model (the last, 2M)
+    # reaches 0.071 / 0.077 m on train_reference.py's 40 episodes (README: times). With
+    # lr 6e-4: met at 1.45M, but its best model (1.75M) reached 0.180 m on the 20 episodes
+    # with mu steps; with lr 6e-4 and 15 epochs: best 0.227 m in 2M steps.
+    # Tried (seed 0) for this: 16 x 128 with minibatch 1024 (met at 1.1M, 2.5x the old
+    # steps/s), with minibatch 2048 (3.1x, never met in 1.3M), with 5 epochs (best 0.174 m
+    # in 1.3M); 32 x 64 with minibatch 2048 (never met in 1.3M); 24 x 128 with minibatch
+    # 1024 (best 0.186 m in 2M). The earlier preset, 16 x 128 with minibatch 512: met at
+    # 900k steps, 2.2x the old steps/s. Before (4 x 512, lr 3e-4): met at 1.2M steps,
     # fewer steps per second. Tried (seed 0): with lr 3e-4 more envs reached it later or
     # not at all (32 x 64, 64 x 128 at 1.3M and 16 x 512 at 1.1M steps: every evaluation
     # episode still left the lane; 64 x 32: 0.42 m at 1.3M and 0.16 m at 2M; 16 x 128:
@@ -38,14 +46,14 @@ default:
     # with lr 5e-4 left the lane at every evaluation up to 1.1M; 4 x 512 with lr 6e-4 had
     # not met it by 900k steps; 32 x 64 with lr 6e-4 (faster per step): best 0.170 m at
     # 1.5M steps.
-    n_envs: 16
-    steps: !!float 1.3e6
+    n_envs: 32
+    steps: !!float 2e6
     eval_freq: 50000
     hyperparams:
       n_steps: 128
-      batch_size: 512
+      batch_size: 1024
       n_epochs: 10
-      learning_rate: !!float 6e-4
+      learning_rate: !!float 8e-4
       gamma: 0.99
       gae_lambda: 0.95
       ent_coef: 0.0
