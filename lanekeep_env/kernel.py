@@ -46,23 +46,6 @@ record of 48 doubles per distinct matrix (384 bytes instead of the 1080 of the f
 ahead; the single env's step is dominated by the call (numba checks and unboxes each
 array argument).
 
-A structure-of-arrays variant was measured and not adopted (git branch ``soa``). It
-stored the envs in chunks of 64, column-major, and ran the step as passes that LLVM
-vectorizes, each env holding its own copy of its step record. Its results were bit for bit
-those of this kernel. In one session on the 2-core machine it reached 8.5 M steps/s at
-N = 1024, against 7.3 M for this kernel: +16 %. Its single env fell from 1.24 to 1.03
-times CartPole-v1, because of the extra loops and array views of each call. At N = 4096
-its time per env step split into about:
-
-- 22 ns for the ZOH pass (the record copies stream from L3);
-- 15 ns for the noise draws and 21 ns for the noise-table lookups (512 KB, random
-  access);
-- 28 ns for the observation ring and rows;
-- 28 ns for the autoresets (about 1.3 us per reset);
-- 10 ns for the output copy.
-
-What remains is scalar and cache-bound work, not a lack of vectorization.
-
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
 """
