@@ -275,8 +275,9 @@ class LaneKeepEnv(gym.Env):
         self._last: dict[str, Any] | None = None
         self._batch = Batch(sc, 1)
         self._row0 = np.zeros(1, dtype=np.int64)
-        _, self._out, self._done = self._batch.new_outputs()
-        self._out_col, self._done_col = self._out[:, 0], self._done[:, 0]  # views
+        _, self._out = self._batch.new_outputs()
+        self._out_col = self._out[:, 0]  # a view: outputs, termination, truncation
+        self._term_row = self._batch.out_rows
         self._measured = self._batch.measured
         self._obs_shape = (1, self.observation_builder.dim)
         self._rng_live = False  # the kernel holds the stream of np_random (see np_random)
@@ -320,7 +321,7 @@ class LaneKeepEnv(gym.Env):
             self._batch.set_state(0, self._generator())
             self._rng_live = True
         fn = (lambda i, ep: apply_episode_options(ep, options)) if options else None
-        obs, out, _ = self._batch.reset(self._row0, fn)
+        obs, out = self._batch.reset(self._row0, fn)
         self.episode = self._batch.episode(0)
         self._last = info = self._info(out.ravel().tolist())
         self._ended = False
@@ -344,14 +345,14 @@ class LaneKeepEnv(gym.Env):
                             "episode")  # fmt: skip
             self._ended = None
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
-        self._batch.step_one(parse_action(action), obs, self._out, self._done)
+        self._batch.step_one(parse_action(action), obs, self._out)
         vals = self._out_col.tolist()
         self._last = info = self._info(vals)
         if self._renderer is not None:
             self._renderer.record(info)
         if self.render_mode == "human":
             self.render()
-        terminated, truncated = self._done_col.tolist()
+        terminated, truncated = vals[self._term_row] != 0.0, vals[self._term_row + 1] != 0.0
         if self._ended is False:
             self._ended = terminated or truncated
         return obs[0], vals[O_REW], terminated, truncated, info

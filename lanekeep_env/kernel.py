@@ -1,19 +1,21 @@
 """The compiled step of N lane-keeping envs: the one implementation of the env step.
 
-One numba kernel advances every env of a batch by one step in a single pass per env:
-the angle and rate limits of the command, the exact ZOH step ``x <- [Phi Gamma] [x; delta;
-rho_ref]`` (the state rows of :func:`lanekeep_env.discretize.step_matrix` without their
-structural zeros, 41 of 63 entries, taken from a table of the distinct ``(v, mu,
-bandwidth)`` matrices, not one copy per env: :func:`pack_step`), the outputs ``y = C x``
+One numba kernel advances every env of a batch by one step, in passes over chunks of
+:data:`CH` envs (:func:`step_range`): the angle and rate limits of the command, the exact
+ZOH step ``x <- [Phi Gamma] [x; delta; rho_ref]`` (the state rows of
+:func:`lanekeep_env.discretize.step_matrix` without their structural zeros, 41 of 63
+entries: :func:`pack_step`; each env holds a copy of its matrix's record, taken from a
+table of the distinct ``(v, mu, bandwidth)`` matrices when it changes), the outputs ``y = C x``
 (D = 0: copies of states, ``dy_CG +- d dpsi``, three terms for ``ay_S``), the event walk
 (curvature and mu steps, speed ramp), the reward (:mod:`lanekeep_env.reward`), the noisy
 measurements of the signal table (:mod:`lanekeep_env.signals`, noise as in
-:mod:`lanekeep_env.sensors`), the observation shift register (defined by
-:class:`~lanekeep_env.observation.ObservationBuilder`), termination (lane departure of
+:mod:`lanekeep_env.sensors`), the observation (defined by
+:class:`~lanekeep_env.observation.ObservationBuilder`; each env keeps a ring of its last
+normalized measurements and commands), termination (lane departure of
 the point ``d_lane`` ahead of the CG: ``|dy_CG + d_lane dpsi| > lane_margin``, from the
 new state), truncation and, for the vector env, the autoreset. Episodes are drawn here
 too (:func:`sample_into`). :class:`LaneKeepEnv` runs it with N = 1,
-:class:`LaneKeepVectorEnv` with N envs (threads over envs for large N), so the two are
+:class:`LaneKeepVectorEnv` with N envs (threads over chunks for large N), so the two are
 identical by construction. The plain-Python references the tests hold it against are in
 ``tests/reference_env.py``.
 
@@ -33,18 +35,26 @@ per env: drawing a whole 1024-row block per env at each reset would cost more th
 episodes use (about 80 rows with random actions); a block-drawing variant was not
 measured.
 
-Layout: the columns of the per-env rows and of the constants are named in declarative
+Layout: the columns of the per-env arrays and of the constants are named in declarative
 tables (:data:`F_LAYOUT`, :data:`I_LAYOUT`, :data:`U_LAYOUT`, :data:`CF_FIELDS`,
 :data:`CI_LAYOUT`); the column constants ``F_*``, ``I_*``, ``U_*``, ``C_*``, ``K_*`` are
-looked up in them by name (numba reads them as compile-time constants). See
-:class:`Batch` for the rows. The per-step outputs go to a fresh block whose rows are
-:data:`INFO`, the reward (:data:`O_REW`) and the measurements (from :data:`O_MEAS`).
+looked up in them by name (numba reads them as compile-time constants). The per-env
+arrays are structures of arrays by chunk: row ``c`` of :attr:`Batch.f` holds chunk ``c``,
+column ``j`` of its env ``l`` at ``j CH + l`` (see :class:`Batch`). The per-step outputs go
+to a fresh block whose rows are :data:`INFO`, the reward (:data:`O_REW`) and the
+measurements (from :data:`O_MEAS`).
 
-Speed (``benchmarks/env_throughput.py``): the step of an env is one pass over a packed
-record of 48 doubles per distinct matrix (384 bytes instead of the 1080 of the full 15 x
-9 stacked map, so that the table of a preset stays in the L2 cache), prefetched two envs
-ahead; the single env's step is dominated by the call (numba checks and unboxes each
-array argument).
+Speed (``benchmarks/env_throughput.py``): the passes of a chunk are loops over its envs
+whose columns lie at compile-time distances, so that LLVM vectorizes them (4 envs per
+AVX2 instruction); their values are the expressions of a scalar step, in the same order
+(no reassociation, no FMA contraction), so that vectorizing changes no result. What stays
+scalar: the events and resets (per env, when due), the noise-table lookups (random
+access into 512 KB) and the observation rows (one row of 4-byte entries per env). For a
+few envs (the single env) the copies run env by env. The single env's step is dominated
+by the call: numba checks and unboxes each array argument (about 65 ns each), so the
+call takes few arrays. The streams are columns of the int array, the matrix table is one
+array, the terminations, truncations and actions are rows of the output block, and the
+threads' scratch lives at the end of the constant arrays.
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -59,11 +69,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
-from llvmlite import binding as llvm_binding
-from llvmlite import ir
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit
 
 from . import signals
 from .discretize import N_STATES, STEP_OUTPUTS, cache_key, output_matrix, step_matrix
@@ -114,12 +120,16 @@ I_K, I_IR, I_IMU, I_NEXT, I_ASTART, I_AEND = _cols(
     I_LAYOUT, "k", "ir", "imu", "next", "astart", "aend")  # fmt: skip
 I_MAT, I_ROAD, I_Q, I_NLEFT, I_PEND, I_DONE = _cols(
     I_LAYOUT, "mat", "road", "q", "nleft", "pend", "done")  # fmt: skip
-NI = len(I_LAYOUT)
+NIL = len(I_LAYOUT)
 #: Columns of a row of :attr:`Batch.rng` (uint64): PCG64 state and increment (high, low
 #: words), the raw draw whose 16-bit quarters are being used.
 U_LAYOUT = ("state_hi", "state_lo", "inc_hi", "inc_lo", "buf")
-U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = _cols(U_LAYOUT, *U_LAYOUT)
 NU = len(U_LAYOUT)
+#: The stream columns are columns of :attr:`Batch.i` after :data:`I_LAYOUT` (held as the
+#: int64 of their bits; the kernel reads them through a uint64 view, :attr:`Batch.rng`),
+#: then the event steps (from :data:`NI`).
+U_SHI, U_SLO, U_IHI, U_ILO, U_BUF = (NIL + c for c in _cols(U_LAYOUT, *U_LAYOUT))
+NI = NIL + NU
 PEND_MATRIX, PEND_FIRST = 1, 2  # missing matrix for the next step / at reset
 
 # ---------------------------------------------------------------- packed step record
@@ -129,6 +139,25 @@ PACK_COLS = ((0, 1, 4, 5, 6, 7), (0, 1, 4, 5, 6, 7), (0, 1, 2, 4, 5, 6, 7, 8),
              tuple(range(9)), (4, 5, 6, 7), (4, 5, 6, 7), (4, 5, 6, 7))  # fmt: skip
 P_AY = sum(len(c) for c in PACK_COLS)  # 41: then the C row of ay_S at beta, r, delta_f
 NP = 48  # record length (6 cache lines)
+NPR = P_AY + 3  # entries of a record the step reads (44)
+#: First column of an env's copy of its step record in :attr:`Batch.f`, and of its events.
+F_P = NF
+FE = NF + NPR
+
+# ---------------------------------------------------------------- chunked columns
+#: Envs per chunk. The per-env arrays are stored by chunks of CH envs, column-major
+#: within a chunk (structure of arrays): column ``c`` of env ``i`` is at the flat index
+#: ``(i // CH) ncol CH + c CH + i % CH``. The step then runs each of its passes over the
+#: CH envs of a chunk as a loop over contiguous columns at compile-time distances, which
+#: LLVM vectorizes; 64 envs (512 bytes per column) keep the columns of a chunk in distinct
+#: L1 sets.
+CH = 64
+
+
+def chunks(n: int) -> int:
+    """Chunks of :data:`CH` envs that hold ``n`` envs."""
+    return -(-n // CH)
+
 
 # ---------------------------------------------------------------- output block
 #: Episode quantities of the info, after the STEP_OUTPUTS: applied and commanded
@@ -210,7 +239,9 @@ CI_LAYOUT = (
     "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo", "curve_hi",
     "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr", "wm",
     "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M",
+    "ncf", "nci", "nr", "pos", "wf", "nwf", "wi", "nwi", "ring_l", "ring_lu",
     "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src", "at_obs_sig",
+    "at_jump",
 )  # fmt: skip
 K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = _cols(
     CI_LAYOUT, "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo",
@@ -220,38 +251,14 @@ K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = _cols(
     "wm")  # fmt: skip
 K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_M = _cols(
     CI_LAYOUT, "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M")  # fmt: skip
-K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG = _cols(
+K_NCF, K_NCI, K_NR, K_POS = _cols(CI_LAYOUT, "ncf", "nci", "nr", "pos")
+K_WF, K_NWF, K_WI, K_NWI = _cols(CI_LAYOUT, "wf", "nwf", "wi", "nwi")
+K_RL, K_RLU = _cols(CI_LAYOUT, "ring_l", "ring_lu")
+K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG, K_JUMP = _cols(
     CI_LAYOUT, "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src",
-    "at_obs_sig")  # fmt: skip
+    "at_obs_sig", "at_jump")  # fmt: skip
 _ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = _cols(ROAD_TYPES, "straight", "steps", "reversal")
 _TAB_MAX = 1 << 20  # largest precomputed grid table of a drawn value
-
-# ---------------------------------------------------------------- cache prefetch
-#: Envs ahead whose step record :func:`step_range` prefetches: the records are read in the
-#: envs' random order of matrices (+5 % steps/s at N = 4096, nominal scenario, 2046 records;
-#: median of ten alternating in-process measurements against the kernel without it).
-_PREFETCH_AHEAD = 2
-#: LLVM's name of the intrinsic: opaque pointers from LLVM 15 on.
-_PREFETCH_NAME = "llvm.prefetch." + ("p0" if llvm_binding.llvm_version_info >= (15,) else "p0i8")
-
-
-@intrinsic
-def _prefetch(typingctx, arr, idx):
-    """Hint the CPU to load the cache line of the flat element ``idx`` of the C-contiguous
-    array ``arr`` (LLVM's ``prefetch``: read, keep in all cache levels); no effect on values."""
-    sig = types.void(arr, idx)
-
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), ir.IntType(8).as_pointer())
-        i32 = ir.IntType(32)
-        fnty = ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, _PREFETCH_NAME)
-        builder.call(fn, [ptr, i32(0), i32(3), i32(1)])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
 
 # ---------------------------------------------------------------- PCG64 (numpy's)
 _M32 = np.uint64(0xFFFFFFFF)
@@ -320,8 +327,10 @@ def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
 @njit(cache=True, inline="always")
 def _next64(U, i):
     """:func:`_pcg_next` of env ``i``'s stream."""
-    h, lo, out = _pcg_next(U[i, U_SHI], U[i, U_SLO], U[i, U_IHI], U[i, U_ILO])
-    U[i, U_SHI], U[i, U_SLO] = h, lo
+    c_, l_ = i // CH, i % CH
+    h, lo, out = _pcg_next(U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH], U[c_, l_ + U_IHI * CH],
+                           U[c_, l_ + U_ILO * CH])  # fmt: skip
+    U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH] = h, lo
     return out
 
 
@@ -333,8 +342,9 @@ def _uniform(U, i):
 @njit(cache=True)
 def _jump(U, i, delta):
     """``PCG64.advance(delta)``: the state after ``delta`` draws (O(log delta))."""
+    c_, l_ = i // CH, i % CH
     am_h, am_l, ap_h, ap_l = _ZERO, _ONE, _ZERO, _ZERO
-    cm_h, cm_l, cp_h, cp_l = _MULT_HI, _MULT_LO, U[i, U_IHI], U[i, U_ILO]
+    cm_h, cm_l, cp_h, cp_l = _MULT_HI, _MULT_LO, U[c_, l_ + U_IHI * CH], U[c_, l_ + U_ILO * CH]
     d = delta
     while d > 0:
         if d & 1:
@@ -345,8 +355,39 @@ def _jump(U, i, delta):
         cp_h, cp_l = _mul128(th, tl, cp_h, cp_l)
         cm_h, cm_l = _mul128(cm_h, cm_l, cm_h, cm_l)
         d >>= 1
-    h, lo = _mul128(am_h, am_l, U[i, U_SHI], U[i, U_SLO])
-    U[i, U_SHI], U[i, U_SLO] = _add128(h, lo, ap_h, ap_l)
+    h, lo = _mul128(am_h, am_l, U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH])
+    U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH] = _add128(h, lo, ap_h, ap_l)
+
+
+@njit(cache=True, inline="always")
+def _skip(U, i, CI, d):
+    """:func:`_jump` by ``0 <= d <= nraw`` draws from the table of :func:`_jump_table`:
+    the state ``MULT^d s + (MULT^(d-1) + ... + 1) inc``, two 128-bit products."""
+    c_, l_ = i // CH, i % CH
+    t = CI[K_JUMP] + 4 * d
+    ah, al, sh, sl = (
+        np.uint64(CI[t]),
+        np.uint64(CI[t + 1]),
+        np.uint64(CI[t + 2]),
+        np.uint64(CI[t + 3]),
+    )
+    h, lo = _mul128(ah, al, U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH])
+    th, tl = _mul128(sh, sl, U[c_, l_ + U_IHI * CH], U[c_, l_ + U_ILO * CH])
+    U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH] = _add128(h, lo, th, tl)
+
+
+def _jump_table(n: int) -> list[int]:
+    """For ``d = 0..n`` the PCG64 multiplier ``MULT^d`` and increment factor ``MULT^(d-1) +
+    ... + 1`` (mod 2^128) as the int64 bits of their (high, low) words: the jumps of
+    :func:`_skip`."""
+    mult = (int(_MULT_HI) << 64) | int(_MULT_LO)
+    m128, m64 = (1 << 128) - 1, (1 << 64) - 1
+    a, f, out = 1, 0, []
+    for _ in range(n + 1):
+        for w in (a >> 64, a & m64, f >> 64, f & m64):
+            out.append(w - (1 << 64) if w >= 1 << 63 else w)
+        a, f = (a * mult) & m128, (f * mult + 1) & m128
+    return out
 
 
 # ---------------------------------------------------------------- matrix table (hash)
@@ -380,14 +421,36 @@ def _insert(H, v, mu, bw, idx):
     H[h, 0], H[h, 1], H[h, 2], H[h, 3] = v, mu, bw, idx
 
 
+@njit(cache=True, inline="always")
+def _table_views(T):
+    """The step records ``P`` (cap, NP) and the hash rows ``H`` (4 cap, 4) of the table
+    array ``T`` of :class:`_MatrixTable` (H first)."""
+    cap = T.shape[0] // (16 + NP)
+    return T[16 * cap :].reshape((cap, NP)), T[: 16 * cap].reshape((4 * cap, 4))
+
+
 @njit(cache=True)
-def _lookup(i, F, I, H):
-    """Set env ``i``'s matrix index for its current (v, mu, bw); False if not tabled."""
-    m = _find(H, F[i, F_V], F[i, F_MU], F[i, F_BW])
+def _lookup(i, F, I, P, H, CI):
+    """Set env ``i``'s matrix index for its current (v, mu, bw) and copy its step record
+    into the env's columns; False if not tabled."""
+    c_, l_ = i // CH, i % CH
+    m = _find(H, F[c_, l_ + F_V * CH], F[c_, l_ + F_MU * CH], F[c_, l_ + F_BW * CH])
     if m < 0:
         return False
-    I[i, I_MAT] = m
+    I[c_, l_ + I_MAT * CH] = m
+    for j in range(NPR):
+        F[c_, l_ + (F_P + j) * CH] = P[m, j]
     return True
+
+
+@njit(cache=True)
+def _load_records(rows, F, I, P, CI):
+    """Copy the step records of their matrix indices into the columns of the envs ``rows``."""
+    for i in rows:
+        c_, l_ = i // CH, i % CH
+        m = I[c_, l_ + I_MAT * CH]
+        for j in range(NPR):
+            F[c_, l_ + (F_P + j) * CH] = P[m, j]
 
 
 # ---------------------------------------------------------------- episodes
@@ -410,19 +473,21 @@ def _step_of(t, dt, last):
 
 
 @njit(cache=True)
-def sample_into(i, F, I, U, CF, CI):
+def sample_into(i, F, I, U, CF, CI, W):
     """Draw env ``i``'s next episode into its rows from ``n_uniforms`` uniforms of its
     stream: speed, adhesion, bandwidth, road, curvature and mu events, speed ramp, offset.
 
-    First jumps the stream past the unused rest of the current noise block.
+    First jumps the stream past the unused rest of the current noise block. ``W`` is
+    scratch of at least :func:`work_sizes` ``[0]`` floats.
     """
-    used = (I[i, I_Q] + 3) // 4
+    c_, l_ = i // CH, i % CH
+    used = (I[c_, l_ + I_Q * CH] + 3) // 4
     if CI[K_NRAW] > used:
-        _jump(U, i, CI[K_NRAW] - used)
-    I[i, I_Q] = 0
-    I[i, I_NLEFT] = 0
+        _skip(U, i, CI, CI[K_NRAW] - used)
+    I[c_, l_ + I_Q * CH] = 0
+    I[c_, l_ + I_NLEFT * CH] = 0
     nu = CI[K_NUNIF]
-    u = np.empty(nu)
+    u = W[:nu]
     for j in range(nu):
         u[j] = _uniform(U, i)
     dt, ev_lo, ev_hi, last = CF[C_DT], CF[C_EVLO], CF[C_EVHI], CI[K_STEPS]
@@ -447,7 +512,7 @@ def sample_into(i, F, I, U, CF, CI):
         a_end = a_start + CI[K_ADUR]
     m = CI[K_MCURVE]
     wr, wm = CI[K_WR], CI[K_WM]
-    times = np.empty(max(nc, 1))
+    times = W[nu:]
     for j in range(nc):  # sorted event times (insertion sort)
         t = ev_lo + u[10 + j] * (ev_hi - ev_lo)
         p = j
@@ -457,97 +522,113 @@ def sample_into(i, F, I, U, CF, CI):
         times[p] = t
     rho = CF[C_CSCALE] * CF[C_AREF] / (v0 * v0)
     for j in range(wr):
-        I[i, NI + j] = NEVER
-        F[i, NF + j] = 0.0
+        I[c_, l_ + (NI + j) * CH] = NEVER
+        F[c_, l_ + (FE + j) * CH] = 0.0
     if road == _ROAD_STEPS:
         for j in range(nc):
             s = 1.0 if u[10 + m + j] < 0.5 else -1.0
-            I[i, NI + j] = _step_of(times[j], dt, last)
-            F[i, NF + j] = s * rho if j % 2 == 0 else 0.0
+            I[c_, l_ + (NI + j) * CH] = _step_of(times[j], dt, last)
+            F[c_, l_ + (FE + j) * CH] = s * rho if j % 2 == 0 else 0.0
     elif road == _ROAD_REVERSAL:
         s = 1.0 if u[10 + m] < 0.5 else -1.0
-        I[i, NI + 0] = _step_of(times[0], dt, last)
-        F[i, NF + 0] = s * rho
-        I[i, NI + 1] = _step_of(times[1], dt, last)
-        F[i, NF + 1] = -s * rho
+        I[c_, l_ + (NI + 0) * CH] = _step_of(times[0], dt, last)
+        F[c_, l_ + (FE + 0) * CH] = s * rho
+        I[c_, l_ + (NI + 1) * CH] = _step_of(times[1], dt, last)
+        F[c_, l_ + (FE + 1) * CH] = -s * rho
     base = 10 + 2 * m
     mu_lo, mu_hi = CI[K_MULO], CI[K_MUHI]
     n_mu = mu_lo + min(np.int64(u[base] * (mu_hi - mu_lo + 1)), mu_hi - mu_lo)
     for j in range(wm):
-        I[i, NI + wr + j] = NEVER
-        F[i, NF + wr + j] = 0.0
+        I[c_, l_ + (NI + wr + j) * CH] = NEVER
+        F[c_, l_ + (FE + wr + j) * CH] = 0.0
     n_ev = 0
     for j in range(n_mu + 1):
         if j < n_mu:
             tk = _step_of(ev_lo + u[base + 1 + j] * (ev_hi - ev_lo), dt, last)
             uv = u[base + 1 + mu_hi + j]
         elif CI[K_WCURVE] != 0 and nc > 0:  # one more step with the last curvature step
-            tk = I[i, NI + nc - 1]
+            tk = I[c_, l_ + (NI + nc - 1) * CH]
             uv = u[nu - 1]
         else:
             break
         val = _draw_value(CF, CF[C_MULO], CF[C_MUHI], CF[C_MUGRID], CI[K_MUN], CI[K_MUTAB], uv)
         p = n_ev  # insertion, sorted by (step, value) as Python's sorted() of pairs
         while p > 0 and (
-            I[i, NI + wr + p - 1] > tk
-            or (I[i, NI + wr + p - 1] == tk and F[i, NF + wr + p - 1] > val)
+            I[c_, l_ + (NI + wr + p - 1) * CH] > tk
+            or (
+                I[c_, l_ + (NI + wr + p - 1) * CH] == tk
+                and F[c_, l_ + (FE + wr + p - 1) * CH] > val
+            )
         ):
-            I[i, NI + wr + p] = I[i, NI + wr + p - 1]
-            F[i, NF + wr + p] = F[i, NF + wr + p - 1]
+            I[c_, l_ + (NI + wr + p) * CH] = I[c_, l_ + (NI + wr + p - 1) * CH]
+            F[c_, l_ + (FE + wr + p) * CH] = F[c_, l_ + (FE + wr + p - 1) * CH]
             p -= 1
-        I[i, NI + wr + p] = tk
-        F[i, NF + wr + p] = val
+        I[c_, l_ + (NI + wr + p) * CH] = tk
+        F[c_, l_ + (FE + wr + p) * CH] = val
         n_ev += 1
-    F[i, F_V0], F[i, F_MU0], F[i, F_BW], F[i, F_ACCEL], F[i, F_DY0] = v0, mu0, bw, accel, dy0
-    I[i, I_ASTART], I[i, I_AEND], I[i, I_ROAD] = a_start, a_end, road
+    F[c_, l_ + F_V0 * CH], F[c_, l_ + F_MU0 * CH], F[c_, l_ + F_BW * CH] = v0, mu0, bw
+    F[c_, l_ + F_ACCEL * CH], F[c_, l_ + F_DY0 * CH] = accel, dy0
+    I[c_, l_ + I_ASTART * CH], I[c_, l_ + I_AEND * CH], I[c_, l_ + I_ROAD * CH] = (
+        a_start,
+        a_end,
+        road,
+    )
 
 
 @njit(cache=True)
 def _advance(i, k, F, I, CF, CI):
     """Apply the events of step ``k`` to env ``i`` (curvature and mu steps due, the speed
     on the ramp); True if its plant matrix changes (mu or v)."""
+    c_, l_ = i // CH, i % CH
     changed = False
-    if k >= I[i, I_NEXT]:
+    if k >= I[c_, l_ + I_NEXT * CH]:
         wr = CI[K_WR]
-        ir = I[i, I_IR]
-        while I[i, NI + ir] <= k:
-            F[i, F_RHO] = F[i, NF + ir]
+        ir = I[c_, l_ + I_IR * CH]
+        while I[c_, l_ + (NI + ir) * CH] <= k:
+            F[c_, l_ + F_RHO * CH] = F[c_, l_ + (FE + ir) * CH]
             ir += 1
-        imu = I[i, I_IMU]
-        while I[i, NI + wr + imu] <= k:
-            F[i, F_MU] = F[i, NF + wr + imu]
+        imu = I[c_, l_ + I_IMU * CH]
+        while I[c_, l_ + (NI + wr + imu) * CH] <= k:
+            F[c_, l_ + F_MU * CH] = F[c_, l_ + (FE + wr + imu) * CH]
             imu += 1
             changed = True
-        I[i, I_IR], I[i, I_IMU] = ir, imu
-        I[i, I_NEXT] = min(I[i, NI + ir], I[i, NI + wr + imu])
-    accel = F[i, F_ACCEL]
-    if accel != 0.0 and I[i, I_ASTART] <= k <= I[i, I_AEND]:
-        t = (min(k, I[i, I_AEND]) - I[i, I_ASTART]) * CF[C_DT]  # scenarios.ramp_speed
+        I[c_, l_ + I_IR * CH], I[c_, l_ + I_IMU * CH] = ir, imu
+        I[c_, l_ + I_NEXT * CH] = min(I[c_, l_ + (NI + ir) * CH], I[c_, l_ + (NI + wr + imu) * CH])
+    accel = F[c_, l_ + F_ACCEL * CH]
+    if accel != 0.0 and I[c_, l_ + I_ASTART * CH] <= k <= I[c_, l_ + I_AEND * CH]:
+        t = (min(k, I[c_, l_ + I_AEND * CH]) - I[c_, l_ + I_ASTART * CH]) * CF[
+            C_DT
+        ]  # scenarios.ramp_speed
         g = CF[C_VRGRID]
-        v = min(max(F[i, F_V0] + accel * t, CF[C_VBLO]), CF[C_VBHI])
+        v = min(max(F[c_, l_ + F_V0 * CH] + accel * t, CF[C_VBLO]), CF[C_VBHI])
         v = np.rint(np.rint(v / g) * g * 1e10) / 1e10
-        if v != F[i, F_V]:
-            F[i, F_V] = v
+        if v != F[c_, l_ + F_V * CH]:
+            F[c_, l_ + F_V * CH] = v
             changed = True
     return changed
 
 
 @njit(cache=True)
-def begin(i, F, I, H, CF, CI):
+def begin(i, F, I, P, H, CF, CI):
     """State at step 0 of the drawn episode (events of step 0); False if its matrix is new."""
+    c_, l_ = i // CH, i % CH
     for j in range(N_STATES):
-        F[i, j] = 0.0
-    F[i, _DYCG] = F[i, F_DY0]
-    F[i, F_DELTA] = F[i, F_CMD] = F[i, F_AY] = F[i, F_RHO] = 0.0
-    F[i, F_V], F[i, F_MU] = F[i, F_V0], F[i, F_MU0]
+        F[c_, l_ + j * CH] = 0.0
+    F[c_, l_ + _DYCG * CH] = F[c_, l_ + F_DY0 * CH]
+    F[c_, l_ + F_DELTA * CH] = F[c_, l_ + F_CMD * CH] = F[c_, l_ + F_AY * CH] = F[
+        c_, l_ + F_RHO * CH
+    ] = 0.0
+    F[c_, l_ + F_V * CH], F[c_, l_ + F_MU * CH] = F[c_, l_ + F_V0 * CH], F[c_, l_ + F_MU0 * CH]
     wr = CI[K_WR]
-    I[i, I_K] = I[i, I_IR] = I[i, I_IMU] = I[i, I_DONE] = 0
-    I[i, I_NEXT] = min(I[i, NI + 0], I[i, NI + wr])
+    I[c_, l_ + I_K * CH] = I[c_, l_ + I_IR * CH] = I[c_, l_ + I_IMU * CH] = I[
+        c_, l_ + I_DONE * CH
+    ] = 0
+    I[c_, l_ + I_NEXT * CH] = min(I[c_, l_ + (NI + 0) * CH], I[c_, l_ + (NI + wr) * CH])
     _advance(i, 0, F, I, CF, CI)
-    if _lookup(i, F, I, H):
-        I[i, I_PEND] = 0
+    if _lookup(i, F, I, P, H, CI):
+        I[c_, l_ + I_PEND * CH] = 0
         return True
-    I[i, I_PEND] = PEND_FIRST
+    I[c_, l_ + I_PEND * CH] = PEND_FIRST
     return False
 
 
@@ -558,186 +639,428 @@ def _measure(i, I, U, CF, CI, OUT):
     signal of the table its source row of ``OUT`` plus one noise table entry times its
     standard deviation (one 16-bit draw per signal, table order)."""
     nqb, nz, std, src = CI[K_NQB], CI[K_NOISE], CI[K_STD], CI[K_SRC]
-    q, nl, buf, sh, sl = I[i, I_Q], I[i, I_NLEFT], U[i, U_BUF], U[i, U_SHI], U[i, U_SLO]
-    ih, il = U[i, U_IHI], U[i, U_ILO]
+    c_, l_ = i // CH, i % CH
+    q, nl = I[c_, l_ + I_Q * CH], I[c_, l_ + I_NLEFT * CH]
+    buf, sh, sl = U[c_, l_ + U_BUF * CH], U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH]
+    ih, il = U[c_, l_ + U_IHI * CH], U[c_, l_ + U_ILO * CH]
     for j in range(CI[K_M]):
         n, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
         OUT[O_MEAS + j, i] = OUT[CI[src + j], i] + CF[nz + n] * CF[std + j]
-    I[i, I_Q], I[i, I_NLEFT] = q, nl
-    U[i, U_SHI], U[i, U_SLO], U[i, U_BUF] = sh, sl, buf
+    I[c_, l_ + I_Q * CH], I[c_, l_ + I_NLEFT * CH] = q, nl
+    U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH], U[c_, l_ + U_BUF * CH] = sh, sl, buf
 
 
 @njit(cache=True, inline="always")
-def _observe_now(i, OBS, OUT, CF, CI):
-    """Lag 0 of env ``i``'s observation: the observed measurements, normalized."""
+def _obs_rows(i, R, OBS, CI):
+    """Env ``i``'s observation ``OBS[i]`` from its ring of normalized measurements and
+    commands (lag 0 in slot ``pos`` modulo the ring's lengths ``L``, ``L_u``, powers of
+    two): lags 0..H of the S observed signals, then the commands, newest first (the layout
+    of :class:`~lanekeep_env.observation.ObservationBuilder`)."""
+    S, H, Hu, pos, L, Lu = CI[K_S], CI[K_H], CI[K_HU], CI[K_POS], CI[K_RL], CI[K_RLU]
+    c_, l_ = i // CH, i % CH
+    for h in range(H + 1):
+        slot = (pos - h) & (L - 1)
+        for s in range(S):
+            OBS[i, h * S + s] = R[c_, l_ + (slot * S + s) * CH]
+    for h in range(Hu):
+        OBS[i, (H + 1) * S + h] = R[c_, l_ + (L * S + ((pos - h) & (Lu - 1))) * CH]
+
+
+@njit(cache=True, inline="always")
+def _ring_reset(i, R, OUT, CF, CI):
+    """Env ``i``'s ring at reset: every lag the first normalized measurement, the commands 0."""
+    S, L, Lu = CI[K_S], CI[K_RL], CI[K_RLU]
     off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
-    for j in range(CI[K_S]):
-        y = OUT[O_MEAS + CI[sig + j], i]
-        OBS[i, j] = np.float32((y - CF[off + j]) * CF[inv + j])
+    c_, l_ = i // CH, i % CH
+    for s in range(S):
+        y = np.float32((OUT[O_MEAS + CI[sig + s], i] - CF[off + s]) * CF[inv + s])
+        for slot in range(L):
+            R[c_, l_ + (slot * S + s) * CH] = y
+    for h in range(Lu):
+        R[c_, l_ + (L * S + h) * CH] = 0.0
 
 
 @njit(cache=True, inline="always")
-def _observe_reset(i, BUF, OBS, OUT, CF, CI):
-    """First observation of env ``i`` into ``OBS[i]`` and its register ``BUF[i]``: every
-    lag the first normalized measurement, the commands 0."""
-    S, ny, dim = CI[K_S], CI[K_NY], CI[K_DIM]
-    _observe_now(i, OBS, OUT, CF, CI)
-    for j in range(S, ny):
-        OBS[i, j] = OBS[i, j - S]
-    for j in range(ny, dim):
-        OBS[i, j] = 0.0
-    for j in range(dim):
-        BUF[i, j] = OBS[i, j]
-
-
-@njit(cache=True, inline="always")
-def _outputs(i, P, m, x0, x1, x2, x3, x4, CF, OUT):
-    """``y = C x`` of the STEP_OUTPUTS (D = 0) into their rows of ``OUT``: copies of
-    states, the displacements ``dy_CG +- d dpsi`` and ``ay_S`` from its three-term C row
-    (:func:`pack_step` checks this map against ``output_matrix``)."""
+def _outputs_at(i, F, CF, CI, OUT):
+    """``y = C x`` of the STEP_OUTPUTS of env ``i`` (D = 0) into their rows of ``OUT``
+    (the map of :func:`_step_chunk`)."""
+    c_, l_ = i // CH, i % CH
+    x0, x1, x2 = F[c_, l_ + 0 * CH], F[c_, l_ + 1 * CH], F[c_, l_ + 2 * CH]
+    x3, x4 = F[c_, l_ + 3 * CH], F[c_, l_ + 4 * CH]
     OUT[O_DYS, i] = x3 + CF[C_DS] * x2
     OUT[O_DYT, i] = x3 - CF[C_DTAIL] * x2
     OUT[O_DYCG, i], OUT[O_DPSI, i], OUT[O_R, i], OUT[O_BETA, i] = x3, x2, x1, x0
-    OUT[O_AY, i] = P[m, P_AY] * x0 + P[m, P_AY + 1] * x1 + P[m, P_AY + 2] * x4
+    pa = l_ + (F_P + P_AY) * CH
+    OUT[O_AY, i] = F[c_, pa] * x0 + F[c_, pa + CH] * x1 + F[c_, pa + 2 * CH] * x4
     OUT[O_DELTAF, i] = x4
 
 
 @njit(cache=True)
-def first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
+def first(i, F, I, U, CF, CI, R, OBS, OUT):
     """Outputs at reset (``C x0``), first measurement and observation of env ``i``."""
-    _outputs(i, P, I[i, I_MAT], F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], CF, OUT)
+    c_, l_ = i // CH, i % CH
+    _outputs_at(i, F, CF, CI, OUT)
     OUT[O_DELTA, i] = OUT[O_CMD, i] = OUT[O_T, i] = 0.0
-    OUT[O_MU, i], OUT[O_RHO, i], OUT[O_V, i] = F[i, F_MU], F[i, F_RHO], F[i, F_V]
+    OUT[O_MU, i], OUT[O_RHO, i] = F[c_, l_ + F_MU * CH], F[c_, l_ + F_RHO * CH]
+    OUT[O_V, i] = F[c_, l_ + F_V * CH]
     OUT[O_REW, i] = 0.0
-    DONE[0, i] = DONE[1, i] = False
+    rows = O_MEAS + CI[K_M]
+    OUT[rows, i] = OUT[rows + 1, i] = 0.0  # not terminated, not truncated
     _measure(i, I, U, CF, CI, OUT)
-    _observe_reset(i, BUF, OBS, OUT, CF, CI)
-    I[i, I_PEND] = 0
+    _ring_reset(i, R, OUT, CF, CI)
+    _obs_rows(i, R, OBS, CI)
+    I[c_, l_ + I_PEND * CH] = 0
 
 
 @njit(cache=True)
-def _reset_env(i, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE):
+def _reset_env(i, F, I, U, P, CF, CI, H, R, OBS, OUT, W):
     """Autoreset of env ``i`` (a new episode and its first outputs); 1 if its matrix is new."""
-    sample_into(i, F, I, U, CF, CI)
-    if not begin(i, F, I, H, CF, CI):
+    sample_into(i, F, I, U, CF, CI, W)
+    if not begin(i, F, I, P, H, CF, CI):
         return 1
-    first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE)
+    first(i, F, I, U, CF, CI, R, OBS, OUT)
     return 0
 
 
-@njit(cache=True, nogil=True)
-def step_range(lo, hi, A, mode, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE):
-    """Advance the envs ``lo <= i < hi`` one step; returns the number of matrix misses.
+#: Scratch of :func:`step_range`: ``WF`` holds the chunk's terminations and truncations,
+#: then from ``_SC`` its output rows (at compile-time distances: vectorizable).
+_SC = 2 * CH
+#: Envs of a chunk below which a copy runs env by env (the single env: N = 1), not as a
+#: loop over envs per row (each loop has a set-up cost).
+_FEW = 8
 
-    The helpers on the path of a step (:func:`_outputs`, :func:`_measure`,
-    :func:`_observe_now`) are inlined (numba ``inline="always"``): a numba call that takes
-    arrays costs two atomic reference counts per array; resets and event changes call out.
-    Releases the GIL, so that disjoint ranges may run in parallel threads.
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
+    """Advance the envs of the chunks ``lo <= c < hi`` one step; returns the number of
+    matrix misses.
+
+    Each chunk of :data:`CH` envs runs as passes over its envs; the passes marked
+    (vector) are loops over contiguous columns that LLVM vectorizes:
+
+    1. autoreset: the envs that ended at the previous step (``mode`` :data:`MODE_NEXT_STEP`)
+       are noted and their streams saved; they run through the passes (on the finished
+       episode's state) and are reset at the end, their streams restored first;
+    2. (vector) limits of the command, the ZOH step on the env's copy of its step record
+       (the state rows of ``step_matrix``, structural zeros skipped: :func:`pack_step`),
+       the outputs ``y = C x``;
+    3. the events of the next hold interval (a call only when one is due or v ramps);
+    4. (vector) the reward (module docstring of :mod:`lanekeep_env.reward`), the info
+       scalars, termination (lane departure at ``d_lane`` ahead of the CG) and truncation;
+    5. (vector) the noise draws of the M measured signals, then the measurements;
+    6. (vector) the ring of normalized measurements and commands, then the observations;
+    7. the outputs of the chunk (a scratch block that stays in the L1 cache) into ``OUT``
+       (terminations and truncations as rows of it, 1.0 or 0.0).
+
+    Every value is the expression of the scalar step it replaced, in the same order
+    (no reassociation, no FMA contraction: numba's default), so results are unchanged.
+    ``work`` is the thread's index: its scratch ``WF`` (float64) and ``WI`` (int64) of
+    :func:`work_sizes` entries are at the end of ``CF`` and ``CI`` (:data:`K_WF`,
+    :data:`K_WI`; no more array arguments: each costs the single env's call). Releases the
+    GIL, so that disjoint ranges of chunks may run in parallel threads.
     """
+    n = OUT.shape[1]
     rate, dmax, dt = CF[C_RATE], CF[C_DMAX], CF[C_DT]
-    dlane, margin = CF[C_DLANE], CF[C_MARGIN]
+    dlane, margin, ds, dtail = CF[C_DLANE], CF[C_MARGIN], CF[C_DS], CF[C_DTAIL]
     wdy, wacc, wjerk, wrate = CF[C_WDY], CF[C_WACC], CF[C_WJERK], CF[C_WRATE]
     idy, iacc, ijerk, irate = CF[C_IDY], CF[C_IACC], CF[C_IJERK], CF[C_IRATE]
-    steps, dim = CI[K_STEPS], CI[K_DIM]
-    S, ny, dinv = CI[K_S], CI[K_NY], CF[C_DINV]
+    steps, dim, M = CI[K_STEPS], CI[K_DIM], CI[K_M]
+    S, Hh, Hu, dinv = CI[K_S], CI[K_H], CI[K_HU], CF[C_DINV]
+    CI[K_POS] = pos  # for the autoresets' first observations (the same in every thread)
+    nqb, nz, std, src = CI[K_NQB], CI[K_NOISE], CI[K_STD], CI[K_SRC]
+    off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
+    rows = O_MEAS + M
+    n_raw = (M + 3) // 4  # new raw draws of a step, at most
+    # scratch (offsets as compile-time constants where a vectorized loop reads them):
+    # WF the chunk's terminations and truncations, its outputs (from _SC), the scratch of
+    # sample_into; WI the quarters left in buf at the step's first draw, the new raw draws
+    # of the step, the autoresets, the raw draw in buf (3 CH), the last raw draw used
+    # (4 CH), the new raw draws (7 CH), the saved
+    # streams of the autoresets (o_saved), the ring column of each observation entry
+    # (o_obs); uint64 values are held in WI as int64 of the same bits
+    U = I.view(np.uint64)  # the streams' columns of I
+    P, H = _table_views(T)
+    wf, nwf = CI[K_WF] + work * CI[K_NWF], CI[K_NWF]  # this thread's scratch in CF, CI
+    wi, nwi = CI[K_WI] + work * CI[K_NWI], CI[K_NWI]
+    WF, WI = CF[wf : wf + nwf], CI[wi : wi + nwi]  # views: indices >= 0, no wraparound
+    n_rs = max(n_raw, 2)  # slots of new raw draws (the first two are always drawn)
+    o_saved, o_obs = (7 + n_rs) * CH, (12 + n_rs) * CH
+    L, Lu = CI[K_RL], CI[K_RLU]  # slots of the ring (powers of two)
+    slot, cslot = pos & (L - 1), pos & max(Lu - 1, 0)  # of lag 0
+    if n >= _FEW:  # (a few envs: _obs_rows)
+        for h in range(Hh + 1):
+            for s in range(S):
+                WI[o_obs + h * S + s] = (((pos - h) & (L - 1)) * S + s) * CH
+        for h in range(Hu):
+            WI[o_obs + (Hh + 1) * S + h] = (L * S + ((pos - h) & (Lu - 1))) * CH
     nmiss = 0
-    for i in range(lo, hi):
-        if i + _PREFETCH_AHEAD < hi:  # the step record of a later env, into the cache
-            m_next = I[i + _PREFETCH_AHEAD, I_MAT] * NP
-            for line in range(0, NP, 8):
-                _prefetch(P, m_next + line)
-        if mode == MODE_NEXT_STEP and I[i, I_DONE] != 0:  # autoreset: action ignored
-            nmiss += _reset_env(i, F, I, U, P, CF, CI, H, BUF, OBS, OUT, DONE)
-            continue
-        # limits of the command
-        a = A[i]
-        a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
-        cmd = a * dmax
-        prev = F[i, F_DELTA]
-        d = cmd - prev
-        delta = cmd if -rate <= d <= rate else prev + math.copysign(rate, d)
-        # the state rows of step_matrix, structural zeros skipped (pack_step), same order
-        m = I[i, I_MAT]
-        rho0 = F[i, F_RHO]
-        b0, b1, b2, b3 = F[i, 0], F[i, 1], F[i, 2], F[i, 3]
-        b4, b5, b6 = F[i, 4], F[i, 5], F[i, 6]
-        x0 = P[m, 0] * b0 + P[m, 1] * b1 + P[m, 2] * b4 + P[m, 3] * b5 + P[m, 4] * b6
-        x0 = x0 + P[m, 5] * delta
-        x1 = P[m, 6] * b0 + P[m, 7] * b1 + P[m, 8] * b4 + P[m, 9] * b5 + P[m, 10] * b6
-        x1 = x1 + P[m, 11] * delta
-        x2 = P[m, 12] * b0 + P[m, 13] * b1 + P[m, 14] * b2 + P[m, 15] * b4 + P[m, 16] * b5
-        x2 = x2 + P[m, 17] * b6 + P[m, 18] * delta + P[m, 19] * rho0
-        x3 = P[m, 20] * b0 + P[m, 21] * b1 + P[m, 22] * b2 + P[m, 23] * b3 + P[m, 24] * b4
-        x3 = x3 + P[m, 25] * b5 + P[m, 26] * b6 + P[m, 27] * delta + P[m, 28] * rho0
-        x4 = P[m, 29] * b4 + P[m, 30] * b5 + P[m, 31] * b6 + P[m, 32] * delta
-        x5 = P[m, 33] * b4 + P[m, 34] * b5 + P[m, 35] * b6 + P[m, 36] * delta
-        x6 = P[m, 37] * b4 + P[m, 38] * b5 + P[m, 39] * b6 + P[m, 40] * delta
-        F[i, 0], F[i, 1], F[i, 2], F[i, 3] = x0, x1, x2, x3
-        F[i, 4], F[i, 5], F[i, 6] = x4, x5, x6
-        _outputs(i, P, m, x0, x1, x2, x3, x4, CF, OUT)
-        dy_s, ay_s = OUT[O_DYS, i], OUT[O_AY, i]
-        # events of the next hold interval (a call only when one is due or v ramps)
-        k = I[i, I_K] + 1
-        I[i, I_K] = k
-        miss = 0
-        if k >= I[i, I_NEXT] or F[i, F_ACCEL] != 0.0:
-            if _advance(i, k, F, I, CF, CI):
-                if not _lookup(i, F, I, H):
-                    I[i, I_PEND] = PEND_MATRIX
-                    miss = 1
-        v, rho = F[i, F_V], F[i, F_RHO]
-        # reward (module docstring of lanekeep_env.reward)
-        ra = dy_s * idy
-        rb = (ay_s - v * v * rho) * iacc
-        rc = ((ay_s - F[i, F_AY]) / dt) * ijerk
-        rd = ((delta - prev) / dt) * irate
-        cost = wdy * ra * ra + wacc * rb * rb + wjerk * rc * rc
-        cost = cost + wrate * rd * rd
-        OUT[O_REW, i] = 1.0 / (1.0 + cost)
-        F[i, F_AY], F[i, F_CMD], F[i, F_DELTA] = ay_s, cmd, delta
-        OUT[O_DELTA, i], OUT[O_CMD, i], OUT[O_MU, i], OUT[O_RHO, i] = delta, cmd, F[i, F_MU], rho
-        OUT[O_V, i], OUT[O_T, i] = v, k * dt
-        _measure(i, I, U, CF, CI, OUT)
-        # observation: the new measurements, then the previous ones one lag older, the
-        # command normalized, the older commands (the shift register of ObservationBuilder)
-        _observe_now(i, OBS, OUT, CF, CI)
-        for j in range(S, ny):
-            OBS[i, j] = BUF[i, j - S]
-        if dim > ny:
-            OBS[i, ny] = np.float32(cmd * dinv)
-            for j in range(ny + 1, dim):
-                OBS[i, j] = BUF[i, j - 1]
-        for j in range(dim):
-            BUF[i, j] = OBS[i, j]
-        # end of the episode: lane departure at d_lane ahead of the CG, or time
-        term = abs(x3 + dlane * x2) > margin
-        trunc = k >= steps
-        DONE[0, i], DONE[1, i] = term, trunc
-        done = term or trunc
-        I[i, I_DONE] = 1 if done else 0
-        nmiss += miss
+    for ch in range(lo, hi):
+        b = ch * CH
+        cnt = min(CH, n - b)
+        # the chunk's columns are F[ch, column * CH + lane], its envs' actions and outputs
+        # A[ub + lane] (unsigned): indices that numba does not wrap around (negative
+        # indices), affine in the lane, at compile-time distances: vectorizable
+        ub = np.uint64(b)
+        # 1. autoreset: note the envs and save their streams
+        nredo = 0
+        if mode == MODE_NEXT_STEP:
+            for lane in range(cnt):
+                if I[ch, I_DONE * CH + lane] != 0:
+                    WI[2 * CH + nredo] = lane
+                    WI[o_saved + 0 * CH + nredo] = np.int64(U[ch, U_SHI * CH + lane])
+                    WI[o_saved + 1 * CH + nredo] = np.int64(U[ch, U_SLO * CH + lane])
+                    WI[o_saved + 2 * CH + nredo] = np.int64(U[ch, U_BUF * CH + lane])
+                    WI[o_saved + 3 * CH + nredo] = I[ch, I_Q * CH + lane]
+                    WI[o_saved + 4 * CH + nredo] = I[ch, I_NLEFT * CH + lane]
+                    nredo += 1
+        # 2. (vector) limits, ZOH step, outputs
+        for lane in range(cnt):
+            a = OUT[rows + 2, ub + np.uint64(lane)]
+            a = 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+            cmd = a * dmax
+            f = lane
+            prev = F[ch, f + F_DELTA * CH]
+            d = cmd - prev
+            delta = cmd if -rate <= d <= rate else prev + math.copysign(rate, d)
+            rho0 = F[ch, f + F_RHO * CH]
+            b0, b1, b2, b3 = F[ch, f], F[ch, f + CH], F[ch, f + 2 * CH], F[ch, f + 3 * CH]
+            b4, b5, b6 = F[ch, f + 4 * CH], F[ch, f + 5 * CH], F[ch, f + 6 * CH]
+            p = f + F_P * CH
+            x0 = (
+                F[ch, p] * b0 + F[ch, p + CH] * b1 + F[ch, p + 2 * CH] * b4 + F[ch, p + 3 * CH] * b5
+            )
+            x0 = x0 + F[ch, p + 4 * CH] * b6
+            x0 = x0 + F[ch, p + 5 * CH] * delta
+            x1 = F[ch, p + 6 * CH] * b0 + F[ch, p + 7 * CH] * b1 + F[ch, p + 8 * CH] * b4
+            x1 = x1 + F[ch, p + 9 * CH] * b5 + F[ch, p + 10 * CH] * b6
+            x1 = x1 + F[ch, p + 11 * CH] * delta
+            x2 = F[ch, p + 12 * CH] * b0 + F[ch, p + 13 * CH] * b1 + F[ch, p + 14 * CH] * b2
+            x2 = x2 + F[ch, p + 15 * CH] * b4 + F[ch, p + 16 * CH] * b5
+            x2 = (
+                x2
+                + F[ch, p + 17 * CH] * b6
+                + F[ch, p + 18 * CH] * delta
+                + F[ch, p + 19 * CH] * rho0
+            )
+            x3 = F[ch, p + 20 * CH] * b0 + F[ch, p + 21 * CH] * b1 + F[ch, p + 22 * CH] * b2
+            x3 = x3 + F[ch, p + 23 * CH] * b3 + F[ch, p + 24 * CH] * b4
+            x3 = x3 + F[ch, p + 25 * CH] * b5 + F[ch, p + 26 * CH] * b6 + F[ch, p + 27 * CH] * delta
+            x3 = x3 + F[ch, p + 28 * CH] * rho0
+            x4 = F[ch, p + 29 * CH] * b4 + F[ch, p + 30 * CH] * b5 + F[ch, p + 31 * CH] * b6
+            x4 = x4 + F[ch, p + 32 * CH] * delta
+            x5 = F[ch, p + 33 * CH] * b4 + F[ch, p + 34 * CH] * b5 + F[ch, p + 35 * CH] * b6
+            x5 = x5 + F[ch, p + 36 * CH] * delta
+            x6 = F[ch, p + 37 * CH] * b4 + F[ch, p + 38 * CH] * b5 + F[ch, p + 39 * CH] * b6
+            x6 = x6 + F[ch, p + 40 * CH] * delta
+            F[ch, f], F[ch, f + CH], F[ch, f + 2 * CH], F[ch, f + 3 * CH] = x0, x1, x2, x3
+            F[ch, f + 4 * CH], F[ch, f + 5 * CH], F[ch, f + 6 * CH] = x4, x5, x6
+            WF[_SC + O_DYS * CH + lane] = x3 + ds * x2
+            WF[_SC + O_DYT * CH + lane] = x3 - dtail * x2
+            WF[_SC + O_DYCG * CH + lane], WF[_SC + O_DPSI * CH + lane] = x3, x2
+            WF[_SC + O_R * CH + lane], WF[_SC + O_BETA * CH + lane] = x1, x0
+            pa = p + P_AY * CH
+            WF[_SC + O_AY * CH + lane] = (
+                F[ch, pa] * x0 + F[ch, pa + CH] * x1 + F[ch, pa + 2 * CH] * x4
+            )
+            WF[_SC + O_DELTAF * CH + lane] = x4
+            WF[_SC + O_DELTA * CH + lane], WF[_SC + O_CMD * CH + lane] = delta, cmd
+        # 3. events of the next hold interval (a call only when one is due or v ramps)
+        for lane in range(cnt):
+            k = I[ch, I_K * CH + lane] + 1
+            I[ch, I_K * CH + lane] = k
+            if mode == MODE_NEXT_STEP and I[ch, I_DONE * CH + lane] != 0:
+                continue  # reset below
+            if k >= I[ch, I_NEXT * CH + lane] or F[ch, F_ACCEL * CH + lane] != 0.0:
+                i = b + lane
+                if _advance(i, k, F, I, CF, CI):
+                    if not _lookup(i, F, I, P, H, CI):
+                        I[ch, I_PEND * CH + lane] = PEND_MATRIX
+                        nmiss += 1
+        # 4. (vector) reward, info scalars, end of the episode
+        for lane in range(cnt):
+            f = lane
+            dy_s, ay_s = WF[_SC + O_DYS * CH + lane], WF[_SC + O_AY * CH + lane]
+            delta, cmd = WF[_SC + O_DELTA * CH + lane], WF[_SC + O_CMD * CH + lane]
+            v, rho = F[ch, f + F_V * CH], F[ch, f + F_RHO * CH]
+            ra = dy_s * idy
+            rb = (ay_s - v * v * rho) * iacc
+            rc = ((ay_s - F[ch, f + F_AY * CH]) / dt) * ijerk
+            rd = ((delta - F[ch, f + F_DELTA * CH]) / dt) * irate
+            cost = wdy * ra * ra + wacc * rb * rb + wjerk * rc * rc
+            cost = cost + wrate * rd * rd
+            WF[_SC + O_REW * CH + lane] = 1.0 / (1.0 + cost)
+            F[ch, f + F_AY * CH], F[ch, f + F_CMD * CH], F[ch, f + F_DELTA * CH] = ay_s, cmd, delta
+            k = I[ch, I_K * CH + lane]
+            WF[_SC + O_MU * CH + lane], WF[_SC + O_RHO * CH + lane] = (
+                F[ch, f + F_MU * CH],
+                rho,
+            )
+            WF[_SC + O_V * CH + lane], WF[_SC + O_T * CH + lane] = v, k * dt
+            x2, x3 = WF[_SC + O_DPSI * CH + lane], WF[_SC + O_DYCG * CH + lane]
+            term = abs(x3 + dlane * x2) > margin
+            trunc = k >= steps
+            WF[lane] = 1.0 if term else 0.0
+            WF[CH + lane] = 1.0 if trunc else 0.0
+            I[ch, I_DONE * CH + lane] = 1 if (term or trunc) else 0
+        # 5. (vector) the M noise table indices of this step: the 16-bit quarters that
+        # _draw16 takes one by one (the rest of the raw draw in buf, then new raw draws,
+        # lowest quarter first). WI: quarters left in buf (0), new raw draws (CH), buf
+        # (3 CH), the last raw draw used (4 CH), the new raw draws (7 CH + t CH).
+        for lane in range(cnt):
+            q, nl = I[ch, I_Q * CH + lane], I[ch, I_NLEFT * CH + lane]
+            if q == nqb:  # block used up: the next starts at a fresh raw draw
+                q = 0
+                nl = 0
+            I[ch, I_Q * CH + lane] = q + M
+            nw = (M - nl + 3) >> 2 if M > nl else 0
+            WI[lane], WI[CH + lane] = nl, nw
+            last = U[ch, U_BUF * CH + lane] if nl > 0 else _ZERO
+            WI[3 * CH + lane] = np.int64(last)
+            sh, sl = U[ch, U_SHI * CH + lane], U[ch, U_SLO * CH + lane]
+            ih, il = U[ch, U_IHI * CH + lane], U[ch, U_ILO * CH + lane]
+            # the first two new raw draws (a raw draw not needed is not read)
+            raw1 = raw2 = _ZERO
+            if nw >= 1:
+                sh, sl, raw1 = _pcg_next(sh, sl, ih, il)
+                last = raw1
+                if nw >= 2:
+                    sh, sl, raw2 = _pcg_next(sh, sl, ih, il)
+                    last = raw2
+            WI[7 * CH + lane], WI[8 * CH + lane] = np.int64(raw1), np.int64(raw2)
+            U[ch, U_SHI * CH + lane], U[ch, U_SLO * CH + lane] = sh, sl
+            WI[4 * CH + lane] = np.int64(last)
+        for t in range(2, n_raw):  # more than 8 measured signals
+            rt = (7 + t) * CH
+            for lane in range(cnt):
+                if WI[CH + lane] > t:
+                    ih, il = U[ch, U_IHI * CH + lane], U[ch, U_ILO * CH + lane]
+                    sh, sl = U[ch, U_SHI * CH + lane], U[ch, U_SLO * CH + lane]
+                    sh, sl, raw = _pcg_next(sh, sl, ih, il)
+                    U[ch, U_SHI * CH + lane], U[ch, U_SLO * CH + lane] = sh, sl
+                    WI[rt + lane] = np.int64(raw)
+                    WI[4 * CH + lane] = np.int64(raw)
+        if cnt < _FEW:  # env by env
+            for lane in range(cnt):
+                nl = WI[lane]
+                for j in range(M):
+                    e = j - nl
+                    if e < 0:
+                        w = np.uint64(WI[3 * CH + lane]) >> np.uint64(16 * j)
+                    else:
+                        w = np.uint64(WI[(7 + (e >> 2)) * CH + lane]) >> np.uint64(16 * (e & 3))
+                    WF[_SC + (O_MEAS + j) * CH + lane] = np.float64(w & _M16)
+        else:
+            for j in range(M):
+                mj = _SC + (O_MEAS + j) * CH
+                if j < 8:  # from buf (j < 4) or the first two new raw draws
+                    sj = np.uint64(16 * j if j < 4 else 0)
+                    for lane in range(cnt):
+                        e = j - WI[lane]
+                        raw = np.uint64(WI[7 * CH + lane] if e < 4 else WI[8 * CH + lane])
+                        w = (
+                            np.uint64(WI[3 * CH + lane]) >> sj
+                            if e < 0
+                            else raw >> np.uint64(16 * (e & 3))
+                        )
+                        WF[mj + lane] = np.float64(w & _M16)
+                else:
+                    for t in range((j - 4) // 4, j // 4 + 1):  # the new raw draw t
+                        rt = (7 + t) * CH
+                        for lane in range(cnt):
+                            e = j - WI[lane]
+                            if (e >> 2) == t:
+                                w = np.uint64(WI[rt + lane]) >> np.uint64(16 * (e & 3))
+                                WF[mj + lane] = np.float64(w & _M16)
+        for lane in range(cnt):  # the unused quarters of the last raw draw
+            nl, nw = WI[lane], WI[CH + lane]
+            used = M if nw == 0 else (M - nl) - 4 * (nw - 1)
+            w = np.uint64(WI[4 * CH + lane])
+            if used > 0:  # buf >> 16 for each used quarter
+                w = (w >> np.uint64(16 * (used - 1))) >> _S16
+            U[ch, U_BUF * CH + lane] = w
+            I[ch, I_NLEFT * CH + lane] = (nl - M) if nw == 0 else 4 - used
+        if cnt >= _FEW:  # the measurements: source plus noise
+            for j in range(M):
+                mj, sj, sd = _SC + (O_MEAS + j) * CH, _SC + CI[src + j] * CH, CF[std + j]
+                for lane in range(cnt):
+                    nzi = nz + np.int64(WF[mj + lane])
+                    WF[mj + lane] = WF[sj + lane] + CF[nzi] * sd
+        else:
+            for lane in range(cnt):
+                for j in range(M):
+                    mj = _SC + (O_MEAS + j) * CH + lane
+                    nzi = nz + np.int64(WF[mj])
+                    WF[mj] = WF[_SC + CI[src + j] * CH + lane] + CF[nzi] * CF[std + j]
+        # 6. (vector) the ring: normalized measurements, command; then the observations
+        if cnt < _FEW:  # env by env
+            for lane in range(cnt):
+                for s in range(S):
+                    ms = _SC + (O_MEAS + CI[sig + s]) * CH + lane
+                    R[ch, (slot * S + s) * CH + lane] = np.float32(
+                        (WF[ms] - CF[off + s]) * CF[inv + s])  # fmt: skip
+                if Hu > 0:
+                    R[ch, (L * S + cslot) * CH + lane] = np.float32(
+                        WF[_SC + O_CMD * CH + lane] * dinv)  # fmt: skip
+                _obs_rows(b + lane, R, OBS, CI)
+        else:
+            for s in range(S):
+                ms, rs, o_s, i_s = (O_MEAS + CI[sig + s]) * CH, (slot * S + s) * CH, \
+                    CF[off + s], CF[inv + s]  # fmt: skip
+                for lane in range(cnt):
+                    R[ch, rs + lane] = np.float32((WF[_SC + ms + lane] - o_s) * i_s)
+            if Hu > 0:
+                rc_ = (L * S + cslot) * CH
+                for lane in range(cnt):
+                    R[ch, rc_ + lane] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
+            for c in range(dim):  # entry by entry (strided stores)
+                rc = WI[o_obs + c]
+                for lane in range(cnt):
+                    OBS[ub + np.uint64(lane), c] = R[ch, rc + lane]
+        # 7. the chunk's outputs (row by row, vectorized; env by env for a few envs,
+        # where the set-up of a loop per row costs more than the copy)
+        if cnt >= _FEW:
+            for r in range(rows):
+                for lane in range(cnt):
+                    OUT[r, ub + np.uint64(lane)] = WF[_SC + r * CH + lane]
+        else:
+            for lane in range(cnt):
+                for r in range(rows):
+                    OUT[r, b + lane] = WF[_SC + r * CH + lane]
+        for lane in range(cnt):
+            OUT[rows, ub + np.uint64(lane)] = WF[lane]
+            OUT[rows + 1, ub + np.uint64(lane)] = WF[CH + lane]
+        # 1. (end) the resets, on the streams as they were before this step
+        for j in range(nredo):
+            lane = WI[2 * CH + j]
+            U[ch, U_SHI * CH + lane] = np.uint64(WI[o_saved + 0 * CH + j])
+            U[ch, U_SLO * CH + lane] = np.uint64(WI[o_saved + 1 * CH + j])
+            U[ch, U_BUF * CH + lane] = np.uint64(WI[o_saved + 2 * CH + j])
+            I[ch, I_Q * CH + lane] = WI[o_saved + 3 * CH + j]
+            I[ch, I_NLEFT * CH + lane] = WI[o_saved + 4 * CH + j]
+            ws = WF[(rows + 2) * CH :]
+            nmiss += _reset_env(b + lane, F, I, U, P, CF, CI, H, R, OBS, OUT, ws)
     return nmiss
 
 
 @njit(cache=True)
-def _sample_rows(idx, F, I, U, CF, CI):
+def _sample_rows(idx, F, I, U, CF, CI, W):
     for i in idx:
-        sample_into(i, F, I, U, CF, CI)
+        sample_into(i, F, I, U, CF, CI, W)
 
 
 @njit(cache=True)
-def _begin_rows(idx, F, I, H, CF, CI):
+def _begin_rows(idx, F, I, P, H, CF, CI):
     nmiss = 0
     for i in idx:
-        if not begin(i, F, I, H, CF, CI):
+        if not begin(i, F, I, P, H, CF, CI):
             nmiss += 1
     return nmiss
 
 
 @njit(cache=True)
-def _first_rows(idx, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE):
+def _first_rows(idx, F, I, U, CF, CI, R, OBS, OUT):
     for i in idx:
-        first(i, F, I, U, P, CF, CI, BUF, OBS, OUT, DONE)
+        first(i, F, I, U, CF, CI, R, OBS, OUT)
 
 
 # ---------------------------------------------------------------- Python side
@@ -789,10 +1112,14 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         S=S, H=H, Hu=Hu, ny=S * (H + 1), dim=S * (H + 1) + Hu,
         wr=sc.max_curve_events + 1, wm=sc.mu_steps[1] + 2, M=M,
     )  # fmt: skip
+    L, Lu = 1 << H.bit_length(), (1 << (Hu - 1).bit_length()) if Hu else 0  # >= H + 1, Hu
+    ci.update(ring_l=L, ring_lu=Lu, nr=S * L + Lu)
+    ci.update(ncf=FE + ci["wr"] + ci["wm"], nci=NI + ci["wr"] + ci["wm"])
     tail = {
         "at_roads": [ROAD_TYPES.index(r) for r in sc.roads],
         "at_src": [_O_INFO[s.source] for s in table],
         "at_obs_sig": [names.index(s.name) for s in obs],
+        "at_jump": _jump_table(ci["nraw"]),
     }
     ci_list = [ci[k] for k in CI_LAYOUT]
     for key, vals in tail.items():
@@ -830,6 +1157,19 @@ def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarra
     return rec
 
 
+def work_sizes(ci: np.ndarray, out_rows: int) -> tuple[int, int]:
+    """Sizes of the float64 and int64 scratch of :func:`step_range` (and, the float part
+    after ``(out_rows + 2) CH``, of :func:`sample_into`)."""
+    n_rs = max((int(ci[K_M]) + 3) // 4, 2)
+    sample = int(ci[K_NUNIF]) + max(int(ci[K_MCURVE]), 2) + 1
+    return (out_rows + 2) * CH + sample, (12 + n_rs) * CH + int(ci[K_DIM])
+
+
+def _at(i: int, ncol: int) -> int:
+    """:func:`_lane` in Python: flat index of column 0 of env ``i``."""
+    return (i // CH) * ncol * CH + i % CH
+
+
 class _MatrixTable:
     """The distinct step records (:func:`pack_step`) ``P``, hashed by (v, mu, bw) in ``H``
     (rows ``(v, mu, bw, index)``, open addressing, NaN v: empty)."""
@@ -841,9 +1181,13 @@ class _MatrixTable:
         self._alloc(64)
 
     def _alloc(self, cap: int) -> None:
-        self.P = np.zeros((cap, NP))
+        #: One array for the kernel's call (each array argument costs the single env's
+        #: step): the hash rows, then the records; ``H`` and ``P`` are views of it.
+        self.T = np.zeros(cap * (16 + NP))
+        self.H = self.T[: 16 * cap].reshape(4 * cap, 4)
+        self.H[:] = np.nan
+        self.P = self.T[16 * cap :].reshape(cap, NP)
         self.keys = np.zeros((cap, 3))
-        self.H = np.full((4 * cap, 4), np.nan)
         self.count = 0
 
     def _grow(self) -> None:
@@ -870,28 +1214,36 @@ class _MatrixTable:
         self.count = j + 1
         return j
 
-    def fill(self, F: np.ndarray, I: np.ndarray, rows: np.ndarray) -> None:
-        """Set the matrix index of ``rows`` (after a miss), pruning an oversized table."""
+    def fill(self, batch: Batch, rows: np.ndarray) -> None:
+        """Set the matrix index of ``rows`` (after a miss) and copy their records into the
+        envs' columns, pruning an oversized table (the other envs keep their records, only
+        their indices change)."""
+        keys, mat = batch.column("f", (F_V, F_MU, F_BW)), batch.column("i", (I_MAT,))[0]
         if self.count + len(rows) > self._LIMIT:
-            live = np.setdiff1d(np.arange(len(F)), rows)
-            keys = {tuple(k) for k in F[live][:, [F_V, F_MU, F_BW]].tolist()}
+            live = np.setdiff1d(np.arange(batch.n), rows)
             self._alloc(64)
-            for k in keys:
+            for k in {tuple(k) for k in keys[:, live].T.tolist()}:
                 self.index(*k)
             for i in live.tolist():
-                I[i, I_MAT] = self.index(F[i, F_V], F[i, F_MU], F[i, F_BW])
+                mat[i] = self.index(*keys[:, i])
         for i in rows.tolist():
-            I[i, I_MAT] = self.index(F[i, F_V], F[i, F_MU], F[i, F_BW])
+            mat[i] = self.index(*keys[:, i])
+        batch.set_column("i", I_MAT, mat)
+        _load_records(rows, batch.f, batch.i, self.P, batch.ci)
 
 
 class Batch:
     """State and compiled step of ``n`` lane-keeping envs of one scenario.
 
-    Per env one row of :attr:`f` (float64): the columns :data:`F_LAYOUT`, then the values
-    of its curvature and mu events (``wr`` and ``wm`` columns); one row of :attr:`buf`
-    (float32): the observation register (the last observation); one row of :attr:`i`
-    (int64): :data:`I_LAYOUT`, then the steps of those events (padded with :data:`NEVER`);
-    one row of :attr:`rng` (uint64): :data:`U_LAYOUT`.
+    The per-env arrays are flat, by chunks of :data:`CH` envs and column-major within a
+    chunk (:func:`_lane`; :meth:`column` reads a column of all envs): :attr:`f` (float64)
+    has the columns :data:`F_LAYOUT`, the env's copy of its step record (:data:`NPR`
+    columns from :data:`F_P`), then the values of its curvature and mu events (``wr`` and
+    ``wm`` columns from :data:`FE`); :attr:`i` (int64) :data:`I_LAYOUT`, then the steps of
+    those events (padded with :data:`NEVER`); :attr:`rng` (uint64) :data:`U_LAYOUT`;
+    :attr:`ring` (float32) the last ``H + 1`` normalized measurements of the S observed
+    signals and the last ``H_u`` normalized commands, slot ``pos mod (H + 1)`` (``mod
+    H_u``) the newest, ``pos`` the number of steps of the batch (:data:`K_POS`).
 
     Parameters
     ----------
@@ -899,7 +1251,7 @@ class Batch:
     n : int
         Number of envs.
     parallel_from : int
-        From this batch size on, the envs are split into ``threads`` ranges stepped in
+        From this batch size on, the chunks are split into ``threads`` ranges stepped in
         parallel threads (the kernel releases the GIL).
     threads : int, optional
         Number of threads (default: the CPUs available to the process).
@@ -911,23 +1263,58 @@ class Batch:
         self.scenario = sc = scenario
         self.n = n
         self.cf, self.ci, self.measured = _constants(sc)
-        #: Rows of the output block: :data:`INFO`, the reward, the measurements.
+        #: Rows of the outputs: :data:`INFO`, the reward, the measurements.
         self.out_rows = O_MEAS + len(self.measured)
+        #: Row of the actions in the output block (after terminations and truncations).
+        self.act_row = self.out_rows + 2
         self.dim = int(self.ci[K_DIM])
-        w = int(self.ci[K_WR] + self.ci[K_WM])
-        self.f = np.zeros((n, NF + w))
-        self.i = np.zeros((n, NI + w), dtype=np.int64)
-        self.i[:, NI:] = NEVER
-        self.i[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at the first reset
-        self.rng = np.zeros((n, NU), dtype=np.uint64)
-        self.buf = np.zeros((n, self.dim), dtype=np.float32)  # the observation registers
+        self.nch = nch = chunks(n)
+        ncf, nci = int(self.ci[K_NCF]), int(self.ci[K_NCI])
+        self.f = np.zeros((nch, ncf * CH))
+        self.i = np.zeros((nch, nci * CH), dtype=np.int64)
+        #: The streams: :attr:`i` as uint64 (columns :data:`U_LAYOUT` from ``U_SHI``).
+        self.rng = self.i.view(np.uint64)
+        self._view("i")[:, NI:] = NEVER
+        self._view("i")[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at first reset
+        self.ring = np.zeros((nch, int(self.ci[K_NR]) * CH), dtype=np.float32)
+        self._pos = 0
         self.table = _MatrixTable(sc)
         t = threads if threads is not None else len(os.sched_getaffinity(0))
-        self.threads = max(1, min(int(t), n // 256 or 1)) if n >= parallel_from else 1
+        self.threads = max(1, min(int(t), n // 256 or 1, nch)) if n >= parallel_from else 1
         self._pool: ThreadPoolExecutor | None = None
-        self._a1 = np.zeros(1)  # the action of step_one
+        nf, ni = work_sizes(self.ci, self.out_rows)  # the threads' scratch, after CF and CI
+        self.ci[[K_WF, K_NWF, K_WI, K_NWI]] = len(self.cf), nf, len(self.ci), ni
+        self.cf = np.concatenate([self.cf, np.zeros(self.threads * nf)])
+        self.ci = np.concatenate([self.ci, np.zeros(self.threads * ni, dtype=np.int64)])
+        wf = int(self.ci[K_WF])
+        self._ws = self.cf[wf + (self.out_rows + 2) * CH : wf + nf]  # sample_into's scratch
         self._step1 = None  # step_one's compiled step_range and the tables it saw
-        self._step1_tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._step1_T: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ columns
+    def _ncol(self, name: str) -> int:
+        return int(self.ci[K_NCF] if name == "f" else self.ci[K_NCI])
+
+    def _view(self, name: str) -> np.ndarray:
+        """The flat array ``name`` as (chunk, column, env in chunk): a view."""
+        return getattr(self, name).reshape(self.nch, self._ncol(name), CH)
+
+    def column(self, name: str, cols: Sequence[int]) -> np.ndarray:
+        """Columns ``cols`` of the array ``name`` ("f", "i" or "rng") of all envs, a copy
+        (len(cols), n)."""
+        v = self._view(name)[:, list(cols), :]
+        return v.transpose(1, 0, 2).reshape(len(cols), -1)[:, : self.n].copy()
+
+    def set_column(self, name: str, col: int, values: np.ndarray) -> None:
+        """Write column ``col`` of the array ``name`` for all envs."""
+        flat = self._view(name)[:, col, :].reshape(-1)
+        flat[: self.n] = values
+        self._view(name)[:, col, :] = flat.reshape(self.nch, CH)
+
+    def _env(self, name: str, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """The array ``name`` flat and the indices of env ``i``'s columns in it."""
+        ncol = self._ncol(name)
+        return getattr(self, name).reshape(-1), _at(i, ncol) + CH * np.arange(ncol)
 
     # ------------------------------------------------------------------ generators
     def close(self) -> None:
@@ -943,24 +1330,28 @@ class Batch:
             raise ValueError(f"np_random must use PCG64, got {st['bit_generator']}")
         s, inc = st["state"]["state"], st["state"]["inc"]
         m = (1 << 64) - 1
-        self.rng[i, :4] = (s >> 64, s & m, inc >> 64, inc & m)
-        self.i[i, I_Q] = self.ci[K_NQB]
-        self.i[i, I_NLEFT] = 0
+        u, ui = self._env("rng", i)
+        u[ui[[U_SHI, U_SLO, U_IHI, U_ILO]]] = (s >> 64, s & m, inc >> 64, inc & m)
+        it, ii = self._env("i", i)
+        it[ii[I_Q]] = self.ci[K_NQB]
+        it[ii[I_NLEFT]] = 0
 
     def store_state(self, i: int, gen: np.random.Generator) -> None:
         """Write env ``i``'s stream position back into a numpy PCG64 generator."""
         bg = gen.bit_generator
         st = bg.state
-        r = [int(x) for x in self.rng[i, :4]]
+        u, ui = self._env("rng", i)
+        r = [int(x) for x in u[ui[[U_SHI, U_SLO, U_IHI, U_ILO]]]]
         st["state"] = {"state": (r[0] << 64) | r[1], "inc": (r[2] << 64) | r[3]}
         bg.state = st
 
     # ------------------------------------------------------------------ episodes
     def episode(self, i: int) -> Episode:
         """Env ``i``'s current episode as an :class:`Episode`."""
-        f, it = self.f[i].tolist(), self.i[i].tolist()
+        c, lane = divmod(i, CH)
+        f, it = self.f[c, lane::CH].tolist(), self.i[c, lane::CH].tolist()
         wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
-        t, x = it[NI : NI + wr + wm], f[NF : NF + wr + wm]
+        t, x = it[NI : NI + wr + wm], f[FE : FE + wr + wm]
         rho = tuple((k, v) for k, v in zip(t[:wr], x[:wr], strict=True) if k != NEVER)
         mu = tuple((k, v) for k, v in zip(t[wr:], x[wr:], strict=True) if k != NEVER)
         return Episode(
@@ -975,110 +1366,126 @@ class Batch:
         if len(ep.rho_events) + 1 > wr or len(ep.mu_events) + 1 > wm:
             self._widen(max(wr, len(ep.rho_events) + 1), max(wm, len(ep.mu_events) + 1))
             wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
-        self.f[i, [F_V0, F_MU0, F_BW, F_ACCEL, F_DY0]] = (
+        (f, fi), (it, ii) = self._env("f", i), self._env("i", i)
+        f[fi[[F_V0, F_MU0, F_BW, F_ACCEL, F_DY0]]] = (
             ep.v0, ep.mu0, ep.bandwidth_hz, ep.accel, ep.dy0)  # fmt: skip
-        self.i[i, [I_ASTART, I_AEND, I_ROAD]] = (
+        it[ii[[I_ASTART, I_AEND, I_ROAD]]] = (
             ep.accel_start, ep.accel_end, ROAD_TYPES.index(ep.road))  # fmt: skip
-        self.i[i, NI : NI + wr + wm], self.f[i, NF : NF + wr + wm] = NEVER, 0.0
+        it[ii[NI : NI + wr + wm]], f[fi[FE : FE + wr + wm]] = NEVER, 0.0
         for off, evs in ((0, ep.rho_events), (wr, ep.mu_events)):
             for j, (k, val) in enumerate(evs):
-                self.i[i, NI + off + j], self.f[i, NF + off + j] = k, val
+                it[ii[NI + off + j]], f[fi[FE + off + j]] = k, val
 
     def _widen(self, wr: int, wm: int) -> None:
         """Widen the event columns to ``wr`` curvature and ``wm`` mu events."""
         owr, owm = int(self.ci[K_WR]), int(self.ci[K_WM])
-        f = np.zeros((self.n, NF + wr + wm))
-        it = np.full((self.n, NI + wr + wm), NEVER, dtype=np.int64)
-        f[:, :NF], it[:, :NI] = self.f[:, :NF], self.i[:, :NI]
+        f0, i0 = self._view("f"), self._view("i")
+        f = np.zeros((self.nch, FE + wr + wm, CH))
+        it = np.full((self.nch, NI + wr + wm, CH), NEVER, dtype=np.int64)
+        f[:, :FE], it[:, :NI] = f0[:, :FE], i0[:, :NI]
         for new, old, w in ((0, 0, owr), (wr, owr, owm)):
-            f[:, NF + new : NF + new + w] = self.f[:, NF + old : NF + old + w]
-            it[:, NI + new : NI + new + w] = self.i[:, NI + old : NI + old + w]
-        self.f, self.i = f, it
+            f[:, FE + new : FE + new + w] = f0[:, FE + old : FE + old + w]
+            it[:, NI + new : NI + new + w] = i0[:, NI + old : NI + old + w]
+        self.f, self.i = f.reshape(self.nch, -1), it.reshape(self.nch, -1)
+        self.rng = self.i.view(np.uint64)
         self.ci[K_WR], self.ci[K_WM] = wr, wm
+        self.ci[K_NCF], self.ci[K_NCI] = FE + wr + wm, NI + wr + wm
 
     # ------------------------------------------------------------------ reset / step
-    def new_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fresh (uninitialized) observation, output and done blocks."""
+    def new_outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh (uninitialized) observation and output blocks. The output block has
+        :attr:`out_rows` rows of outputs, then the terminations and truncations (1.0 or
+        0.0) and the actions (the step's input, :attr:`act_row`): one array for the
+        kernel's call (each array argument costs the single env's step)."""
         n = self.n
-        return (
-            np.empty((n, self.dim), dtype=np.float32),
-            np.empty((self.out_rows, n)),
-            np.empty((2, n), dtype=bool),
-        )
+        return np.empty((n, self.dim), dtype=np.float32), np.empty((self.out_rows + 3, n))
 
     def reset(self, idx: np.ndarray, options_fn=None, outputs=None):
-        """Start new episodes in the envs ``idx`` (int64 array); returns the output blocks.
+        """Start new episodes in the envs ``idx`` (int64 array); returns the blocks ``(obs,
+        out)``.
 
         ``options_fn(i, episode) -> episode`` may change the drawn episodes (reset options).
+        ``outputs``: the ``(obs, out)`` blocks to write (default: fresh ones).
         """
-        obs, out, done = outputs if outputs is not None else self.new_outputs()
-        _sample_rows(idx, self.f, self.i, self.rng, self.cf, self.ci)
+        obs, out = outputs if outputs is not None else self.new_outputs()
+        _sample_rows(idx, self.f, self.i, self.rng, self.cf, self.ci, self._ws)
         if options_fn is not None:
             for i in idx.tolist():
                 self.set_episode(i, options_fn(i, self.episode(i)))
-        f, it, cf, ci, t = self.f, self.i, self.cf, self.ci, self.table
-        if _begin_rows(idx, f, it, t.H, cf, ci):
-            t.fill(f, it, idx[it[idx, I_PEND] != 0])
-        _first_rows(idx, f, it, self.rng, t.P, cf, ci, self.buf, obs, out, done)
-        return obs, out, done
+        t = self.table
+        if _begin_rows(idx, self.f, self.i, t.P, t.H, self.cf, self.ci):
+            pend = self.column("i", (I_PEND,))[0]
+            t.fill(self, idx[pend[idx] != 0])
+        _first_rows(idx, self.f, self.i, self.rng, self.cf, self.ci, self.ring, obs, out)
+        return obs, out
+
+    def done(self, out: np.ndarray) -> np.ndarray:
+        """The terminations and truncations of an output block, bool (2, n)."""
+        return out[self.out_rows : self.out_rows + 2] != 0.0
 
     def step(self, actions: np.ndarray, mode: int = MODE_NONE, outputs=None):
-        """One step of all envs (``actions`` float64 (n,), finite); returns the blocks
-        ``(obs, out, done)``; ``mode`` :data:`MODE_NEXT_STEP` resets the envs that ended
-        at the previous step instead of stepping them (their action is ignored).
+        """One step of all envs (``actions`` (n,), finite); returns the blocks ``(obs, out,
+        done)`` (``done``: the terminations and truncations, bool (2, n)); ``mode``
+        :data:`MODE_NEXT_STEP` resets the envs that ended at the previous step instead of
+        stepping them (their action is ignored).
 
-        ``outputs``: the ``(obs, out, done)`` blocks to write (default: fresh ones).
+        ``outputs``: the ``(obs, out)`` blocks to write (default: fresh ones).
         """
-        obs, out, done = outputs if outputs is not None else self.new_outputs()
+        obs, out = outputs if outputs is not None else self.new_outputs()
+        out[self.act_row] = actions
         t = self.table
-        args = (actions, mode, self.f, self.i, self.rng, t.P, self.cf, self.ci, t.H, self.buf,
-                obs, out, done)  # fmt: skip
+        self._pos += 1
+        args = (self.f, self.i, t.T, self.cf, self.ci, self.ring, obs, out)
+        pos = self._pos
         if self.threads == 1:
-            nmiss = step_range(0, self.n, *args)
+            nmiss = step_range(0, self.nch, mode, pos, 0, *args)
         else:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads - 1)
-            cuts = np.linspace(0, self.n, self.threads + 1).astype(int).tolist()
-            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], *args)
+            cuts = np.linspace(0, self.nch, self.threads + 1).astype(int).tolist()
+            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], mode, pos, j, *args)
                     for j in range(1, self.threads)]  # fmt: skip
-            nmiss = step_range(0, cuts[1], *args)
+            nmiss = step_range(0, cuts[1], mode, pos, 0, *args)
             nmiss += sum(f.result() for f in futs)
         if nmiss:
-            self._after_misses(obs, out, done)
-        return obs, out, done
+            self._after_misses(obs, out)
+        return obs, out, self.done(out)
 
-    def step_one(self, action: float, obs, out, done) -> None:
+    def step_one(self, action: float, obs, out) -> None:
         """:meth:`step` of a batch of one env (the single env's step, its Python overhead cut
-        to the one compiled call): ``action`` a finite float, the blocks written in place."""
+        to the one compiled call): ``action`` a finite float, the blocks written in place
+        (``out[out_rows:out_rows + 2, 0]``: termination and truncation)."""
         t = self.table
-        self._a1[0] = action
-        args = (0, 1, self._a1, MODE_NONE, self.f, self.i, self.rng, t.P, self.cf, self.ci, t.H,
-                self.buf, obs, out, done)  # fmt: skip
-        if self._step1 is None or t.P is not self._step1_tables[0] or t.H is not \
-                self._step1_tables[1]:  # fmt: skip
+        out[self.act_row, 0] = action
+        self._pos += 1
+        args = (0, 1, MODE_NONE, self._pos, 0, self.f, self.i, t.T, self.cf, self.ci, self.ring,
+                obs, out)  # fmt: skip
+        if self._step1 is None or t.T is not self._step1_T:
             nmiss = step_range(*args)  # compiles or loads the overload for these types
             # its compiled entry point, without the dispatcher's type resolution (a third
             # of the call's cost); the arrays keep their types: obs is always a fresh
-            # (1, dim) float32 block, the others are this batch's own, and the table's two
-            # (reallocated when it grows) are checked by identity
+            # (1, dim) float32 block, the others are this batch's own (those of the env,
+            # reallocated when the event columns widen, C-contiguous 2-d like the first),
+            # and the table's (reallocated when it grows) is checked by identity
             self._step1 = step_range.get_overload(tuple(numba.typeof(x) for x in args))
-            self._step1_tables = (t.P, t.H)
+            self._step1_T = t.T
         else:
             nmiss = self._step1(*args)
         if nmiss:
-            self._after_misses(obs, out, done)
+            self._after_misses(obs, out)
 
-    def _after_misses(self, obs, out, done) -> None:
+    def _after_misses(self, obs, out) -> None:
         """Table the new matrices of this step; finish the resets that waited for one."""
         t = self.table
-        pend = self.i[:, I_PEND]
+        pend = self.column("i", (I_PEND,))[0]
         rows = np.flatnonzero(pend)
-        t.fill(self.f, self.i, rows)
+        t.fill(self, rows)
         firsts = rows[pend[rows] == PEND_FIRST]
-        self.i[rows, I_PEND] = 0
+        pend[rows] = 0
+        self.set_column("i", I_PEND, pend)
         if len(firsts):
-            _first_rows(firsts, self.f, self.i, self.rng, t.P, self.cf, self.ci, self.buf, obs,
-                        out, done)  # fmt: skip
+            _first_rows(firsts, self.f, self.i, self.rng, self.cf, self.ci, self.ring, obs,
+                        out)  # fmt: skip
 
 
 def seeded_generators(seeds: Sequence[int | None]) -> list[np.random.Generator]:

@@ -122,7 +122,8 @@ class LaneKeepVectorEnv(VectorEnv):
     def _info(self, out: np.ndarray) -> dict[str, Any]:
         # the arrays of info are rows of the fresh output block of this step
         info: dict[str, Any] = dict(zip(INFO, out[:O_REW], strict=True))
-        info["measured"] = dict(zip(self._batch.measured, out[O_MEAS:], strict=True))
+        m = self._batch.measured
+        info["measured"] = dict(zip(m, out[O_MEAS : O_MEAS + len(m)], strict=True))
         return info
 
     # ------------------------------------------------------------------ gym API
@@ -144,7 +145,7 @@ class LaneKeepVectorEnv(VectorEnv):
         if options:
             apply_episode_options(self._batch.episode(0), options)  # validate once
             fn = lambda i, ep: apply_episode_options(ep, options)  # noqa: E731
-        obs, out, _ = self._batch.reset(self._all, fn)
+        obs, out = self._batch.reset(self._all, fn)
         self._started = True
         self._render_env = None
         self._last = info = self._info(out)
@@ -164,7 +165,7 @@ class LaneKeepVectorEnv(VectorEnv):
             self.final_obs = self.final_info = None
             if len(ended):
                 self.final_obs, self.final_info = obs.copy(), self._info(out.copy())
-                obs0, out0, _ = self._batch.reset(ended)
+                obs0, out0 = self._batch.reset(ended)
                 obs[ended] = obs0[ended]
                 rew = out[O_REW, ended]  # this step's reward is kept
                 out[:, ended] = out0[:, ended]

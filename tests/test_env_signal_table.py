@@ -5,6 +5,8 @@ a policy trains on it; outside the ``with`` block the table is back to its five 
 
 from __future__ import annotations
 
+from contextlib import ExitStack
+
 import control as ct
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ from reference_env import draw_noise_indices, sample_episode
 from lanekeep_env.controller import SIGNALS, LTIController
 from lanekeep_env.env import LaneKeepEnv
 from lanekeep_env.sensors import NOISE_TABLE, block_rows
-from lanekeep_env.signals import Signal, add_signal, measured, signal
+from lanekeep_env.signals import Signal, add_signal, measured, noise_std, signal
 from lanekeep_env.vector_env import LaneKeepVectorEnv
 
 ACCEL = Signal("ay_S", "m/s^2", "lateral accelerometer at S [m/s^2]", 0.05, 0.0, 2.0,
@@ -94,6 +96,58 @@ def test_an_added_sensor_is_measured_observed_and_audited() -> None:
         assert np.isfinite(with_ay.phase_margin_deg) and np.isfinite(without.phase_margin_deg)
         assert with_ay.phase_margin_deg != without.phase_margin_deg
     assert measured() == BASE and "ay_S" not in SIGNALS
+
+
+def test_ten_signals_are_drawn_as_the_reference_draws_them() -> None:
+    """Ten measured signals need up to three new raw draws a step (40 bits more than eight
+    16-bit quarters): the single env (the kernel's env-by-env loops) draws the reference's
+    noise blocks, and a batch of 70 (a chunk of 64 in vectorized loops, one of 6) measures
+    as 70 single envs, through autoresets."""
+    sources = ("dy_S", "dy_T", "r", "ay_S", "dy_CG")
+    extra = [Signal(f"x{k}", "m", f"extra sensor {k}", 0.01 * (k + 1), 0.0, 1.0, src,
+                    "feedback") for k, src in enumerate(sources)]  # fmt: skip
+    kw = dict(episode_steps=60, event_time_range=(0.2, 1.0))
+    with ExitStack() as stack:
+        for sig in extra:
+            stack.enter_context(add_signal(sig))
+        names = measured()
+        assert len(names) == 10
+        env = LaneKeepEnv("nominal", **kw)
+        sc = env.scenario
+        ref = seeding.np_random(11)[0]
+        _, info = env.reset(seed=11)
+        assert env.episode == sample_episode(sc, ref)
+        idx = draw_noise_indices(ref, block_rows(sc), len(names))
+        infos = [info]
+        for _ in range(40):
+            infos.append(env.step(np.array([0.05], np.float32))[4])
+        std = noise_std(sc, names)
+        for k, info in enumerate(infos):
+            for j, name in enumerate(names):
+                expected = info[signal(name).source] + NOISE_TABLE[idx[k, j]] * std[j]
+                assert info["measured"][name] == expected, (k, name)
+        n, rng = 70, np.random.default_rng(2)
+        venv = LaneKeepVectorEnv(n, "nominal", **kw)
+        singles = [LaneKeepEnv("nominal", **kw) for _ in range(n)]
+        _, i_v = venv.reset(seed=20)
+        i_s = [e.reset(seed=20 + i)[1] for i, e in enumerate(singles)]
+        auto, resets = [False] * n, 0
+        for _ in range(130):
+            for i in range(n):
+                for name in names:
+                    assert i_v["measured"][name][i] == i_s[i]["measured"][name], (i, name)
+            a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+            i_v = venv.step(a)[4]
+            for i, e in enumerate(singles):
+                if auto[i]:
+                    i_s[i] = e.reset()[1]
+                    resets += 1
+                    auto[i] = False
+                else:
+                    _, _, t1, t2, i_s[i] = e.step(a[i])
+                    auto[i] = t1 or t2
+        assert resets >= n
+    assert measured() == BASE
 
 
 def test_a_policy_trains_on_an_added_sensor() -> None:

@@ -14,10 +14,14 @@ from lanekeep_env.vector_env import LaneKeepVectorEnv
 SHORT = dict(episode_steps=120, event_time_range=(0.2, 2.0))
 
 
-@pytest.mark.parametrize("scenario", ["nominal", "extreme", "train"])
-def test_vector_equals_single_envs_step_for_step(scenario: str) -> None:
-    """Includes autoresets (NEXT_STEP), exhausted noise blocks, mu steps and speed ramps."""
-    n = 5
+@pytest.mark.parametrize(
+    ("scenario", "n"), [("nominal", 5), ("extreme", 5), ("train", 5), ("train", 70)]
+)
+def test_vector_equals_single_envs_step_for_step(scenario: str, n: int) -> None:
+    """Includes autoresets (NEXT_STEP), exhausted noise blocks, mu steps and speed ramps.
+
+    70 envs: a full chunk of the kernel (64 envs, its vectorized loops) and a part chunk
+    (6 envs, the env-by-env copies)."""
     venv = gym.make_vec("lanekeep/LaneKeep-v0", num_envs=n, vectorization_mode="vector_entry_point",
                         scenario=scenario, **SHORT)  # fmt: skip
     assert isinstance(venv, LaneKeepVectorEnv)
@@ -49,6 +53,25 @@ def test_vector_equals_single_envs_step_for_step(scenario: str) -> None:
             for key, val in info["measured"].items():
                 assert val == info_v["measured"][key][i], key
     assert resets >= 2 * n  # autoresets happened (terminations and truncations)
+
+
+def test_threads_step_as_one_thread() -> None:
+    """Two threads, each stepping its range of chunks, give the one-thread batch bit for bit
+    (600 envs: 10 chunks, the last one partial)."""
+    n, rng = 600, np.random.default_rng(3)
+    one = LaneKeepVectorEnv(n, "train", threads=1, **SHORT)
+    two = LaneKeepVectorEnv(n, "train", parallel_from=512, threads=2, **SHORT)
+    assert (one._batch.threads, two._batch.threads) == (1, 2)
+    for a, b in zip(one.reset(seed=5), two.reset(seed=5), strict=True):
+        np.testing.assert_equal(a, b)
+    ended = 0
+    for _ in range(150):
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        out1, out2 = one.step(act), two.step(act)
+        for a, b in zip(out1, out2, strict=True):
+            np.testing.assert_equal(a, b)
+        ended += int(np.sum(out1[2] | out1[3]))
+    assert ended > n  # autoresets in both
 
 
 def test_vector_nan_action_and_bad_num_envs() -> None:
