@@ -2,13 +2,14 @@
 
 :class:`LaneKeepVectorEnv` steps N copies of :class:`lanekeep_env.env.LaneKeepEnv` with one
 call of the numba kernel :class:`lanekeep_env.kernel.Batch` per step, the kernel the single
-env runs with N = 1: one pass per env does the limits, the exact ZOH step (the distinct
-step matrices are tabled, each env indexes its own), the event walk (curvature and mu
-steps, speed ramp), the reward, the noisy measurements of the signal table
-(:mod:`lanekeep_env.signals`), the observation shift register, termination and the
-autoreset (episodes are drawn in the kernel from each env's own PCG64 stream). For large
-N the envs are split into ranges stepped in parallel Python threads (the kernel releases
-the GIL; ``parallel_from``, ``threads``).
+env runs with N = 1: in passes over chunks of 64 envs it does the limits, the exact ZOH
+step (each env holds a copy of its step matrix, taken from a table of the distinct ones),
+the event walk (curvature and mu steps, speed ramp), the reward, the noisy measurements of
+the signal table (:mod:`lanekeep_env.signals`), the observation (from each env's ring of
+past measurements and commands), termination and the autoreset (episodes are drawn in the
+kernel from each env's own PCG64 stream). For large N the chunks are split into ranges
+stepped in parallel Python threads (the kernel releases the GIL; ``parallel_from``,
+``threads``).
 
 Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list seeds each env), exactly as
 ``LaneKeepEnv.reset(seed=s + i)``; then env ``i`` of the batch follows the same trajectory
