@@ -339,30 +339,11 @@ def _uniform(U, i):
     return np.float64(_next64(U, i) >> _S11) * _TWO_M53
 
 
-@njit(cache=True)
-def _jump(U, i, delta):
-    """``PCG64.advance(delta)``: the state after ``delta`` draws (O(log delta))."""
-    c_, l_ = i // CH, i % CH
-    am_h, am_l, ap_h, ap_l = _ZERO, _ONE, _ZERO, _ZERO
-    cm_h, cm_l, cp_h, cp_l = _MULT_HI, _MULT_LO, U[c_, l_ + U_IHI * CH], U[c_, l_ + U_ILO * CH]
-    d = delta
-    while d > 0:
-        if d & 1:
-            am_h, am_l = _mul128(am_h, am_l, cm_h, cm_l)
-            th, tl = _mul128(ap_h, ap_l, cm_h, cm_l)
-            ap_h, ap_l = _add128(th, tl, cp_h, cp_l)
-        th, tl = _add128(cm_h, cm_l, _ZERO, _ONE)
-        cp_h, cp_l = _mul128(th, tl, cp_h, cp_l)
-        cm_h, cm_l = _mul128(cm_h, cm_l, cm_h, cm_l)
-        d >>= 1
-    h, lo = _mul128(am_h, am_l, U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH])
-    U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH] = _add128(h, lo, ap_h, ap_l)
-
-
 @njit(cache=True, inline="always")
 def _skip(U, i, CI, d):
-    """:func:`_jump` by ``0 <= d <= nraw`` draws from the table of :func:`_jump_table`:
-    the state ``MULT^d s + (MULT^(d-1) + ... + 1) inc``, two 128-bit products."""
+    """``PCG64.advance(d)`` for ``0 <= d <= nraw`` (the jumps past a noise block) from the
+    table of :func:`_jump_table`: the state ``MULT^d s + (MULT^(d-1) + ... + 1) inc``, two
+    128-bit products."""
     c_, l_ = i // CH, i % CH
     t = CI[K_JUMP] + 4 * d
     ah, al, sh, sl = (
@@ -683,7 +664,7 @@ def _ring_reset(i, R, OUT, CF, CI):
 @njit(cache=True, inline="always")
 def _outputs_at(i, F, CF, CI, OUT):
     """``y = C x`` of the STEP_OUTPUTS of env ``i`` (D = 0) into their rows of ``OUT``
-    (the map of :func:`_step_chunk`)."""
+    (the map of :func:`step_range`, pass 2)."""
     c_, l_ = i // CH, i % CH
     x0, x1, x2 = F[c_, l_ + 0 * CH], F[c_, l_ + 1 * CH], F[c_, l_ + 2 * CH]
     x3, x4 = F[c_, l_ + 3 * CH], F[c_, l_ + 4 * CH]

@@ -12,7 +12,16 @@ from gymnasium.utils import seeding
 from reference_env import draw_noise_indices, sample_episode
 
 from lanekeep_env.env import LaneKeepEnv
-from lanekeep_env.kernel import K_WM, K_WR, Batch, _jump, _next64, _uniform, seeded_generators
+from lanekeep_env.kernel import (
+    K_NRAW,
+    K_WM,
+    K_WR,
+    Batch,
+    _next64,
+    _skip,
+    _uniform,
+    seeded_generators,
+)
 from lanekeep_env.scenarios import SCENARIOS, get_scenario
 from lanekeep_env.sensors import NOISE_TABLE, block_rows
 from lanekeep_env.signals import measured, noise_std
@@ -35,8 +44,8 @@ def test_pcg64_port_draws_what_numpy_draws() -> None:
     assert raw == ref.bit_generator.random_raw(50).tolist()
     u = [_uniform(b.rng, 0) for _ in range(50)]
     assert u == ref.random(50).tolist()
-    for delta in (1, 7, 1000, 123457):
-        _jump(b.rng, 0, delta)
+    for delta in (0, 1, 7, 1000, int(b.ci[K_NRAW])):  # the table's range (a noise block)
+        _skip(b.rng, 0, b.ci, delta)
         ref.bit_generator.advance(delta)
         assert int(_next64(b.rng, 0)) == int(ref.bit_generator.random_raw())
     # write-back into a numpy generator continues the same stream
