@@ -42,7 +42,7 @@ Order: all signals at lag 0, then all at lag 1, ..., lag ``history``, then the c
 ``observation_builder.names`` lists the entries, ``.linear_map()`` is the exact linear
 map as a discrete StateSpace. Values are not clipped: the bound +-1000 cannot be reached
 in a valid config (|rho_ref| <= 2 * 0.2 g / (1 m/s)^2 = 3.9 1/m -> 785, noise is bounded at
-4.3 sigma; dy_S would have to reach 150 m, i.e. a heading error above 3.6 rad with the
+3.7 sigma; dy_S would have to reach 150 m, i.e. a heading error above 3.6 rad with the
 point ``d_lane`` (at most 40 m from S) still within ``lane_margin`` <= 5 m).
 
 Rewards

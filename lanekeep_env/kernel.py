@@ -48,13 +48,17 @@ Speed (``benchmarks/env_throughput.py``): the passes of a chunk are loops over i
 whose columns lie at compile-time distances, so that LLVM vectorizes them (4 envs per
 AVX2 instruction); their values are the expressions of a scalar step, in the same order
 (no reassociation, no FMA contraction), so that vectorizing changes no result. What stays
-scalar: the events and resets (per env, when due), the noise-table lookups (random
-access into 512 KB) and the observation rows (one row of 4-byte entries per env). For a
-few envs (the single env) the copies run env by env. The single env's step is dominated
-by the call: numba checks and unboxes each array argument (about 65 ns each), so the
-call takes few arrays. The streams are columns of the int array, the matrix table is one
-array, the terminations, truncations and actions are rows of the output block, and the
-threads' scratch lives at the end of the constant arrays.
+scalar: the events and resets (per env, when due), the noise-table lookups (gathers from
+a table of 32 KB) and the stores of the ring (an env's ring is a row: its observation is
+two contiguous copies). For a few envs (the single env) the copies run env by env. The
+single env's step is dominated by the call: numba checks and unboxes each array argument,
+so the call takes few arrays. The streams are columns of the int array, the matrix table
+is one array, the terminations, truncations and actions are rows of the output block, and
+the threads' scratch lives at the end of the constant arrays. The functions are compiled
+without numba's reference counting (``_nrt=False``: none allocates an array; slices and
+views are borrowed): with it, every call of a function that takes arrays (the resets,
+the events) paid two atomic operations per array, about 65 ns per call with four arrays,
+and the unboxing of each argument cost more.
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -77,7 +81,7 @@ from .plant import PLANT_STATES
 from .reward import ACC_REF, DY_REF, JERK_REF, RATE_REF
 from .road import A_REF_MAX, ROAD_TYPES
 from .scenarios import Episode, Scenario
-from .sensors import NOISE_TABLE, block_rows
+from .sensors import NOISE_QUANTILES, NOISE_SHIFT, block_rows
 
 __all__ = [
     "INFO",
@@ -274,9 +278,10 @@ _M16 = np.uint64(0xFFFF)
 _MULT_HI = np.uint64(2549297995355413924)
 _MULT_LO = np.uint64(4865540595714422341)
 _TWO_M53 = 1.0 / 9007199254740992.0
+_FMAX = np.finfo(np.float64).max
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _mul64(a, b):
     """Full 128-bit product of two uint64 as (high, low)."""
     a0, a1 = a & _M32, a >> _S32
@@ -286,20 +291,20 @@ def _mul64(a, b):
     return p3 + (p1 >> _S32) + (p2 >> _S32) + (mid >> _S32), (p0 & _M32) | (mid << _S32)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _mul128(ah, al, bh, bl):
     """(a * b) mod 2^128 of 128-bit values given as (high, low)."""
     h, lo = _mul64(al, bl)
     return h + al * bh + ah * bl, lo
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _add128(ah, al, bh, bl):
     lo = al + bl
     return ah + bh + (_ONE if lo < al else _ZERO), lo
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _pcg_next(sh, sl, ih, il):
     """numpy's ``PCG64.next_uint64`` on scalars: the new state (high, low) and the output
     (LCG step, then the XSL-RR output of the new state)."""
@@ -310,7 +315,7 @@ def _pcg_next(sh, sl, ih, il):
     return h, lo, (x >> rot) | (x << ((_S64 - rot) & _S63))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
     """Next 16-bit noise table index of a stream, on scalars: the quarters of successive
     raw draws, lowest first, in blocks of ``nqb`` quarters (``q`` the quarter in the block,
@@ -324,7 +329,7 @@ def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
     return np.int64(buf & _M16), q + 1, nl - 1, buf >> _S16, sh, sl
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _next64(U, i):
     """:func:`_pcg_next` of env ``i``'s stream."""
     c_, l_ = i // CH, i % CH
@@ -334,12 +339,12 @@ def _next64(U, i):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _uniform(U, i):
     return np.float64(_next64(U, i) >> _S11) * _TWO_M53
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _skip(U, i, CI, d):
     """``PCG64.advance(d)`` for ``0 <= d <= nraw`` (the jumps past a noise block) from the
     table of :func:`_jump_table`: the state ``MULT^d s + (MULT^(d-1) + ... + 1) inc``, two
@@ -372,13 +377,13 @@ def _jump_table(n: int) -> list[int]:
 
 
 # ---------------------------------------------------------------- matrix table (hash)
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _hash(v, mu, bw, mask):
     h = np.int64(v * 1e6) * 73856093 ^ np.int64(mu * 1e6) * 19349663
     return (h ^ np.int64(bw * 1e6) * 83492791) & mask
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _find(H, v, mu, bw):
     """Table index of the key ``(v, mu, bw)``, -1 if absent (open addressing on the rows
     ``(v, mu, bw, index)`` of ``H``, NaN v: an empty slot)."""
@@ -393,7 +398,7 @@ def _find(H, v, mu, bw):
         h = (h + 1) & mask
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _insert(H, v, mu, bw, idx):
     mask = H.shape[0] - 1
     h = _hash(v, mu, bw, mask)
@@ -402,7 +407,7 @@ def _insert(H, v, mu, bw, idx):
     H[h, 0], H[h, 1], H[h, 2], H[h, 3] = v, mu, bw, idx
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _table_views(T):
     """The step records ``P`` (cap, NP) and the hash rows ``H`` (4 cap, 4) of the table
     array ``T`` of :class:`_MatrixTable` (H first)."""
@@ -410,7 +415,7 @@ def _table_views(T):
     return T[16 * cap :].reshape((cap, NP)), T[: 16 * cap].reshape((4 * cap, 4))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _lookup(i, F, I, P, H, CI):
     """Set env ``i``'s matrix index for its current (v, mu, bw) and copy its step record
     into the env's columns; False if not tabled."""
@@ -424,7 +429,7 @@ def _lookup(i, F, I, P, H, CI):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _load_records(rows, F, I, P, CI):
     """Copy the step records of their matrix indices into the columns of the envs ``rows``."""
     for i in rows:
@@ -435,7 +440,7 @@ def _load_records(rows, F, I, P, CI):
 
 
 # ---------------------------------------------------------------- episodes
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _draw_value(CF, lo, hi, grid, n, tab, u):
     """A drawn value: uniform on ``[lo, hi]``, quantized to ``grid`` (``m`` in 0..n)."""
     if hi == lo:
@@ -448,12 +453,12 @@ def _draw_value(CF, lo, hi, grid, n, tab, u):
     return np.rint((lo + m * grid) * 1e10) / 1e10
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _step_of(t, dt, last):
     return min(max(np.int64(np.rint(t / dt)), 1), last)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def sample_into(i, F, I, U, CF, CI, W):
     """Draw env ``i``'s next episode into its rows from ``n_uniforms`` uniforms of its
     stream: speed, adhesion, bandwidth, road, curvature and mu events, speed ramp, offset.
@@ -556,7 +561,7 @@ def sample_into(i, F, I, U, CF, CI, W):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _advance(i, k, F, I, CF, CI):
     """Apply the events of step ``k`` to env ``i`` (curvature and mu steps due, the speed
     on the ramp); True if its plant matrix changes (mu or v)."""
@@ -589,7 +594,7 @@ def _advance(i, k, F, I, CF, CI):
     return changed
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def begin(i, F, I, P, H, CF, CI):
     """State at step 0 of the drawn episode (events of step 0); False if its matrix is new."""
     c_, l_ = i // CH, i % CH
@@ -614,7 +619,7 @@ def begin(i, F, I, P, H, CF, CI):
 
 
 # ---------------------------------------------------------------- measurement, observation
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _measure(i, I, U, CF, CI, OUT):
     """The noisy measurements of env ``i`` into ``OUT[O_MEAS:O_MEAS + M, i]``: for each
     signal of the table its source row of ``OUT`` plus one noise table entry times its
@@ -626,42 +631,60 @@ def _measure(i, I, U, CF, CI, OUT):
     ih, il = U[c_, l_ + U_IHI * CH], U[c_, l_ + U_ILO * CH]
     for j in range(CI[K_M]):
         n, q, nl, buf, sh, sl = _draw16(q, nl, buf, sh, sl, ih, il, nqb)
-        OUT[O_MEAS + j, i] = OUT[CI[src + j], i] + CF[nz + n] * CF[std + j]
+        OUT[O_MEAS + j, i] = OUT[CI[src + j], i] + CF[nz + (n >> NOISE_SHIFT)] * CF[std + j]
     I[c_, l_ + I_Q * CH], I[c_, l_ + I_NLEFT * CH] = q, nl
     U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH], U[c_, l_ + U_BUF * CH] = sh, sl, buf
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
+def _ring_slots(pos, CI):
+    """First entries of lag 0 in an env's ring row at step ``pos``: of the measurements
+    (slot ``-pos mod L`` times S) and of the commands (``2 L S + (-pos mod L_u)``); the
+    lags 1, 2, ... follow them (see :class:`Batch`)."""
+    S, L, Lu = CI[K_S], CI[K_RL], CI[K_RLU]
+    return ((-pos) & (L - 1)) * S, 2 * L * S + ((-pos) & max(Lu - 1, 0))
+
+
+@njit(cache=True, _nrt=False, inline="always")
 def _obs_rows(i, R, OBS, CI):
-    """Env ``i``'s observation ``OBS[i]`` from its ring of normalized measurements and
-    commands (lag 0 in slot ``pos`` modulo the ring's lengths ``L``, ``L_u``, powers of
-    two): lags 0..H of the S observed signals, then the commands, newest first (the layout
-    of :class:`~lanekeep_env.observation.ObservationBuilder`)."""
-    S, H, Hu, pos, L, Lu = CI[K_S], CI[K_H], CI[K_HU], CI[K_POS], CI[K_RL], CI[K_RLU]
-    c_, l_ = i // CH, i % CH
-    for h in range(H + 1):
-        slot = (pos - h) & (L - 1)
-        for s in range(S):
-            OBS[i, h * S + s] = R[c_, l_ + (slot * S + s) * CH]
-    for h in range(Hu):
-        OBS[i, (H + 1) * S + h] = R[c_, l_ + (L * S + ((pos - h) & (Lu - 1))) * CH]
+    """Env ``i``'s observation ``OBS[i]`` from its ring row of normalized measurements and
+    commands: lags 0..H of the S observed signals, then the H_u commands, newest first (the
+    layout of :class:`~lanekeep_env.observation.ObservationBuilder`), two contiguous
+    copies."""
+    m0, c0 = _ring_slots(CI[K_POS], CI)
+    _obs_copy(OBS, np.uint64(i), R, m0, c0, CI[K_NY], CI[K_HU])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
+def _obs_copy(OBS, e, R, m0, c0, ny, Hu):
+    """``OBS[e] = R[e, m0:m0 + ny], R[e, c0:c0 + Hu]`` (``e`` uint64) in blocks of 8
+    entries (one vector copy each), then the rest: LLVM vectorizes a plain loop over the
+    ``ny`` entries 32 at a time, so that a row of 20 would be copied entry by entry."""
+    ny8, um0, uc0, uny = ny & ~7, np.uint64(m0), np.uint64(c0), np.uint64(ny)
+    for c8 in range(0, ny8, 8):
+        u8 = np.uint64(c8)
+        for c in range(8):
+            OBS[e, u8 + np.uint64(c)] = R[e, um0 + u8 + np.uint64(c)]
+    for c in range(ny8, ny):
+        OBS[e, np.uint64(c)] = R[e, np.uint64(m0 + c)]
+    for c in range(Hu):
+        OBS[e, uny + np.uint64(c)] = R[e, uc0 + np.uint64(c)]
+
+
+@njit(cache=True, _nrt=False, inline="always")
 def _ring_reset(i, R, OUT, CF, CI):
     """Env ``i``'s ring at reset: every lag the first normalized measurement, the commands 0."""
     S, L, Lu = CI[K_S], CI[K_RL], CI[K_RLU]
     off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
-    c_, l_ = i // CH, i % CH
     for s in range(S):
         y = np.float32((OUT[O_MEAS + CI[sig + s], i] - CF[off + s]) * CF[inv + s])
-        for slot in range(L):
-            R[c_, l_ + (slot * S + s) * CH] = y
-    for h in range(Lu):
-        R[c_, l_ + (L * S + h) * CH] = 0.0
+        for slot in range(2 * L):
+            R[i, slot * S + s] = y
+    for h in range(2 * Lu):
+        R[i, 2 * L * S + h] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, inline="always")
 def _outputs_at(i, F, CF, CI, OUT):
     """``y = C x`` of the STEP_OUTPUTS of env ``i`` (D = 0) into their rows of ``OUT``
     (the map of :func:`step_range`, pass 2)."""
@@ -676,7 +699,7 @@ def _outputs_at(i, F, CF, CI, OUT):
     OUT[O_DELTAF, i] = x4
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def first(i, F, I, U, CF, CI, R, OBS, OUT):
     """Outputs at reset (``C x0``), first measurement and observation of env ``i``."""
     c_, l_ = i // CH, i % CH
@@ -693,7 +716,7 @@ def first(i, F, I, U, CF, CI, R, OBS, OUT):
     I[c_, l_ + I_PEND * CH] = 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _reset_env(i, F, I, U, P, CF, CI, H, R, OBS, OUT, W):
     """Autoreset of env ``i`` (a new episode and its first outputs); 1 if its matrix is new."""
     sample_into(i, F, I, U, CF, CI, W)
@@ -711,10 +734,11 @@ _SC = 2 * CH
 _FEW = 8
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, _nrt=False, nogil=True, error_model="numpy")
 def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     """Advance the envs of the chunks ``lo <= c < hi`` one step; returns the number of
-    matrix misses.
+    matrix misses, or -1 (and changes nothing) if an action of the batch (any chunk) is
+    not finite.
 
     Each chunk of :data:`CH` envs runs as passes over its envs; the passes marked
     (vector) are loops over contiguous columns that LLVM vectorizes:
@@ -729,7 +753,8 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     4. (vector) the reward (module docstring of :mod:`lanekeep_env.reward`), the info
        scalars, termination (lane departure at ``d_lane`` ahead of the CG) and truncation;
     5. (vector) the noise draws of the M measured signals, then the measurements;
-    6. (vector) the ring of normalized measurements and commands, then the observations;
+    6. (vector) the ring of normalized measurements and commands (lag 0 and its mirror),
+       then the observations (two contiguous copies of each env's ring row);
     7. the outputs of the chunk (a scratch block that stays in the L1 cache) into ``OUT``
        (terminations and truncations as rows of it, 1.0 or 0.0).
 
@@ -745,35 +770,36 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     dlane, margin, ds, dtail = CF[C_DLANE], CF[C_MARGIN], CF[C_DS], CF[C_DTAIL]
     wdy, wacc, wjerk, wrate = CF[C_WDY], CF[C_WACC], CF[C_WJERK], CF[C_WRATE]
     idy, iacc, ijerk, irate = CF[C_IDY], CF[C_IACC], CF[C_IJERK], CF[C_IRATE]
-    steps, dim, M = CI[K_STEPS], CI[K_DIM], CI[K_M]
-    S, Hh, Hu, dinv = CI[K_S], CI[K_H], CI[K_HU], CF[C_DINV]
+    steps, M = CI[K_STEPS], CI[K_M]
+    S, Hu, dinv = CI[K_S], CI[K_HU], CF[C_DINV]
+    rows = O_MEAS + M
+    bad = 0  # the actions of all envs (each thread checks all: none steps if one is bad)
+    for j in range(n):
+        a = OUT[rows + 2, np.uint64(j)]
+        bad |= np.int64(not (abs(a) <= _FMAX))  # NaN or infinite
+    if bad:
+        return -1
     CI[K_POS] = pos  # for the autoresets' first observations (the same in every thread)
     nqb, nz, std, src = CI[K_NQB], CI[K_NOISE], CI[K_STD], CI[K_SRC]
     off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
-    rows = O_MEAS + M
     n_raw = (M + 3) // 4  # new raw draws of a step, at most
     # scratch (offsets as compile-time constants where a vectorized loop reads them):
     # WF the chunk's terminations and truncations, its outputs (from _SC), the scratch of
     # sample_into; WI the quarters left in buf at the step's first draw, the new raw draws
     # of the step, the autoresets, the raw draw in buf (3 CH), the last raw draw used
-    # (4 CH), the new raw draws (7 CH), the saved
-    # streams of the autoresets (o_saved), the ring column of each observation entry
-    # (o_obs); uint64 values are held in WI as int64 of the same bits
+    # (4 CH), the new raw draws (7 CH), the saved streams of the autoresets (o_saved);
+    # uint64 values are held in WI as int64 of the same bits
     U = I.view(np.uint64)  # the streams' columns of I
     P, H = _table_views(T)
     wf, nwf = CI[K_WF] + work * CI[K_NWF], CI[K_NWF]  # this thread's scratch in CF, CI
     wi, nwi = CI[K_WI] + work * CI[K_NWI], CI[K_NWI]
     WF, WI = CF[wf : wf + nwf], CI[wi : wi + nwi]  # views: indices >= 0, no wraparound
     n_rs = max(n_raw, 2)  # slots of new raw draws (the first two are always drawn)
-    o_saved, o_obs = (7 + n_rs) * CH, (12 + n_rs) * CH
-    L, Lu = CI[K_RL], CI[K_RLU]  # slots of the ring (powers of two)
-    slot, cslot = pos & (L - 1), pos & max(Lu - 1, 0)  # of lag 0
-    if n >= _FEW:  # (a few envs: _obs_rows)
-        for h in range(Hh + 1):
-            for s in range(S):
-                WI[o_obs + h * S + s] = (((pos - h) & (L - 1)) * S + s) * CH
-        for h in range(Hu):
-            WI[o_obs + (Hh + 1) * S + h] = (L * S + ((pos - h) & (Lu - 1))) * CH
+    o_saved = (7 + n_rs) * CH
+    # the ring rows' entries of lag 0 and their mirrors (L S and L_u further on)
+    m0, c0 = _ring_slots(pos, CI)
+    m1, c1 = m0 + CI[K_RL] * S, c0 + CI[K_RLU]
+    ny = CI[K_NY]
     nmiss = 0
     for ch in range(lo, hi):
         b = ch * CH
@@ -964,39 +990,42 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
             for j in range(M):
                 mj, sj, sd = _SC + (O_MEAS + j) * CH, _SC + CI[src + j] * CH, CF[std + j]
                 for lane in range(cnt):
-                    nzi = nz + np.int64(WF[mj + lane])
+                    nzi = nz + (np.int64(WF[mj + lane]) >> NOISE_SHIFT)
                     WF[mj + lane] = WF[sj + lane] + CF[nzi] * sd
         else:
             for lane in range(cnt):
                 for j in range(M):
                     mj = _SC + (O_MEAS + j) * CH + lane
-                    nzi = nz + np.int64(WF[mj])
+                    nzi = nz + (np.int64(WF[mj]) >> NOISE_SHIFT)
                     WF[mj] = WF[_SC + CI[src + j] * CH + lane] + CF[nzi] * CF[std + j]
-        # 6. (vector) the ring: normalized measurements, command; then the observations
+        # 6. (vector) the ring: normalized measurements and command into lag 0 and its
+        # mirror; then the observations, two contiguous copies per env
         if cnt < _FEW:  # env by env
             for lane in range(cnt):
+                i = b + lane
                 for s in range(S):
                     ms = _SC + (O_MEAS + CI[sig + s]) * CH + lane
-                    R[ch, (slot * S + s) * CH + lane] = np.float32(
-                        (WF[ms] - CF[off + s]) * CF[inv + s])  # fmt: skip
+                    y = np.float32((WF[ms] - CF[off + s]) * CF[inv + s])
+                    R[i, m0 + s] = R[i, m1 + s] = y
                 if Hu > 0:
-                    R[ch, (L * S + cslot) * CH + lane] = np.float32(
-                        WF[_SC + O_CMD * CH + lane] * dinv)  # fmt: skip
-                _obs_rows(b + lane, R, OBS, CI)
+                    R[i, c0] = R[i, c1] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
+                _obs_rows(i, R, OBS, CI)
         else:
             for s in range(S):
-                ms, rs, o_s, i_s = (O_MEAS + CI[sig + s]) * CH, (slot * S + s) * CH, \
-                    CF[off + s], CF[inv + s]  # fmt: skip
+                ms, o_s, i_s = (O_MEAS + CI[sig + s]) * CH, CF[off + s], CF[inv + s]
+                r0, r1 = np.uint64(m0 + s), np.uint64(m1 + s)
                 for lane in range(cnt):
-                    R[ch, rs + lane] = np.float32((WF[_SC + ms + lane] - o_s) * i_s)
+                    y = np.float32((WF[_SC + ms + lane] - o_s) * i_s)
+                    R[ub + np.uint64(lane), r0] = y
+                    R[ub + np.uint64(lane), r1] = y
             if Hu > 0:
-                rc_ = (L * S + cslot) * CH
+                r0, r1 = np.uint64(c0), np.uint64(c1)
                 for lane in range(cnt):
-                    R[ch, rc_ + lane] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
-            for c in range(dim):  # entry by entry (strided stores)
-                rc = WI[o_obs + c]
-                for lane in range(cnt):
-                    OBS[ub + np.uint64(lane), c] = R[ch, rc + lane]
+                    y = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
+                    R[ub + np.uint64(lane), r0] = y
+                    R[ub + np.uint64(lane), r1] = y
+            for lane in range(cnt):
+                _obs_copy(OBS, ub + np.uint64(lane), R, m0, c0, ny, Hu)
         # 7. the chunk's outputs (row by row, vectorized; env by env for a few envs,
         # where the set-up of a loop per row costs more than the copy)
         if cnt >= _FEW:
@@ -1023,13 +1052,13 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     return nmiss
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sample_rows(idx, F, I, U, CF, CI, W):
     for i in idx:
         sample_into(i, F, I, U, CF, CI, W)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _begin_rows(idx, F, I, P, H, CF, CI):
     nmiss = 0
     for i in idx:
@@ -1038,7 +1067,7 @@ def _begin_rows(idx, F, I, P, H, CF, CI):
     return nmiss
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _first_rows(idx, F, I, U, CF, CI, R, OBS, OUT):
     for i in idx:
         first(i, F, I, U, CF, CI, R, OBS, OUT)
@@ -1094,7 +1123,7 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         wr=sc.max_curve_events + 1, wm=sc.mu_steps[1] + 2, M=M,
     )  # fmt: skip
     L, Lu = 1 << H.bit_length(), (1 << (Hu - 1).bit_length()) if Hu else 0  # >= H + 1, Hu
-    ci.update(ring_l=L, ring_lu=Lu, nr=S * L + Lu)
+    ci.update(ring_l=L, ring_lu=Lu, nr=-(-2 * (S * L + Lu) // 16) * 16)  # rows of 64 bytes
     ci.update(ncf=FE + ci["wr"] + ci["wm"], nci=NI + ci["wr"] + ci["wm"])
     tail = {
         "at_roads": [ROAD_TYPES.index(r) for r in sc.roads],
@@ -1106,7 +1135,7 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     for key, vals in tail.items():
         ci_list[CI_LAYOUT.index(key)] = len(ci_list)
         ci_list += vals
-    return (np.concatenate([np.array(cf), NOISE_TABLE]), np.array(ci_list, dtype=np.int64),
+    return (np.concatenate([np.array(cf), NOISE_QUANTILES]), np.array(ci_list, dtype=np.int64),
             names)  # fmt: skip
 
 
@@ -1143,7 +1172,7 @@ def work_sizes(ci: np.ndarray, out_rows: int) -> tuple[int, int]:
     after ``(out_rows + 2) CH``, of :func:`sample_into`)."""
     n_rs = max((int(ci[K_M]) + 3) // 4, 2)
     sample = int(ci[K_NUNIF]) + max(int(ci[K_MCURVE]), 2) + 1
-    return (out_rows + 2) * CH + sample, (12 + n_rs) * CH + int(ci[K_DIM])
+    return (out_rows + 2) * CH + sample, (12 + n_rs) * CH
 
 
 def _at(i: int, ncol: int) -> int:
@@ -1222,9 +1251,13 @@ class Batch:
     columns from :data:`F_P`), then the values of its curvature and mu events (``wr`` and
     ``wm`` columns from :data:`FE`); :attr:`i` (int64) :data:`I_LAYOUT`, then the steps of
     those events (padded with :data:`NEVER`); :attr:`rng` (uint64) :data:`U_LAYOUT`;
-    :attr:`ring` (float32) the last ``H + 1`` normalized measurements of the S observed
-    signals and the last ``H_u`` normalized commands, slot ``pos mod (H + 1)`` (``mod
-    H_u``) the newest, ``pos`` the number of steps of the batch (:data:`K_POS`).
+    :attr:`ring` (float32) has one row per env (padded to whole chunks and to 64 bytes):
+    the normalized measurements of the S observed signals in ``2 L`` slots of S entries
+    (``L`` the power of two >= H + 1), then the normalized commands in ``2 L_u`` entries
+    (``L_u`` the power of two >= H_u). Step ``pos`` (the batch's steps, :data:`K_POS`)
+    writes its measurement into slot ``-pos mod L`` and into its mirror ``L`` slots on, so
+    that lags 0..H are the contiguous slots from the first (:func:`_ring_slots`); the
+    commands likewise.
 
     Parameters
     ----------
@@ -1257,7 +1290,7 @@ class Batch:
         self.rng = self.i.view(np.uint64)
         self._view("i")[:, NI:] = NEVER
         self._view("i")[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at first reset
-        self.ring = np.zeros((nch, int(self.ci[K_NR]) * CH), dtype=np.float32)
+        self.ring = np.zeros((nch * CH, int(self.ci[K_NR])), dtype=np.float32)
         self._pos = 0
         self.table = _MatrixTable(sc)
         t = threads if threads is not None else len(os.sched_getaffinity(0))
@@ -1405,10 +1438,11 @@ class Batch:
         return out[self.out_rows : self.out_rows + 2] != 0.0
 
     def step(self, actions: np.ndarray, mode: int = MODE_NONE, outputs=None):
-        """One step of all envs (``actions`` (n,), finite); returns the blocks ``(obs, out,
-        done)`` (``done``: the terminations and truncations, bool (2, n)); ``mode``
+        """One step of all envs (``actions`` (n,) real numbers); returns the blocks ``(obs,
+        out, done)`` (``done``: the terminations and truncations, bool (2, n)); ``mode``
         :data:`MODE_NEXT_STEP` resets the envs that ended at the previous step instead of
-        stepping them (their action is ignored).
+        stepping them (their action is ignored). A NaN or infinite action raises
+        ``ValueError`` (checked in the kernel, before any env is stepped).
 
         ``outputs``: the ``(obs, out)`` blocks to write (default: fresh ones).
         """
@@ -1429,7 +1463,7 @@ class Batch:
             nmiss = step_range(0, cuts[1], mode, pos, 0, *args)
             nmiss += sum(f.result() for f in futs)
         if nmiss:
-            self._after_misses(obs, out)
+            self._after_misses(obs, out, nmiss)
         return obs, out, self.done(out)
 
     def step_one(self, action: float, obs, out) -> None:
@@ -1453,10 +1487,16 @@ class Batch:
         else:
             nmiss = self._step1(*args)
         if nmiss:
-            self._after_misses(obs, out)
+            self._after_misses(obs, out, nmiss)
 
-    def _after_misses(self, obs, out) -> None:
-        """Table the new matrices of this step; finish the resets that waited for one."""
+    def _after_misses(self, obs, out, nmiss: int) -> None:
+        """Table the new matrices of this step; finish the resets that waited for one. A
+        negative ``nmiss``: the kernel found a non-finite action and stepped no env."""
+        if nmiss < 0:
+            self._pos -= 1
+            a = out[self.act_row]
+            bad = np.flatnonzero(~np.isfinite(a)).tolist()
+            raise ValueError(f"action must be finite, got {a[bad].tolist()} at env indices {bad}")
         t = self.table
         pend = self.column("i", (I_PEND,))[0]
         rows = np.flatnonzero(pend)

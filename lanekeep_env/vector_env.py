@@ -156,8 +156,15 @@ class LaneKeepVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         # the batch of the action space (n, 1), or (n,); nothing else is reshaped
-        shape = (self.num_envs, 1) if np.ndim(actions) == 2 else (self.num_envs,)
-        a = np.ascontiguousarray(parse_actions(actions, shape))
+        n = self.num_envs
+        if (
+            type(actions) is np.ndarray
+            and actions.dtype.kind == "f"
+            and (actions.shape == (n, 1) or actions.shape == (n,))
+        ):  # a float array of the batch: the kernel checks that it is finite
+            a = actions.reshape(n)
+        else:
+            a = parse_actions(actions, (n, 1) if np.ndim(actions) == 2 else (n,))
         if not self.same_step_reset:
             obs, out, done = self._batch.step(a, MODE_NEXT_STEP)
         else:  # the finished envs' last step is kept, then they are reset

@@ -10,6 +10,7 @@ import control as ct
 import gymnasium as gym
 import numpy as np
 import pytest
+import scipy.stats
 
 import lanekeep_env  # noqa: F401  (registers the ids)
 from lanekeep_env.env import LaneKeepEnv
@@ -252,6 +253,9 @@ def test_truncation_at_episode_length() -> None:
 def test_noise_statistics() -> None:
     assert np.mean(NOISE_TABLE) == pytest.approx(0, abs=1e-12)
     assert np.mean(NOISE_TABLE**2) == pytest.approx(1, rel=1e-12)
+    # the 4096 levels: Gaussian quantiles at the midpoints, each for 16 consecutive indices
+    level = scipy.stats.norm.ppf((np.arange(65536) // 16 + 0.5) / 4096)
+    np.testing.assert_allclose(NOISE_TABLE, level / np.sqrt(np.mean(level**2)), rtol=1e-12)
     env = LaneKeepEnv("nominal", noise_dy_S=0.02, noise_r=0.0, episode_steps=4000,
                       event_time_range=(1, 2))  # fmt: skip
     _, info = env.reset(seed=0)

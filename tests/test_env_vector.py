@@ -74,6 +74,35 @@ def test_threads_step_as_one_thread() -> None:
     assert ended > n  # autoresets in both
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_steps_no_env(bad: float) -> None:
+    """A non-finite action, in either thread's range of chunks, raises before any env is
+    stepped: the state is unchanged, and the batch then steps as a twin that never saw the
+    bad action."""
+    n, rng = 600, np.random.default_rng(4)
+    venv = LaneKeepVectorEnv(n, "train", parallel_from=512, threads=2, **SHORT)
+    twin = LaneKeepVectorEnv(n, "train", parallel_from=512, threads=2, **SHORT)
+    assert venv._batch.threads == 2
+    venv.reset(seed=1), twin.reset(seed=1)
+    for _ in range(20):  # past some ends of episodes (autoresets pending)
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        venv.step(act), twin.step(act)
+    b = venv._batch
+    before = [x.copy() for x in (b.f, b.i, b.ring, b.ci)] + [b._pos]
+    for i in (3, n - 2):  # in the first and in the second thread's chunks
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        act[i] = bad
+        with pytest.raises(ValueError, match=f"finite.*at env indices \\[{i}\\]"):
+            venv.step(act)
+        after = [x.copy() for x in (b.f, b.i, b.ring, b.ci)] + [b._pos]
+        for x, y in zip(before, after, strict=True):
+            np.testing.assert_array_equal(x, y)
+    for _ in range(30):
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        for x, y in zip(venv.step(act), twin.step(act), strict=True):
+            np.testing.assert_equal(x, y)
+
+
 def test_vector_nan_action_and_bad_num_envs() -> None:
     venv = LaneKeepVectorEnv(3)
     venv.reset(seed=0)
