@@ -344,7 +344,7 @@ class LaneKeepEnv(gym.Env):
                             "the model keeps integrating, but call reset() to start a new "
                             "episode")  # fmt: skip
             self._ended = None
-        obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out and done are reused
+        obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out is reused
         self._batch.step_one(parse_action(action), obs, self._out)
         vals = self._out_col.tolist()
         self._last = info = self._info(vals)

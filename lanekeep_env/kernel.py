@@ -57,8 +57,8 @@ is one array, the terminations, truncations and actions are rows of the output b
 the threads' scratch lives at the end of the constant arrays. The functions are compiled
 without numba's reference counting (``_nrt=False``: none allocates an array; slices and
 views are borrowed): with it, every call of a function that takes arrays (the resets,
-the events) paid two atomic operations per array, about 65 ns per call with four arrays,
-and the unboxing of each argument cost more.
+the events) paid two atomic operations per array, about 65 ns per call with four
+arrays.
 
 Compilation: ``cache=True`` (numba caches next to this module); the first use on a
 machine compiles the kernel (a few seconds, see ``benchmarks/env_throughput.py``).
@@ -1176,7 +1176,8 @@ def work_sizes(ci: np.ndarray, out_rows: int) -> tuple[int, int]:
 
 
 def _at(i: int, ncol: int) -> int:
-    """:func:`_lane` in Python: flat index of column 0 of env ``i``."""
+    """Flat index of column 0 of env ``i`` in a per-env array of ``ncol`` columns (by chunks
+    of :data:`CH` envs, column-major within a chunk)."""
     return (i // CH) * ncol * CH + i % CH
 
 
@@ -1246,7 +1247,7 @@ class Batch:
     """State and compiled step of ``n`` lane-keeping envs of one scenario.
 
     The per-env arrays are flat, by chunks of :data:`CH` envs and column-major within a
-    chunk (:func:`_lane`; :meth:`column` reads a column of all envs): :attr:`f` (float64)
+    chunk (:func:`_at`; :meth:`column` reads a column of all envs): :attr:`f` (float64)
     has the columns :data:`F_LAYOUT`, the env's copy of its step record (:data:`NPR`
     columns from :data:`F_P`), then the values of its curvature and mu events (``wr`` and
     ``wm`` columns from :data:`FE`); :attr:`i` (int64) :data:`I_LAYOUT`, then the steps of
