@@ -10,8 +10,8 @@ table of the distinct ``(v, mu, bandwidth)`` matrices when it changes), the outp
 (curvature and mu steps, speed ramp), the reward (:mod:`lanekeep_env.reward`), the noisy
 measurements of the signal table (:mod:`lanekeep_env.signals`, noise as in
 :mod:`lanekeep_env.sensors`), the observation (defined by
-:class:`~lanekeep_env.observation.ObservationBuilder`; each env keeps a ring of its last
-normalized measurements and commands), termination (lane departure of
+:class:`~lanekeep_env.observation.ObservationBuilder`; each env keeps its last observation
+in a row of :attr:`Batch.ring`, shifted by a lag at each step), termination (lane departure of
 the point ``d_lane`` ahead of the CG: ``|dy_CG + d_lane dpsi| > lane_margin``, from the
 new state), truncation and, for the vector env, the autoreset. Episodes are drawn here
 too (:func:`sample_into`). :class:`LaneKeepEnv` runs it with N = 1,
@@ -49,8 +49,9 @@ whose columns lie at compile-time distances, so that LLVM vectorizes them (4 env
 AVX2 instruction); their values are the expressions of a scalar step, in the same order
 (no reassociation, no FMA contraction), so that vectorizing changes no result. What stays
 scalar: the events and resets (per env, when due), the noise-table lookups (gathers from
-a table of 32 KB) and the stores of the ring (an env's ring is a row: its observation is
-two contiguous copies). For a few envs (the single env) the copies run env by env. The
+a table of 32 KB) and the stores of the new measurements into the observations (an
+env's observation is a row; its older lags are a contiguous copy of the last one's). For a
+few envs (the single env) the copies run env by env. The
 single env's step is dominated by the call: numba checks and unboxes each array argument,
 so the call takes few arrays. The streams are columns of the int array, the matrix table
 is one array, the terminations, truncations and actions are rows of the output block, and
@@ -153,9 +154,11 @@ FE = NF + NPR
 #: within a chunk (structure of arrays): column ``c`` of env ``i`` is at the flat index
 #: ``(i // CH) ncol CH + c CH + i % CH``. The step then runs each of its passes over the
 #: CH envs of a chunk as a loop over contiguous columns at compile-time distances, which
-#: LLVM vectorizes; 64 envs (512 bytes per column) keep the columns of a chunk in distinct
-#: L1 sets.
-CH = 64
+#: LLVM vectorizes. 32 envs (256 bytes per float column, a chunk's float columns about
+#: 17 KB) keep a chunk's columns, outputs and observations in the L1 cache through its
+#: passes: in an in-process A/B (``benchmarks/env_ab.py``-style, N = 1024, one thread),
+#: 2-4 % faster than 64 envs; 16 envs were 4 % slower (each pass's loop set-up).
+CH = 32
 
 
 def chunks(n: int) -> int:
@@ -243,7 +246,7 @@ CI_LAYOUT = (
     "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo", "curve_hi",
     "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr", "wm",
     "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M",
-    "ncf", "nci", "nr", "pos", "wf", "nwf", "wi", "nwi", "ring_l", "ring_lu",
+    "ncf", "nci", "nr", "wf", "nwf", "wi", "nwi",
     "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src", "at_obs_sig",
     "at_jump",
 )  # fmt: skip
@@ -255,9 +258,8 @@ K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = _cols(
     "wm")  # fmt: skip
 K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_M = _cols(
     CI_LAYOUT, "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M")  # fmt: skip
-K_NCF, K_NCI, K_NR, K_POS = _cols(CI_LAYOUT, "ncf", "nci", "nr", "pos")
+K_NCF, K_NCI, K_NR = _cols(CI_LAYOUT, "ncf", "nci", "nr")
 K_WF, K_NWF, K_WI, K_NWI = _cols(CI_LAYOUT, "wf", "nwf", "wi", "nwi")
-K_RL, K_RLU = _cols(CI_LAYOUT, "ring_l", "ring_lu")
 K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG, K_JUMP = _cols(
     CI_LAYOUT, "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src",
     "at_obs_sig", "at_jump")  # fmt: skip
@@ -637,51 +639,36 @@ def _measure(i, I, U, CF, CI, OUT):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _ring_slots(pos, CI):
-    """First entries of lag 0 in an env's ring row at step ``pos``: of the measurements
-    (slot ``-pos mod L`` times S) and of the commands (``2 L S + (-pos mod L_u)``); the
-    lags 1, 2, ... follow them (see :class:`Batch`)."""
-    S, L, Lu = CI[K_S], CI[K_RL], CI[K_RLU]
-    return ((-pos) & (L - 1)) * S, 2 * L * S + ((-pos) & max(Lu - 1, 0))
+def _copy8(D, e, d0, S_, s0, n):
+    """``D[e, d0:d0 + n] = S_[e, s0:s0 + n]`` (``e`` uint64) in blocks of 8 entries (one
+    vector copy each), then the rest: LLVM vectorizes a plain loop 32 entries at a time, so
+    that a row of 20 would be copied entry by entry."""
+    n8, ud, us = n & ~7, np.uint64(d0), np.uint64(s0)
+    for c8 in range(0, n8, 8):
+        u8 = np.uint64(c8)
+        for c in range(8):
+            D[e, ud + u8 + np.uint64(c)] = S_[e, us + u8 + np.uint64(c)]
+    for c in range(n8, n):
+        D[e, ud + np.uint64(c)] = S_[e, us + np.uint64(c)]
 
 
 @njit(cache=True, _nrt=False, inline="always")
 def _obs_rows(i, R, OBS, CI):
-    """Env ``i``'s observation ``OBS[i]`` from its ring row of normalized measurements and
-    commands: lags 0..H of the S observed signals, then the H_u commands, newest first (the
-    layout of :class:`~lanekeep_env.observation.ObservationBuilder`), two contiguous
-    copies."""
-    m0, c0 = _ring_slots(CI[K_POS], CI)
-    _obs_copy(OBS, np.uint64(i), R, m0, c0, CI[K_NY], CI[K_HU])
-
-
-@njit(cache=True, _nrt=False, inline="always")
-def _obs_copy(OBS, e, R, m0, c0, ny, Hu):
-    """``OBS[e] = R[e, m0:m0 + ny], R[e, c0:c0 + Hu]`` (``e`` uint64) in blocks of 8
-    entries (one vector copy each), then the rest: LLVM vectorizes a plain loop over the
-    ``ny`` entries 32 at a time, so that a row of 20 would be copied entry by entry."""
-    ny8, um0, uc0, uny = ny & ~7, np.uint64(m0), np.uint64(c0), np.uint64(ny)
-    for c8 in range(0, ny8, 8):
-        u8 = np.uint64(c8)
-        for c in range(8):
-            OBS[e, u8 + np.uint64(c)] = R[e, um0 + u8 + np.uint64(c)]
-    for c in range(ny8, ny):
-        OBS[e, np.uint64(c)] = R[e, np.uint64(m0 + c)]
-    for c in range(Hu):
-        OBS[e, uny + np.uint64(c)] = R[e, uc0 + np.uint64(c)]
+    """Env ``i``'s observation ``OBS[i]``: its ring row (the observation of the step)."""
+    _copy8(OBS, np.uint64(i), 0, R, 0, CI[K_DIM])
 
 
 @njit(cache=True, _nrt=False, inline="always")
 def _ring_reset(i, R, OUT, CF, CI):
     """Env ``i``'s ring at reset: every lag the first normalized measurement, the commands 0."""
-    S, L, Lu = CI[K_S], CI[K_RL], CI[K_RLU]
+    S, H, Hu, ny = CI[K_S], CI[K_H], CI[K_HU], CI[K_NY]
     off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
     for s in range(S):
         y = np.float32((OUT[O_MEAS + CI[sig + s], i] - CF[off + s]) * CF[inv + s])
-        for slot in range(2 * L):
-            R[i, slot * S + s] = y
-    for h in range(2 * Lu):
-        R[i, 2 * L * S + h] = 0.0
+        for lag in range(H + 1):
+            R[i, lag * S + s] = y
+    for h in range(Hu):
+        R[i, ny + h] = 0.0
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -735,7 +722,7 @@ _FEW = 8
 
 
 @njit(cache=True, _nrt=False, nogil=True, error_model="numpy")
-def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
+def step_range(lo, hi, mode, work, F, I, T, CF, CI, R, OBS, OUT):
     """Advance the envs of the chunks ``lo <= c < hi`` one step; returns the number of
     matrix misses, or -1 (and changes nothing) if an action of the batch (any chunk) is
     not finite.
@@ -753,8 +740,9 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     4. (vector) the reward (module docstring of :mod:`lanekeep_env.reward`), the info
        scalars, termination (lane departure at ``d_lane`` ahead of the CG) and truncation;
     5. (vector) the noise draws of the M measured signals, then the measurements;
-    6. (vector) the ring of normalized measurements and commands (lag 0 and its mirror),
-       then the observations (two contiguous copies of each env's ring row);
+    6. the observations: the older lags copied from the env's last observation (its
+       ring row, shifted by one lag), the normalized measurements and command of lag 0
+       (vector), then the ring row updated (a contiguous copy);
     7. the outputs of the chunk (a scratch block that stays in the L1 cache) into ``OUT``
        (terminations and truncations as rows of it, 1.0 or 0.0).
 
@@ -779,7 +767,6 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
         bad |= np.int64(not (abs(a) <= _FMAX))  # NaN or infinite
     if bad:
         return -1
-    CI[K_POS] = pos  # for the autoresets' first observations (the same in every thread)
     nqb, nz, std, src = CI[K_NQB], CI[K_NOISE], CI[K_STD], CI[K_SRC]
     off, inv, sig = CI[K_OBSOFF], CI[K_OBSINV], CI[K_OBSSIG]
     n_raw = (M + 3) // 4  # new raw draws of a step, at most
@@ -796,10 +783,7 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
     WF, WI = CF[wf : wf + nwf], CI[wi : wi + nwi]  # views: indices >= 0, no wraparound
     n_rs = max(n_raw, 2)  # slots of new raw draws (the first two are always drawn)
     o_saved = (7 + n_rs) * CH
-    # the ring rows' entries of lag 0 and their mirrors (L S and L_u further on)
-    m0, c0 = _ring_slots(pos, CI)
-    m1, c1 = m0 + CI[K_RL] * S, c0 + CI[K_RLU]
-    ny = CI[K_NY]
+    ny, dim = CI[K_NY], CI[K_DIM]
     nmiss = 0
     for ch in range(lo, hi):
         b = ch * CH
@@ -998,34 +982,39 @@ def step_range(lo, hi, mode, pos, work, F, I, T, CF, CI, R, OBS, OUT):
                     mj = _SC + (O_MEAS + j) * CH + lane
                     nzi = nz + (np.int64(WF[mj]) >> NOISE_SHIFT)
                     WF[mj] = WF[_SC + CI[src + j] * CH + lane] + CF[nzi] * CF[std + j]
-        # 6. (vector) the ring: normalized measurements and command into lag 0 and its
-        # mirror; then the observations, two contiguous copies per env
+        # 6. the observations: the last one shifted by a lag (from the ring row), lag 0
+        # (vector: the normalized measurements and command), the ring row updated
         if cnt < _FEW:  # env by env
             for lane in range(cnt):
                 i = b + lane
+                e = np.uint64(i)
+                _copy8(OBS, e, S, R, 0, ny - S)
+                if Hu > 1:
+                    _copy8(OBS, e, ny + 1, R, ny, Hu - 1)
                 for s in range(S):
                     ms = _SC + (O_MEAS + CI[sig + s]) * CH + lane
-                    y = np.float32((WF[ms] - CF[off + s]) * CF[inv + s])
-                    R[i, m0 + s] = R[i, m1 + s] = y
+                    OBS[i, s] = np.float32((WF[ms] - CF[off + s]) * CF[inv + s])
                 if Hu > 0:
-                    R[i, c0] = R[i, c1] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
-                _obs_rows(i, R, OBS, CI)
+                    OBS[i, ny] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
+                _copy8(R, e, 0, OBS, 0, dim)
         else:
+            for lane in range(cnt):  # the older lags: the last observation shifted
+                e = ub + np.uint64(lane)
+                _copy8(OBS, e, S, R, 0, ny - S)
+                if Hu > 1:
+                    _copy8(OBS, e, ny + 1, R, ny, Hu - 1)
             for s in range(S):
                 ms, o_s, i_s = (O_MEAS + CI[sig + s]) * CH, CF[off + s], CF[inv + s]
-                r0, r1 = np.uint64(m0 + s), np.uint64(m1 + s)
+                us = np.uint64(s)
                 for lane in range(cnt):
-                    y = np.float32((WF[_SC + ms + lane] - o_s) * i_s)
-                    R[ub + np.uint64(lane), r0] = y
-                    R[ub + np.uint64(lane), r1] = y
+                    OBS[ub + np.uint64(lane), us] = np.float32((WF[_SC + ms + lane] - o_s) * i_s)
             if Hu > 0:
-                r0, r1 = np.uint64(c0), np.uint64(c1)
+                uny = np.uint64(ny)
                 for lane in range(cnt):
-                    y = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
-                    R[ub + np.uint64(lane), r0] = y
-                    R[ub + np.uint64(lane), r1] = y
-            for lane in range(cnt):
-                _obs_copy(OBS, ub + np.uint64(lane), R, m0, c0, ny, Hu)
+                    OBS[ub + np.uint64(lane), uny] = np.float32(WF[_SC + O_CMD * CH + lane] * dinv)
+            for lane in range(cnt):  # the ring row: this observation
+                e = ub + np.uint64(lane)
+                _copy8(R, e, 0, OBS, 0, dim)
         # 7. the chunk's outputs (row by row, vectorized; env by env for a few envs,
         # where the set-up of a loop per row costs more than the copy)
         if cnt >= _FEW:
@@ -1122,8 +1111,7 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         S=S, H=H, Hu=Hu, ny=S * (H + 1), dim=S * (H + 1) + Hu,
         wr=sc.max_curve_events + 1, wm=sc.mu_steps[1] + 2, M=M,
     )  # fmt: skip
-    L, Lu = 1 << H.bit_length(), (1 << (Hu - 1).bit_length()) if Hu else 0  # >= H + 1, Hu
-    ci.update(ring_l=L, ring_lu=Lu, nr=-(-2 * (S * L + Lu) // 16) * 16)  # rows of 64 bytes
+    ci.update(nr=-(-(S * (H + 1) + Hu) // 16) * 16)  # rows of 64 bytes
     ci.update(ncf=FE + ci["wr"] + ci["wm"], nci=NI + ci["wr"] + ci["wm"])
     tail = {
         "at_roads": [ROAD_TYPES.index(r) for r in sc.roads],
@@ -1253,12 +1241,9 @@ class Batch:
     ``wm`` columns from :data:`FE`); :attr:`i` (int64) :data:`I_LAYOUT`, then the steps of
     those events (padded with :data:`NEVER`); :attr:`rng` (uint64) :data:`U_LAYOUT`;
     :attr:`ring` (float32) has one row per env (padded to whole chunks and to 64 bytes):
-    the normalized measurements of the S observed signals in ``2 L`` slots of S entries
-    (``L`` the power of two >= H + 1), then the normalized commands in ``2 L_u`` entries
-    (``L_u`` the power of two >= H_u). Step ``pos`` (the batch's steps, :data:`K_POS`)
-    writes its measurement into slot ``-pos mod L`` and into its mirror ``L`` slots on, so
-    that lags 0..H are the contiguous slots from the first (:func:`_ring_slots`); the
-    commands likewise.
+    its last observation (the layout of
+    :class:`~lanekeep_env.observation.ObservationBuilder`, lags newest first), from which
+    the next step copies the older lags, one lag further on.
 
     Parameters
     ----------
@@ -1292,7 +1277,6 @@ class Batch:
         self._view("i")[:, NI:] = NEVER
         self._view("i")[:, I_Q] = self.ci[K_NQB]  # no block yet: nothing to skip at first reset
         self.ring = np.zeros((nch * CH, int(self.ci[K_NR])), dtype=np.float32)
-        self._pos = 0
         self.table = _MatrixTable(sc)
         t = threads if threads is not None else len(os.sched_getaffinity(0))
         self.threads = max(1, min(int(t), n // 256 or 1, nch)) if n >= parallel_from else 1
@@ -1450,18 +1434,16 @@ class Batch:
         obs, out = outputs if outputs is not None else self.new_outputs()
         out[self.act_row] = actions
         t = self.table
-        self._pos += 1
         args = (self.f, self.i, t.T, self.cf, self.ci, self.ring, obs, out)
-        pos = self._pos
         if self.threads == 1:
-            nmiss = step_range(0, self.nch, mode, pos, 0, *args)
+            nmiss = step_range(0, self.nch, mode, 0, *args)
         else:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads - 1)
             cuts = np.linspace(0, self.nch, self.threads + 1).astype(int).tolist()
-            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], mode, pos, j, *args)
+            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], mode, j, *args)
                     for j in range(1, self.threads)]  # fmt: skip
-            nmiss = step_range(0, cuts[1], mode, pos, 0, *args)
+            nmiss = step_range(0, cuts[1], mode, 0, *args)
             nmiss += sum(f.result() for f in futs)
         if nmiss:
             self._after_misses(obs, out, nmiss)
@@ -1473,8 +1455,7 @@ class Batch:
         (``out[out_rows:out_rows + 2, 0]``: termination and truncation)."""
         t = self.table
         out[self.act_row, 0] = action
-        self._pos += 1
-        args = (0, 1, MODE_NONE, self._pos, 0, self.f, self.i, t.T, self.cf, self.ci, self.ring,
+        args = (0, 1, MODE_NONE, 0, self.f, self.i, t.T, self.cf, self.ci, self.ring,
                 obs, out)  # fmt: skip
         if self._step1 is None or t.T is not self._step1_T:
             nmiss = step_range(*args)  # compiles or loads the overload for these types
@@ -1494,7 +1475,6 @@ class Batch:
         """Table the new matrices of this step; finish the resets that waited for one. A
         negative ``nmiss``: the kernel found a non-finite action and stepped no env."""
         if nmiss < 0:
-            self._pos -= 1
             a = out[self.act_row]
             bad = np.flatnonzero(~np.isfinite(a)).tolist()
             raise ValueError(f"action must be finite, got {a[bad].tolist()} at env indices {bad}")

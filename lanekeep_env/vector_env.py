@@ -2,14 +2,14 @@
 
 :class:`LaneKeepVectorEnv` steps N copies of :class:`lanekeep_env.env.LaneKeepEnv` with one
 call of the numba kernel :class:`lanekeep_env.kernel.Batch` per step, the kernel the single
-env runs with N = 1: in passes over chunks of 64 envs it does the limits, the exact ZOH
+env runs with N = 1: in passes over chunks of 32 envs it does the limits, the exact ZOH
 step (each env holds a copy of its step matrix, taken from a table of the distinct ones),
 the event walk (curvature and mu steps, speed ramp), the reward, the noisy measurements of
-the signal table (:mod:`lanekeep_env.signals`), the observation (from each env's ring of
-past measurements and commands), termination and the autoreset (episodes are drawn in the
-kernel from each env's own PCG64 stream). For large N the chunks are split into ranges
-stepped in parallel Python threads (the kernel releases the GIL; ``parallel_from``,
-``threads``).
+the signal table (:mod:`lanekeep_env.signals`), the observation (each env's last one
+shifted by a lag, the new measurements and command in front), termination and the
+autoreset (episodes are drawn in the kernel from each env's own PCG64 stream). For large N
+the chunks are split into ranges stepped in parallel Python threads (the kernel releases
+the GIL; ``parallel_from``, ``threads``).
 
 Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (a list seeds each env), exactly as
 ``LaneKeepEnv.reset(seed=s + i)``; then env ``i`` of the batch follows the same trajectory
@@ -121,10 +121,12 @@ class LaneKeepVectorEnv(VectorEnv):
         return [self._batch.episode(i) for i in range(self.num_envs)]
 
     def _info(self, out: np.ndarray) -> dict[str, Any]:
-        # the arrays of info are rows of the fresh output block of this step
-        info: dict[str, Any] = dict(zip(INFO, out[:O_REW], strict=True))
+        # the arrays of info are rows of the fresh output block of this step; the slices
+        # have as many rows as names (O_REW = len(INFO)), and zip(strict=True) costs a
+        # third of this function (1.3 us of 3.9 at N = 1024)
+        info: dict[str, Any] = dict(zip(INFO, out[:O_REW]))  # noqa: B905
         m = self._batch.measured
-        info["measured"] = dict(zip(m, out[O_MEAS : O_MEAS + len(m)], strict=True))
+        info["measured"] = dict(zip(m, out[O_MEAS : O_MEAS + len(m)]))  # noqa: B905
         return info
 
     # ------------------------------------------------------------------ gym API

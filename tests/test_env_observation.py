@@ -52,3 +52,35 @@ def test_builder_rejects_bad_input() -> None:
     b = ObservationBuilder(("dy_S", "r"), 1, 1, 0.15, 0.02)
     with pytest.raises(ValueError, match="'r'"):
         b.reset({"dy_S": 0.0})
+
+
+@pytest.mark.parametrize("n", [5, 41])  # env by env; vectorized (a chunk of 32 and one of 9)
+@pytest.mark.parametrize(("observe", "H", "Hu"), [(("dy_S",), 0, 0), (("dy_S", "r"), 0, 1),
+                                                  (("dy_S", "dy_T", "r", "v", "rho_ref"), 3, 4),
+                                                  (("dy_S", "r", "rho_ref"), 12, 9)])  # fmt: skip
+def test_vector_env_observations_are_the_batched_builder(n, observe, H, Hu) -> None:
+    """The kernel's observations (each env's last one shifted by a lag in its ring row) are
+    the builder's batched form fed with the env's measurements and commands, through
+    autoresets (the builder restarts the rows whose episode ended at the step before)."""
+    from lanekeep_env.vector_env import LaneKeepVectorEnv
+
+    venv = LaneKeepVectorEnv(n, "train", observe=observe, history=H, command_history=Hu)
+    obs, info = venv.reset(seed=3)
+    b = ObservationBuilder(observe, H, Hu, delta_max=venv._batch.scenario.delta_max, dt=0.02,
+                           n=n)  # fmt: skip
+
+    def measured(info):
+        return np.stack([info["measured"][s] for s in observe], axis=1)
+
+    b.reset_rows(slice(None), measured(info))
+    np.testing.assert_array_equal(obs, b.buffer.astype(np.float32))
+    rng, ended, resets = np.random.default_rng(2), np.zeros(n, bool), 0
+    for _ in range(150):
+        obs, _, term, trunc, info = venv.step(rng.uniform(-1, 1, (n, 1)).astype(np.float32))
+        b.push(measured(info), info["delta_cmd"])
+        if ended.any():
+            b.reset_rows(ended, measured(info)[ended])
+        np.testing.assert_array_equal(obs, b.buffer.astype(np.float32))
+        resets += int(ended.sum())
+        ended = term | trunc
+    assert resets > n  # through autoresets

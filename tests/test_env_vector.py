@@ -88,13 +88,13 @@ def test_non_finite_action_steps_no_env(bad: float) -> None:
         act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
         venv.step(act), twin.step(act)
     b = venv._batch
-    before = [x.copy() for x in (b.f, b.i, b.ring, b.ci)] + [b._pos]
+    before = [x.copy() for x in (b.f, b.i, b.ring, b.ci)]
     for i in (3, n - 2):  # in the first and in the second thread's chunks
         act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
         act[i] = bad
         with pytest.raises(ValueError, match=f"finite.*at env indices \\[{i}\\]"):
             venv.step(act)
-        after = [x.copy() for x in (b.f, b.i, b.ring, b.ci)] + [b._pos]
+        after = [x.copy() for x in (b.f, b.i, b.ring, b.ci)]
         for x, y in zip(before, after, strict=True):
             np.testing.assert_array_equal(x, y)
     for _ in range(30):
