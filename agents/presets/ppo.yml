@@ -29,8 +29,10 @@ default:
     # 32 envs x 128 steps on the batched env (4096 samples per update), minibatches of
     # 1024, learning rate 8e-4: 40 gradient steps per 4096 samples, half of 16 x 128 with
     # minibatches of 512 (the earlier preset), and half as many policy calls per sample.
-    # seed 0 first meets the requirement at 1.7M steps; its best model (the last, 2M)
-    # reaches 0.071 / 0.077 m on train_reference.py's 40 episodes (README: times). With
+    # With the noise of 65536 levels seed 0 first met the requirement at 1.7M steps; with
+    # the present 4096 levels at 1.3M (0.108 / 0.104 m on train_reference.py's 20 + 20
+    # episodes). Every choice here was made at seed 0, and seeds 1 and 2 do not meet it
+    # (0.205 / 0.308 m; 0.168 / 0.145 m; README: across seeds). With
     # lr 6e-4: met at 1.45M, but its best model (1.75M) reached 0.180 m on the 20 episodes
     # with mu steps; with lr 6e-4 and 15 epochs: best 0.227 m in 2M steps.
     # Tried (seed 0) for this: 16 x 128 with minibatch 1024 (met at 1.1M, 2.5x the old
