@@ -156,8 +156,9 @@ FE = NF + NPR
 #: CH envs of a chunk as a loop over contiguous columns at compile-time distances, which
 #: LLVM vectorizes. 32 envs (256 bytes per float column, a chunk's float columns about
 #: 17 KB) keep a chunk's columns, outputs and observations in the L1 cache through its
-#: passes: in an in-process A/B (``benchmarks/env_ab.py``-style, N = 1024, one thread),
-#: 2-4 % faster than 64 envs; 16 envs were 4 % slower (each pass's loop set-up).
+#: passes: in in-process A/Bs of the kernel (N = 1024, one thread, six runs in both
+#: orders), 1-7 % faster than 64 envs (about 4 % on average); 16 envs were 4 % slower (each
+#: pass's loop set-up).
 CH = 32
 
 

@@ -66,7 +66,7 @@ def test_vector_env_observations_are_the_batched_builder(n, observe, H, Hu) -> N
 
     venv = LaneKeepVectorEnv(n, "train", observe=observe, history=H, command_history=Hu)
     obs, info = venv.reset(seed=3)
-    b = ObservationBuilder(observe, H, Hu, delta_max=venv._batch.scenario.delta_max, dt=0.02,
+    b = ObservationBuilder(observe, H, Hu, delta_max=venv.scenario.delta_max, dt=0.02,
                            n=n)  # fmt: skip
 
     def measured(info):
