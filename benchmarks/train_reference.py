@@ -5,9 +5,9 @@ Three parts, each printed as a table (and written to ``DIR/benchmark.json``):
 Training throughput (``--throughput-steps N``, PPO)
     The reference PPO preset trained for N steps without evaluations, twice in this run:
     as it was before training ran on the batched env (``DummyVecEnv`` of 4 single envs,
-    ``n_steps`` 512, minibatches of 512, :data:`BEFORE`) and as the preset is now. Steps
-    per second of ``model.learn`` (``summary.json``'s ``wall_time_s``); their ratio is the
-    speed-up.
+    ``n_steps`` 512, minibatches of 512, the 64-64 actor, :data:`BEFORE`) and as the preset
+    is now. Steps per second of ``model.learn`` (``summary.json``'s ``wall_time_s``); their
+    ratio is the speed-up.
 Time to the requirement
     For each algorithm (default PPO and SAC), as a subprocess whose wall time is measured::
 
@@ -54,9 +54,11 @@ VARIANTS = {
 }
 #: The reference PPO preset as it was before training ran on the batched env (command-line
 #: flags over today's preset): a DummyVecEnv of 4 envs x 512 steps, minibatches of 512,
-#: learning rate 3e-4 (the minibatch size sets the gradient steps per sample).
+#: learning rate 3e-4 (the minibatch size sets the gradient steps per sample), the 64-64
+#: tanh actor with white exploration noise (no gSDE).
 BEFORE = ["--vec-env", "dummy", "--n-envs", "4",
-          "--params", "n_steps:512", "batch_size:512", "learning_rate:3e-4"]  # fmt: skip
+          "--params", "n_steps:512", "batch_size:512", "learning_rate:3e-4", "use_sde:false",
+          "policy_kwargs:{net_arch: [64, 64], log_std_init: -2.0}"]  # fmt: skip
 ROOT = Path(__file__).resolve().parents[1]
 
 

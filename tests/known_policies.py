@@ -30,6 +30,7 @@ def reference_policy(
     saturation: float | None = None,
     env: Mapping[str, Any] | None = None,
     scenario: str = "nominal",
+    use_sde: bool = False,
 ):
     """A PPO :class:`~agents.policy.DeployedPolicy` whose deterministic action is known.
 
@@ -56,6 +57,9 @@ def reference_policy(
         Env kwargs (e.g. ``{"observe": ["dy_S"], "history": 1, "command_history": 0}``).
     scenario : str
         Env scenario preset.
+    use_sde : bool
+        Build the PPO with gSDE exploration (as the ``reference`` preset); the
+        deterministic action is the same law.
     """
     import torch
     from stable_baselines3 import PPO
@@ -77,7 +81,7 @@ def reference_policy(
         check_positive("saturation", saturation)
     model = PPO(
         "MlpPolicy", DummyVecEnv([lambda: e]), n_steps=64, batch_size=64, seed=0, device="cpu",
-        policy_kwargs={"net_arch": {"pi": net, "vf": [8]}}, verbose=0,
+        policy_kwargs={"net_arch": {"pi": net, "vf": [8]}}, use_sde=use_sde, verbose=0,
     )  # fmt: skip
     pol = model.policy
     with torch.no_grad():

@@ -48,14 +48,16 @@ def pd_policy() -> DeployedPolicy:
     return reference_policy(W_PD, env=ENV_PD)
 
 
-@pytest.fixture(scope="module", params=["ppo", "sac", "td3"])
+@pytest.fixture(scope="module", params=["ppo", "ppo_gsde", "sac", "td3"])
 def trained(request, tmp_path_factory) -> DeployedPolicy:
-    """A tiny trained run of each algorithm (a nonlinear network, loaded from disk)."""
-    algo = request.param
+    """A tiny trained run of each algorithm (a nonlinear network, loaded from disk); PPO
+    also with gSDE exploration (``use_sde``, as the ``reference`` preset)."""
+    algo, _, explore = request.param.partition("_")
     steps = {"ppo": 1024, "sac": 600, "td3": 600}[algo]
+    params = {"use_sde": True, "sde_sample_freq": 8} if explore == "gsde" else None
     cfg = resolve_config(
         algo=algo, scenario="nominal", preset="small", steps=steps, eval_episodes=1,
-        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]}, params=params,
     )  # fmt: skip
     out = tmp_path_factory.mktemp(algo) / "run"
     train(cfg, out, progress=False)
@@ -159,7 +161,10 @@ def test_trained_policy_equilibrium_matches_linear_offset_for_small_trim(trained
 # ---------------------------------------------------------------------------------------
 
 
-def test_exactly_linear_policy_is_the_pd_controller(pd_policy):
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_exactly_linear_policy_is_the_pd_controller(use_sde):
+    pd_policy = reference_policy(W_PD, env=ENV_PD, use_sde=use_sde)
+    assert pd_policy.model.use_sde == use_sde
     lin = linearize(pd_policy, V)
     known = _known_pd(pd_policy).discrete(V, DT)
     assert list(lin.controller.input_labels) == ["dy_S", "rho_ref"]  # v dropped

@@ -27,27 +27,24 @@ default:
     # 3x, no jerk term (it dominated the cost under sensor noise and kept the policy
     # sluggish). Best model chosen every 50k steps on 5 nominal episodes with mu steps.
     # 32 envs x 128 steps on the batched env (4096 samples per update), minibatches of
-    # 1024, learning rate 8e-4: 40 gradient steps per 4096 samples, half of 16 x 128 with
-    # minibatches of 512 (the earlier preset), and half as many policy calls per sample.
-    # With the noise of 65536 levels seed 0 first met the requirement at 1.7M steps; with
-    # the present 4096 levels at 1.3M (0.108 / 0.104 m on train_reference.py's 20 + 20
-    # episodes). Every choice here was made at seed 0, and seeds 1 and 2 do not meet it
-    # (0.205 / 0.308 m; 0.168 / 0.145 m; README: across seeds). With
-    # lr 6e-4: met at 1.45M, but its best model (1.75M) reached 0.180 m on the 20 episodes
-    # with mu steps; with lr 6e-4 and 15 epochs: best 0.227 m in 2M steps.
-    # Tried (seed 0) for this: 16 x 128 with minibatch 1024 (met at 1.1M, 2.5x the old
-    # steps/s), with minibatch 2048 (3.1x, never met in 1.3M), with 5 epochs (best 0.174 m
-    # in 1.3M); 32 x 64 with minibatch 2048 (never met in 1.3M); 24 x 128 with minibatch
-    # 1024 (best 0.186 m in 2M). The earlier preset, 16 x 128 with minibatch 512: met at
-    # 900k steps, 2.2x the old steps/s. Before (4 x 512, lr 3e-4): met at 1.2M steps,
-    # fewer steps per second. Tried (seed 0): with lr 3e-4 more envs reached it later or
-    # not at all (32 x 64, 64 x 128 at 1.3M and 16 x 512 at 1.1M steps: every evaluation
-    # episode still left the lane; 64 x 32: 0.42 m at 1.3M and 0.16 m at 2M; 16 x 128:
-    # best 0.161 m at 1.05M; 16 x 256 with batch 1024: 0.151 m at 1.9M); 8 x 256 met it
-    # at 1.25M but its best model reached 0.170 m on the 20 constant-mu episodes, and
-    # with lr 5e-4 left the lane at every evaluation up to 1.1M; 4 x 512 with lr 6e-4 had
-    # not met it by 900k steps; 32 x 64 with lr 6e-4 (faster per step): best 0.170 m at
-    # 1.5M steps.
+    # 1024, learning rate 8e-4 (40 gradient steps per 4096 samples).
+    # The actor is linear in the (normalized) observation, a = W o + b (the critic a 64-64
+    # MLP), and explores with gSDE (use_sde: the noise is a linear function of the
+    # observation, its matrix redrawn every 8 steps = 0.16 s): with white noise at every
+    # 20 ms step the per-step perturbations barely change the return, and the 64-64 tanh
+    # actor of the earlier preset spent 0.9-1.45M steps with every evaluation episode
+    # leaving the lane, a plateau whose length set the result. log_std_init -3.6: the
+    # action noise is about |o| exp(-3.6) ~ 0.13 (o: 24 normalized inputs), as the earlier
+    # preset's exp(-2.0). Seeds 0-4 first met the requirement at 0.45-1.3M steps, and
+    # their best models reach 0.06-0.11 m on train_reference.py's 20 + 20 episodes
+    # (README: across seeds). Tried (seeds 1 and 2) and dropped: the linear actor without
+    # gSDE (met only at 2M steps); with lr 1.6e-3 (never); gSDE on the 64-64 tanh actor
+    # (seed 1: every evaluation episode left the lane up to 1.55M steps). The earlier
+    # preset, the 64-64 tanh actor with white noise (log_std_init -2.0), met it at seed 0
+    # at 1.3M steps and not at seeds 1 and 2 (0.205 / 0.308 m; 0.168 / 0.145 m); before it
+    # (all at seed 0, 64-64 actor): 16 x 128 with minibatches of 512 met it at 900k steps,
+    # 4 x 512 with lr 3e-4 at 1.2M; more envs with lr 3e-4 later or not at all (32 x 64,
+    # 64 x 128, 16 x 512, 64 x 32, 16 x 256), larger minibatches (2048) or 5 epochs worse.
     n_envs: 32
     steps: !!float 2e6
     eval_freq: 50000
@@ -60,7 +57,9 @@ default:
       gae_lambda: 0.95
       ent_coef: 0.0
       clip_range: 0.2
-      policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
+      use_sde: true
+      sde_sample_freq: 8
+      policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -3.6}
     env:
       v_range: [40.0, 40.0]
       accel_prob: 0.0
@@ -87,9 +86,10 @@ default:
     # delta_max 0.1 rad (reference: 0.05): with 0.05 the policy's steering clip was reached
     # from 0.7 x the nominal curvature step on and its linearization held only up to 0.78 x;
     # log_std_init -2.7 keeps the exploration noise in radians as with 0.05 and -2.0.
-    # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` with separate
-    # Adam steps on the loop loss (2 x 3e-4 per update: worst alpha 0.06-0.31; 10 x 1e-3: no
-    # longer learns to stay in the lane; from 400k steps on: forgets it), and with the loss
+    # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` as it then
+    # was, with separate Adam steps on the loop loss (2 x 3e-4 per update: worst alpha
+    # 0.06-0.31; 10 x 1e-3: no longer learns to stay in the lane; from 400k steps on:
+    # forgets it), and with the loss
     # in the actor loss plus a Jacobian-consistency term (alpha 0.78 at 350k steps, then the
     # network moved away from its linearization: alpha 0.2, PM < 0 at 750k).
     n_envs: 4
