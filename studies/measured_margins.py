@@ -116,10 +116,10 @@ CONFIRMED = "linear audit confirmed"
 CONTRADICTED = "linear audit contradicted"
 #: A last window this far below the first (or below the largest |dy_S|) counts as decayed:
 #: a float32 policy (SB3 casts observations to float32) keeps a settled loop moving at its
-#: rounding level, about 5e-7 of the first window at 1 % excitation for the reference PPO
-#: run; the speed-scheduled robust run settles at a 17 mm offset (its trim) and moves there
-#: by 2-6e-9 m with no excitation at all (3e-7 of the offset), more than 1e-5 of its 1 %
-#: pulse response.
+#: rounding level, about 5e-7 of the first window at 1 % excitation for a reference PPO
+#: run (the earlier 64-64 actor); the speed-scheduled robust run settles at a 17 mm offset
+#: (its trim) and moves there by 2-6e-9 m with no excitation at all (3e-7 of the offset),
+#: more than 1e-5 of its 1 % pulse response.
 FLOOR = 1e-5
 #: Default excitations: 1 % and 100 % of the nominal curvature step 0.2 g / v^2.
 EXCITATIONS: tuple[float, ...] = (0.01, 1.0)

@@ -4,7 +4,8 @@ It trains ``lanekeep train --algo ppo --scenario train --preset reference`` (2M 
 batched envs, about 2 min on the 2-core machine) and checks what
 ``benchmarks/train_reference.py`` reports: a periodic evaluation meets 0.15 m, and the run's
 best model, rebuilt from the run directory as deployed, keeps peak |dy_S| <= 0.15 m with no
-lane departure on 20 seeded ``nominal`` episodes at v = 40 m/s with 0-2 abrupt mu steps.
+lane departure on 20 seeded ``nominal`` episodes at v = 40 m/s, with constant mu and with
+0-2 abrupt mu steps per episode.
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ def test_reference_ppo_meets_the_nominal_requirement(tmp_path):
            if float(r["failures"]) == 0 and float(r["max_peak_dy_S_m"]) <= limit]  # fmt: skip
     assert met, [r["max_peak_dy_S_m"] for r in rows]
     pol = load_deployed(out, "best")
-    kw = {**pol.config.env, "v_range": [40.0, 40.0], "mu_steps": [0, 2]}
-    res = evaluate_policy_batched(
-        pol.action, lambda n: LaneKeepVectorEnv(n, "nominal", **kw), list(range(20))
-    )
-    assert res["failures"] == 0 and res["max_peak_dy_S_m"] <= limit, res
+    for mu_steps in ([0, 0], [0, 2]):  # constant mu per episode; 0-2 abrupt mu steps
+        kw = {**pol.config.env, "v_range": [40.0, 40.0], "mu_steps": mu_steps}
+        res = evaluate_policy_batched(
+            pol.action, lambda n, kw=kw: LaneKeepVectorEnv(n, "nominal", **kw), list(range(20))
+        )
+        assert res["failures"] == 0 and res["max_peak_dy_S_m"] <= limit, (mu_steps, res)
