@@ -95,7 +95,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -127,6 +127,26 @@ __doc__ = __doc__.replace(
 #: Bound of the observation box (normalized units).
 OBS_BOUND = 1000.0
 _DYCG = PLANT_STATES.index("dy_CG")
+
+
+def info_function(
+    names: tuple[str, ...], measured: tuple[str, ...], offset: int
+) -> Callable[[Sequence[float]], dict[str, Any]]:
+    """``f(vals) -> {names[i]: vals[i], ..., "measured": {measured[j]: vals[offset + j]}}``.
+
+    The single env's info of one step from the list of its output rows. ``f`` is one dict
+    display with constant keys, compiled once per env from the names (their ``repr``): at
+    about 0.9 us it takes half the time of ``dict(zip(names, vals))`` with the measurements'
+    dict, and the single env steps about 1.2 times as fast (``benchmarks/env_ab.py``). The
+    vector env keeps ``dict(zip(...))`` over the rows of its output block: with ``f`` it
+    was 0.4-1.2 % slower at N = 1024 (the rows' views cost the same either way).
+    """
+    for k in (*names, *measured):
+        if not isinstance(k, str):
+            raise TypeError(f"info names must be strings, got {k!r}")
+    rows = ", ".join(f"{k!r}: v[{i}]" for i, k in enumerate(names))
+    meas = ", ".join(f"{k!r}: v[{offset + j}]" for j, k in enumerate(measured))
+    return eval(f"lambda v: {{{rows}, 'measured': {{{meas}}}}}", {})
 
 
 def parse_action(action: Any) -> float:
@@ -279,6 +299,7 @@ class LaneKeepEnv(gym.Env):
         self._out_col = self._out[:, 0]  # a view: outputs, termination, truncation
         self._term_row = self._batch.out_rows
         self._measured = self._batch.measured
+        self._info_of = info_function(INFO, self._measured, O_MEAS)
         self._obs_shape = (1, self.observation_builder.dim)
         self._rng_live = False  # the kernel holds the stream of np_random (see np_random)
 
@@ -308,9 +329,7 @@ class LaneKeepEnv(gym.Env):
 
     def _info(self, vals: list[float]) -> dict[str, Any]:
         """The info of one output block (``vals``: its rows): :data:`INFO`, measurements."""
-        info = dict(zip(INFO, vals))  # noqa: B905  (the first len(INFO) rows)
-        info["measured"] = dict(zip(self._measured, vals[O_MEAS:]))  # noqa: B905
-        return info
+        return self._info_of(vals)
 
     # ------------------------------------------------------------------ gym API
     def reset(

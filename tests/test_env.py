@@ -13,7 +13,8 @@ import pytest
 import scipy.stats
 
 import lanekeep_env  # noqa: F401  (registers the ids)
-from lanekeep_env.env import LaneKeepEnv
+from lanekeep_env.env import LaneKeepEnv, info_function
+from lanekeep_env.kernel import INFO, O_MEAS
 from lanekeep_env.observation import ObservationBuilder
 from lanekeep_env.params import ActuatorParams, SensorGeometry
 from lanekeep_env.plant import lateral_plant_ss
@@ -280,3 +281,18 @@ def test_render_rgb_array() -> None:
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.std() > 0
     env.close()
+
+
+def test_info_function_names_the_rows() -> None:
+    f = info_function(("a", "it's"), ("x", "y"), 3)
+    vals = [0.5, 1.5, 2.5, 3.5, 4.5]
+    assert f(vals) == {"a": 0.5, "it's": 1.5, "measured": {"x": 3.5, "y": 4.5}}
+    env = LaneKeepEnv("nominal")
+    _, info = env.reset(seed=1)
+    _, _, _, _, info = env.step(np.array([0.01], dtype=np.float32))
+    rows = env._out_col.tolist()
+    m = env._measured
+    named = dict(zip(INFO, rows[: len(INFO)], strict=True))
+    assert info == {**named, "measured": dict(zip(m, rows[O_MEAS : O_MEAS + len(m)], strict=True))}
+    with pytest.raises(TypeError, match="strings"):
+        info_function(("a", 1), (), 0)
