@@ -299,7 +299,8 @@ class LaneKeepEnv(gym.Env):
         self._out_col = self._out[:, 0]  # a view: outputs, termination, truncation
         self._term_row = self._batch.out_rows
         self._measured = self._batch.measured
-        self._info_of = info_function(INFO, self._measured, O_MEAS)
+        #: the info of one output block (the list of its rows): INFO, then the measurements
+        self._info = info_function(INFO, self._measured, O_MEAS)
         self._obs_shape = (1, self.observation_builder.dim)
         self._rng_live = False  # the kernel holds the stream of np_random (see np_random)
 
@@ -326,10 +327,6 @@ class LaneKeepEnv(gym.Env):
     def np_random(self, value: np.random.Generator) -> None:
         self._np_random, self._np_random_seed = value, -1
         self._rng_live = False
-
-    def _info(self, vals: list[float]) -> dict[str, Any]:
-        """The info of one output block (``vals``: its rows): :data:`INFO`, measurements."""
-        return self._info_of(vals)
 
     # ------------------------------------------------------------------ gym API
     def reset(

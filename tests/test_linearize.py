@@ -163,8 +163,8 @@ def test_trained_policy_equilibrium_matches_linear_offset_for_small_trim(trained
 
 @pytest.mark.parametrize("use_sde", [False, True])
 def test_exactly_linear_policy_is_the_pd_controller(use_sde, tmp_path):
-    """The law as built and, loaded from a run directory (as deployed), with gSDE too (the
-    ``reference`` preset's linear actor with gSDE)."""
+    """The known law, saved and loaded from a run directory (as deployed), with and without
+    gSDE (the ``reference`` preset's linear actor explores with gSDE)."""
     built = reference_policy(W_PD, env=ENV_PD, use_sde=use_sde)
     pd_policy = load_deployed(save_run(built, tmp_path / "run"))
     assert pd_policy.model.use_sde == use_sde

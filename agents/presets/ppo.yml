@@ -33,14 +33,14 @@ default:
     # observation, its matrix redrawn every 8 steps = 0.16 s): with white noise at every
     # 20 ms step the per-step perturbations barely change the return, and with the 64-64
     # tanh actor of the earlier preset every evaluation episode left the lane for the first
-    # 0.9M, 1.45M and 1.0M steps (seeds 0, 1, 2), a plateau whose length set the result. log_std_init -3.6: the
-    # action noise is about |o| exp(-3.6) ~ 0.13 (o: 24 normalized inputs), as the earlier
-    # preset's exp(-2.0). Seeds 0-4 first met the requirement at 0.45-1.3M steps, and
-    # their best models reach 0.06-0.11 m on train_reference.py's 20 + 20 episodes
-    # (README: across seeds). Tried (seeds 1 and 2) and dropped: the linear actor without
-    # gSDE (met only at the last evaluation, 2M steps, at both seeds); the same with lr
-    # 1.6e-3 (never); gSDE on the 64-64 tanh actor
-    # (seed 1: every evaluation episode left the lane up to 1.55M steps). The earlier
+    # 0.9M, 1.45M and 1.0M steps (seeds 0, 1, 2), a plateau whose length set the result.
+    # log_std_init -3.6: the action noise is about |o| exp(-3.6) ~ 0.13 (o: 24 normalized
+    # inputs), as the earlier preset's exp(-2.0). Seeds 0-4 first met the requirement at
+    # 0.45-1.3M steps, and their best models reach 0.06-0.11 m on train_reference.py's
+    # 20 + 20 episodes (README: across seeds). Tried (seeds 1 and 2) and dropped: the
+    # linear actor without gSDE (met only at the last evaluation, 2M steps, at both seeds);
+    # the same with lr 1.6e-3 (never); gSDE on the 64-64 tanh actor (seed 1: every
+    # evaluation episode left the lane up to 1.55M steps). The earlier
     # preset, the 64-64 tanh actor with white noise (log_std_init -2.0), met it at seed 0
     # at 1.3M steps and not at seeds 1 and 2 (0.205 / 0.308 m; 0.168 / 0.145 m); before it
     # (all at seed 0, 64-64 actor): 16 x 128 with minibatches of 512 met it at 900k steps,
@@ -91,8 +91,7 @@ default:
     # Tried (seed 0, 1M steps) and dropped: the 64-64 tanh actor of `reference` as it then
     # was, with separate Adam steps on the loop loss (2 x 3e-4 per update: worst alpha
     # 0.06-0.31; 10 x 1e-3: no longer learns to stay in the lane; from 400k steps on:
-    # forgets it), and with the loss
-    # in the actor loss plus a Jacobian-consistency term (alpha 0.78 at 350k steps, then the
+    # forgets it), and with the loss in the actor loss plus a Jacobian-consistency term (alpha 0.78 at 350k steps, then the
     # network moved away from its linearization: alpha 0.2, PM < 0 at 750k).
     n_envs: 4
     steps: !!float 1.0e6
