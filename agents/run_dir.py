@@ -5,7 +5,7 @@ read by :mod:`agents.policy`)::
 
     config.yml          resolved TrainConfig (algo, scenario, preset, steps, seed, ...)
     args.yml            the command-line arguments; command.txt the command line
-    versions.json       python and package versions, git commit
+    versions.json       python and package versions, git commit, the CPU and its kernels
     model.zip           final model            vecnormalize.pkl  its observation statistics
     best/model.zip      best model by fixed-seed evaluation, best/vecnormalize.pkl
     checkpoints/        periodic model, replay buffer (off-policy) and VecNormalize
@@ -137,8 +137,60 @@ def load_run_config(run_dir: Path) -> TrainConfig:
         raise ValueError(f"corrupt run config {path}: {exc}") from None
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def hardware() -> dict[str, Any]:
+    """What the numbers of a run depend on besides the seed and the versions: the CPU and the
+    kernels the libraries chose for it.
+
+    The same seed gives the same run, bit for bit, on the same kind of CPU with the same
+    versions. On another CPU the libraries may choose other kernels, whose results differ in
+    the last bits, and a training run then diverges from the first. Two such kernels are
+    OpenBLAS's matrix products in the exact discretization (``OPENBLAS_CORETYPE`` changes the
+    env's trajectories) and torch's CPU kernels. Returns:
+
+    ``cpu``
+        The CPU model.
+    ``blas``
+        Each BLAS library loaded in the process (threadpoolctl): its prefix, version and the
+        kernel ``architecture`` it chose.
+    ``torch_cpu_capability``
+        The SIMD level of torch's CPU kernels.
+    ``numba_cpu``
+        The CPU that the numba kernel of :mod:`lanekeep_env.kernel` is compiled for (it does
+        not contract to FMA or reassociate, so its results do not depend on this).
+    """
+    import numba
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS, which the discretization uses)
+    import torch
+    from llvmlite import binding
+    from threadpoolctl import threadpool_info
+
+    blas = [
+        {k: d.get(k) for k in ("internal_api", "prefix", "version", "architecture")}
+        for d in threadpool_info()
+        if d.get("user_api") == "blas"
+    ]
+    return {
+        "cpu": _cpu_model(),
+        "blas": blas,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "numba_cpu": numba.config.CPU_NAME or binding.get_host_cpu_name(),
+    }
+
+
 def versions() -> dict[str, Any]:
-    """Python, platform and package versions, and the git commit (``versions.json``)."""
+    """Python, platform and package versions, the git commit, and :func:`hardware`
+    (``versions.json``)."""
     pkgs = ["lanekeep", "numpy", "scipy", "control", "gymnasium", "stable_baselines3", "torch"]
     out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
     for p in pkgs:
@@ -160,6 +212,7 @@ def versions() -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):
         out["git_commit"] = None
         out["git_dirty"] = None
+    out["hardware"] = hardware()
     return out
 
 
