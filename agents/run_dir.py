@@ -5,7 +5,7 @@ read by :mod:`agents.policy`)::
 
     config.yml          resolved TrainConfig (algo, scenario, preset, steps, seed, ...)
     args.yml            the command-line arguments; command.txt the command line
-    versions.json       python and package versions, git commit, the CPU and its kernels
+    versions.json       versions, git commit, the CPU and its kernels (agents/provenance.py)
     model.zip           final model            vecnormalize.pkl  its observation statistics
     best/model.zip      best model by fixed-seed evaluation, best/vecnormalize.pkl
     checkpoints/        periodic model, replay buffer (off-policy) and VecNormalize
@@ -25,10 +25,7 @@ steps.
 
 from __future__ import annotations
 
-import platform
 import re
-import subprocess
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +46,6 @@ __all__ = [
     "load_run_config",
     "make_env",
     "make_training_env",
-    "versions",
 ]
 
 _CKPT = re.compile(r"model_(\d+)_steps\.zip$")
@@ -135,85 +131,6 @@ def load_run_config(run_dir: Path) -> TrainConfig:
         return TrainConfig.from_dict(data)
     except (yaml.YAMLError, TypeError, ValueError) as exc:
         raise ValueError(f"corrupt run config {path}: {exc}") from None
-
-
-def _cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
-
-def hardware() -> dict[str, Any]:
-    """What the numbers of a run depend on besides the seed and the versions: the CPU and the
-    kernels the libraries chose for it.
-
-    The same seed gives the same run, bit for bit, on the same kind of CPU with the same
-    versions. On another CPU the libraries may choose other kernels, whose results differ in
-    the last bits, and a training run then diverges from the first. Two such kernels are
-    OpenBLAS's matrix products in the exact discretization (``OPENBLAS_CORETYPE`` changes the
-    env's trajectories) and torch's CPU kernels. Returns:
-
-    ``cpu``
-        The CPU model.
-    ``blas``
-        Each BLAS library loaded in the process (threadpoolctl): its prefix, version and the
-        kernel ``architecture`` it chose.
-    ``torch_cpu_capability``
-        The SIMD level of torch's CPU kernels.
-    ``numba_cpu``
-        The CPU that the numba kernel of :mod:`lanekeep_env.kernel` is compiled for (it does
-        not contract to FMA or reassociate, so its results do not depend on this).
-    """
-    import numba
-    import scipy.linalg  # noqa: F401  (loads scipy's BLAS, which the discretization uses)
-    import torch
-    from llvmlite import binding
-    from threadpoolctl import threadpool_info
-
-    blas = [
-        {k: d.get(k) for k in ("internal_api", "prefix", "version", "architecture")}
-        for d in threadpool_info()
-        if d.get("user_api") == "blas"
-    ]
-    return {
-        "cpu": _cpu_model(),
-        "blas": blas,
-        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "numba_cpu": numba.config.CPU_NAME or binding.get_host_cpu_name(),
-    }
-
-
-def versions() -> dict[str, Any]:
-    """Python, platform and package versions, the git commit, and :func:`hardware`
-    (``versions.json``)."""
-    pkgs = ["lanekeep", "numpy", "scipy", "control", "gymnasium", "stable_baselines3", "torch"]
-    out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
-    for p in pkgs:
-        try:
-            out[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            out[p] = None
-    root = Path(__file__).resolve().parents[1]
-    try:
-        git = ["git", "-C", str(root)]
-        out["git_commit"] = subprocess.run(
-            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-        status = subprocess.run(
-            [*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, check=True, timeout=10,
-        ).stdout  # fmt: skip
-        out["git_dirty"] = bool(status.strip())
-    except (OSError, subprocess.SubprocessError):
-        out["git_commit"] = None
-        out["git_dirty"] = None
-    out["hardware"] = hardware()
-    return out
 
 
 def checkpoint_file(run_dir: Path, kind: str, steps: int) -> Path:

@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from .config import TrainConfig, algo_class, sb3_hyperparams
+from .provenance import record_resume, versions
 from .run_dir import (
     checkpoint_file,
     checkpoint_steps,
@@ -34,7 +35,6 @@ from .run_dir import (
     load_run_config,
     make_env,
     make_training_env,
-    versions,
 )
 
 __all__ = ["TrainResult", "train"]
@@ -463,6 +463,14 @@ def _train(
         _truncate_tensorboard(out / "tb", steps_done)
         if steps_done == 0:
             shutil.rmtree(out / "best", ignore_errors=True)
+        changed = record_resume(out / "versions.json", steps_done)
+        if changed:
+            print(
+                f"warning: resuming {out} at step {steps_done} with other versions or hardware "
+                f"than the run was started with ({', '.join(changed)}; versions.json "
+                "'resumed'): the run is no longer reproducible from its seed alone",
+                file=sys.stderr,
+            )
     else:
         created = _first_missing(out)
         tmp = out.with_name(f".{out.name}.partial")

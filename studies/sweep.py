@@ -3,7 +3,8 @@
 The sweep directory ``DIR``:
 
 - ``spec.yml``: the validated spec (a rerun must give the same spec: it resumes);
-- ``versions.json``: the versions of the first run;
+- ``versions.json``: the versions and hardware of the process that started the sweep (each
+  cell's run directory records its own, on the machine that trained it);
 - ``cells/<id>/``: one cell each (:mod:`studies.sweep_cell`);
 - ``report/``: the statistics report (:mod:`studies.sweep_report`), written when every
   cell is complete.
@@ -42,7 +43,7 @@ class SweepResult:
 
 def _prepare(out: Path, spec: SweepSpec) -> None:
     """Create ``DIR`` with ``spec.yml``, or check that it holds a sweep of this spec."""
-    from agents.run_dir import versions
+    from agents.provenance import versions
 
     saved = out / "spec.yml"
     if saved.is_file():

@@ -1,5 +1,5 @@
 """What a run's numbers depend on besides the seed: the hardware record of ``versions.json``
-(:func:`agents.run_dir.hardware`), and the env kernel's independence of the CPU that numba
+(:func:`agents.provenance.hardware`), and the env kernel's independence of the CPU that numba
 compiles it for."""
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from llvmlite import binding
 
-from agents.run_dir import hardware, versions
+from agents.provenance import hardware, record_resume, versions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,8 +24,10 @@ TRAJECTORY = """
 import hashlib
 import numpy as np
 import gymnasium as gym
+import numba
 import lanekeep_env
 
+print(numba.config.CPU_NAME or "", numba.config.CPU_FEATURES or "")
 h = hashlib.sha256()
 env = gym.make("lanekeep/LaneKeep-v0")
 obs, _ = env.reset(seed=3)
@@ -45,34 +48,60 @@ print(h.hexdigest())
 """
 
 
-def _digest(extra_env: dict[str, str]) -> str:
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", **extra_env}
+def _digest(extra_env: dict[str, str]) -> tuple[str, str]:
+    """(the CPU name and features numba compiled for, the digest) of :data:`TRAJECTORY` in a
+    fresh process; numba's settings of this environment are not inherited."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(OPENBLAS_NUM_THREADS="1", **extra_env)
     res = subprocess.run(
         [sys.executable, "-c", TRAJECTORY], cwd=ROOT, env=env, capture_output=True, text=True,
         timeout=600,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
-    return res.stdout.strip()
+    target, digest = res.stdout.splitlines()
+    assert len(digest) == 64 and int(digest, 16) >= 0, digest
+    return target.strip(), digest
 
 
 def test_versions_record_the_cpu_and_its_kernels():
     hw = hardware()
-    assert isinstance(hw["cpu"], str) and hw["cpu"]
-    # the pinned numpy and scipy wheels bundle OpenBLAS, which picks a kernel for the CPU
-    arch = [b["architecture"] for b in hw["blas"] if b["internal_api"] == "openblas"]
-    assert arch and all(isinstance(a, str) and a for a in arch)
-    assert hw["torch_cpu_capability"] in {"DEFAULT", "VSX", "ZVECTOR", "AVX2", "AVX512", "SVE256"}
-    expected = os.environ.get("NUMBA_CPU_NAME") or binding.get_host_cpu_name()
-    assert hw["numba_cpu"] == expected
+    assert not any("error" in v for v in hw.values() if isinstance(v, dict)), hw
+    assert hw["cpu"]["machine"] and (hw["cpu"]["model"] is None or hw["cpu"]["model"])
+    assert isinstance(hw["torch_cpu_capability"], str) and hw["torch_cpu_capability"]
+    assert hw["numba"]["cpu"] == (os.environ.get("NUMBA_CPU_NAME") or binding.get_host_cpu_name())
+    if sys.platform == "linux":  # the pinned numpy and scipy wheels bundle OpenBLAS
+        libs = {b["library"]: b for b in hw["blas"] if b["internal_api"] == "openblas"}
+        assert {"numpy.libs", "scipy.libs"} <= set(libs), hw["blas"]
+        assert all(isinstance(b["architecture"], str) and b["architecture"] for b in libs.values())
     record = versions()
-    assert record["hardware"] == hw
+    assert record["numba"] and record["llvmlite"] and record["threadpoolctl"]
     json.dumps(record)  # versions.json holds it as it is
+
+
+def test_record_resume_appends_and_names_what_differs(tmp_path):
+    path = tmp_path / "versions.json"
+    first = versions()
+    path.write_text(json.dumps(first))
+    assert record_resume(path, 1000) == []
+    first["hardware"]["cpu"] = {"model": "another CPU"}
+    first["numpy"] = "0.0"
+    path.write_text(json.dumps(first))
+    assert record_resume(path, 2000) == ["numpy", "hardware.cpu"]
+    assert record_resume(path, 3000) == ["numpy", "hardware.cpu"]  # against the first record
+    record = json.loads(path.read_text())
+    assert [r["steps"] for r in record["resumed"]] == [2000, 3000]
+    assert record["hardware"]["cpu"] == {"model": "another CPU"}  # the first record stays
+    assert [p.name for p in tmp_path.iterdir()] == ["versions.json"]
 
 
 def test_kernel_results_do_not_depend_on_the_cpu_numba_compiles_for(tmp_path):
     """The kernel is compiled without FMA contraction or reassociation (numba's default), so
     code for a CPU without any SIMD beyond SSE2 (``generic``, compiled into its own cache)
     gives the same trajectories, bit for bit, as the code for this CPU."""
-    native = _digest({})
-    generic = _digest({"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(tmp_path)})
+    native_target, native = _digest({})
+    if binding.get_host_cpu_name() == "generic":
+        pytest.skip("the host CPU is numba's generic target: nothing to compare")
+    assert native_target == ""  # numba's default: the host CPU and all its features
+    target, generic = _digest({"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(tmp_path)})
+    assert target == "generic"
     assert generic == native

@@ -80,11 +80,30 @@ def test_resume_accepts_flags_equal_to_the_run(run: Path, capsys) -> None:
     assert "nothing to do" in capsys.readouterr().err
 
 
-def test_resume_finishes_a_run_killed_after_its_last_checkpoint(run: Path) -> None:
+def test_resume_finishes_a_run_killed_after_its_last_checkpoint(run: Path, capsys) -> None:
     (run / "summary.json").unlink()  # killed between the last checkpoint and the summary
+    first = json.loads((run / "versions.json").read_text())
     assert main(["train", "--resume", "--out", str(run), "--no-progress"]) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == 2048 and summary["final_eval"]["episodes"] == 2
+    # the resume is recorded with its versions; the same process: nothing differs
+    record = json.loads((run / "versions.json").read_text())
+    assert [r["steps"] for r in record.pop("resumed")] == [2048] and record == first
+    assert "warning: resuming" not in capsys.readouterr().err
+
+
+def test_a_resume_on_other_hardware_is_recorded_and_warned(run: Path, capsys) -> None:
+    (run / "summary.json").unlink()
+    path = run / "versions.json"
+    record = json.loads(path.read_text())
+    record["hardware"]["cpu"] = {"model": "another CPU"}  # as if started on another machine
+    record["torch"] = "0.0"
+    path.write_text(json.dumps(record))
+    assert main(["train", "--resume", "--out", str(run), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: resuming" in err and "torch, hardware.cpu;" in err, err
+    resumed = json.loads(path.read_text())["resumed"]
+    assert len(resumed) == 1 and resumed[0]["hardware"]["cpu"] != {"model": "another CPU"}
 
 
 def _start(args: list[str]) -> subprocess.Popen:
