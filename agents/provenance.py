@@ -52,15 +52,14 @@ def _cpu() -> dict[str, Any]:
     ``/proc/cpuinfo`` gives them, ``family``, ``model_number`` and ``stepping`` (a model
     name such as "AMD EPYC" names no generation)."""
     out: dict[str, Any] = {"model": None, "machine": platform.machine()}
-    keys = _CPUINFO_KEYS
     info = Path("/proc/cpuinfo")
     if info.exists():
         for line in info.read_text().splitlines():
             if not line.strip():
                 break  # the first processor's block
             key, _, value = (s.strip() for s in line.partition(":"))
-            if key in keys:
-                out[keys[key]] = value
+            if key in _CPUINFO_KEYS:
+                out[_CPUINFO_KEYS[key]] = value
     elif sys.platform == "darwin":
         res = subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True,
                              text=True, timeout=10)  # fmt: skip
@@ -168,11 +167,11 @@ def record_resume(path: Path, steps: int) -> list[str]:
     record = json.loads(path.read_text()) if path.exists() else {}
     now = versions()
     first = {k: v for k, v in record.items() if k != "resumed"}
-    changed = [k for k in now if k not in ("hardware", "git_dirty") and first.get(k) != now[k]]
-    hw0, hw = first.get("hardware") or {}, now["hardware"]
-    changed += [f"hardware.{k}" for k in hw if hw0.get(k) != hw[k]]
-    if not first:
-        changed = []  # a run written before versions.json existed: nothing to compare
+    changed: list[str] = []
+    if first:  # (a run written before versions.json existed: nothing to compare)
+        changed = [k for k in now if k not in ("hardware", "git_dirty") and first.get(k) != now[k]]
+        hw0, hw = first.get("hardware") or {}, now["hardware"]
+        changed += [f"hardware.{k}" for k in hw if hw0.get(k) != hw[k]]
     record.setdefault("resumed", []).append({"steps": int(steps), **now})
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")

@@ -10,7 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from llvmlite import binding
 
 from agents.provenance import hardware, record_resume, versions
@@ -99,8 +98,6 @@ def test_kernel_results_do_not_depend_on_the_cpu_numba_compiles_for(tmp_path):
     code for a CPU without any SIMD beyond SSE2 (``generic``, compiled into its own cache)
     gives the same trajectories, bit for bit, as the code for this CPU."""
     native_target, native = _digest({})
-    if binding.get_host_cpu_name() == "generic":
-        pytest.skip("the host CPU is numba's generic target: nothing to compare")
     assert native_target == ""  # numba's default: the host CPU and all its features
     target, generic = _digest({"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(tmp_path)})
     assert target == "generic"
