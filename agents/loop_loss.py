@@ -94,9 +94,6 @@ _WEIGHT_KEYS = ("stability", "disk", "damping", "H", "phase", "gain", "step_acti
 #: Requirement keys of the checkpoint choice; ``step_action_max`` is optional (no default).
 _REQUIREMENT_KEYS = ("alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db",
                      "step_action_max")  # fmt: skip
-#: Least closed-loop damping the training asks [-]: a fixed stand-in for the audit's
-#: speed-dependent requirement (the open-loop car's D_p of eq. 22, ``Requirements`` notes).
-ZETA_MIN = 0.3
 #: Headroom of the default training targets over the requirements (the loss aims a little
 #: beyond what the checkpoint choice demands): [deg], [dB], [-], [-], [-].
 TARGET_HEADROOM = {"pm_min_deg": 3.0, "gm_min_db": 0.5, "alpha_min": 0.05, "zeta_min": 0.02,
@@ -106,10 +103,10 @@ TARGET_HEADROOM = {"pm_min_deg": 3.0, "gm_min_db": 0.5, "alpha_min": 0.05, "zeta
 def default_requirements() -> dict[str, float]:
     """The musts of the margin-aware training, from
     :data:`~lanekeep_env.requirements.REQUIREMENTS`: PM, GM and disk margin as there,
-    ``||H|| <= bound (17)`` and damping :data:`ZETA_MIN`."""
+    ``||H|| <= bound (17)`` and the least damping ``damping_min``."""
     return {
         "alpha_min": REQUIREMENTS.disk_alpha_min,
-        "zeta_min": ZETA_MIN,
+        "zeta_min": REQUIREMENTS.damping_min,
         "H_ratio_max": 1.0,
         "pm_min_deg": REQUIREMENTS.phase_margin_min_deg,
         "gm_min_db": REQUIREMENTS.gain_margin_min_db,
@@ -179,7 +176,7 @@ class LoopSpec:
         every point stable, worst phase margin >= ``pm_min_deg``, gain margins >=
         ``gm_min_db`` up and down, disk alpha >= ``alpha_min``, least damping >= ``zeta_min``,
         ``||H|| / bound <= H_ratio_max`` (defaults: :func:`default_requirements`, the
-        PM, GM and disk margin of ``REQUIREMENTS``, damping :data:`ZETA_MIN`,
+        PM, GM and disk margin of ``REQUIREMENTS``, damping ``REQUIREMENTS.damping_min``,
         ||H|| <= bound (17)); optional ``step_action_max``: the nominal step's peak
         normalized action at most this at every point.
         The default ``targets`` are these plus :data:`TARGET_HEADROOM`

@@ -206,7 +206,7 @@ class TrainResult:
     trained: bool = True
 
 
-def _plot_curve(run_dir: Path) -> None:
+def _plot_curve(run_dir: Path, pass_limit_m: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -223,7 +223,8 @@ def _plot_curve(run_dir: Path) -> None:
     if ev.size:
         ax_r.plot(ev["steps"], ev["mean_reward"], "o-", label="evaluation (fixed seeds), mean")
         ax_p.plot(ev["steps"], ev["max_peak_dy_S_m"], "o-", label="evaluation, max over episodes")
-    ax_p.axhline(0.15, color="k", ls="--", lw=1, label="nominal requirement 0.15 m")
+    label = f"pass limit {pass_limit_m:g} m (the evaluation's)"
+    ax_p.axhline(pass_limit_m, color="k", ls="--", lw=1, label=label)
     ax_r.set_ylabel("episode reward [-]")
     ax_p.set_ylabel("peak |Δy_S| [m]")
     ax_p.set_xlabel("environment steps")
@@ -550,7 +551,7 @@ def _train(
         (out / "best").mkdir(exist_ok=True)
         shutil.copy2(out / "model.zip", out / "best" / "model.zip")
         shutil.copy2(out / "vecnormalize.pkl", out / "best" / "vecnormalize.pkl")
-    _plot_curve(out)
+    _plot_curve(out, evaluator.pass_limit_m())
     summary = {
         "algo": cfg.algo, "scenario": cfg.scenario, "preset": cfg.preset, "seed": cfg.seed,
         "steps": int(model.num_timesteps), "n_envs": cfg.n_envs, "vec_env": cfg.vec_env,

@@ -45,7 +45,10 @@ import sys
 import time
 from pathlib import Path
 
-REQUIREMENT_M = 0.15
+from lanekeep_env.scenarios import get_scenario
+
+#: The requirement [m]: the pass limit of the nominal scenario (0.15 m, section 2.2).
+REQUIREMENT_M = get_scenario("nominal").pass_limit_m
 V = 40.0
 #: Evaluation variants of the nominal scenario: name -> env kwargs over the run's env.
 VARIANTS = {
@@ -189,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {algo.upper()} | {r['steps']} | {r['n_envs']} | {wall:.0f} | "
                   f"{ttr.get('steps', 'never')} | {t} |")  # fmt: skip
         print(f"\n| algo | evaluation ({args.episodes} episodes) | max peak abs(dy_S) [m] | "
-              "mean peak [m] | lane departures | meets 0.15 m |")  # fmt: skip
+              f"mean peak [m] | lane departures | meets {REQUIREMENT_M:g} m |")  # fmt: skip
         print("|" + "---|" * 6)
         for algo, r in runs.items():
             for name, ev in r["eval"].items():

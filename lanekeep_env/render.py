@@ -82,7 +82,8 @@ class LaneKeepRenderer:
         top.set_ylabel(f"lateral [m] x{_LAT_EXAGGERATION:g}")
         top.legend(fontsize=7, loc="lower right")
         ax1.plot(self.t, self.dy_S, label="dy_S")
-        for b, style in ((0.15, ":"), (margin, "--")):
+        bands = ((sc.dy_limit_m, ":"), (margin, "--"))  # the pass limit (if stated), the lane
+        for b, style in ((b, style) for b, style in bands if b is not None):
             ax1.axhline(b, color="r", ls=style, lw=0.8)
             ax1.axhline(-b, color="r", ls=style, lw=0.8)
         ax1.set_ylabel("dy_S [m]")

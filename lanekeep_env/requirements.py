@@ -47,11 +47,14 @@ class Requirements:
         Closed-loop bandwidth from ``ddot y_ref`` to ``ddot y_S`` must be below this [Hz]:
         5 (section 2.2, comfort: avoid the 5-10 Hz body resonance).
     phase_margin_min_deg : float
-        Least phase margin ``PM`` [deg] of the loop broken at the steering command: 35.
-        The paper asks "about 50-60 deg of phase lead at crossover for good damping"
-        (sections 3.2 and 4.1), which is a controller lead, not a loop margin, and with a 5 Hz
-        actuator (eq. 8) and integral action the virtual look-ahead designs cannot reach
-        45 deg at every speed (measured; :mod:`classical.designs`). 35 deg is the value the
+        Least phase margin ``PM`` [deg] of the loop broken at the steering command: 35,
+        below the paper's aim. The paper asks the controller phase to exceed the phase of
+        zero margin by at least 50 deg at crossover (section 3.2, Fig. 8: a phase margin of
+        50 deg) and ``G(s)`` to give about 60 deg of phase lead at crossover (section 4.1;
+        for the double integrator (9) that lead is the phase margin). With a 5 Hz actuator
+        (eq. 8) and integral action the virtual look-ahead designs cannot reach 45 deg at
+        every speed (measured; :mod:`classical.designs`), so this limit is a project choice,
+        not the paper's number. 35 deg is the value the
         gain scheduling and the margin-aware training (issue 10) were already built
         around; the audit's former 30 deg is the bottom of the usual 30-60 deg design
         range and admitted loops whose margin had shrunk by sampling. Consequence: the LQG
@@ -66,6 +69,14 @@ class Requirements:
         simultaneous gain in [0.6, 1.67] (about +-4.4 dB) and phase +-28 deg. Not one of the
         paper's numbers: the margin-aware training's target (issue 10); the audit reports
         the disk margin without a verdict.
+    damping_min : float
+        Least closed-loop damping [-] that the margin-aware training demands of a policy
+        (:func:`agents.loop_loss.default_requirements`, the checkpoint choice): 0.3. Not one
+        of the paper's numbers (issue 10's must): a fixed stand-in for the paper's
+        damping requirement, ``D_p`` of the manually steered car (see
+        ``damping_band_fraction``), which depends on ``v`` and ``mu`` (0.45-0.69 over
+        v = 30-40 m/s, mu = 0.5-1) and which the audit's damping verdict checks. A policy
+        that meets 0.3 may still fail that verdict.
     damping_band_fraction : float
         Closed-loop poles with natural frequency up to this fraction of the actuator
         bandwidth ``omega_a`` count for the least damping [-]: 0.5 (the actuator's own poles,
@@ -75,8 +86,11 @@ class Requirements:
         ``mu`` (:func:`lanekeep_env.analysis.pole_pair`).
     noise_rolloff_max_ratio : float
         Largest ratio of the controller's high-frequency displacement gain (5-50 Hz) to its
-        gain at the gain crossover [-]: 0.5, i.e. 6 dB of roll-off (section 2.3: "the
-        controller must roll off itself", sensor noise not amplified toward ``ddot y_S``).
+        gain at the gain crossover [-]: 0.5, i.e. 6 dB of roll-off (section 2.3: the
+        controller must roll off beyond crossover, so that high-frequency displacement noise
+        does not reach the actuator, and because the uncertain actuator cannot be relied on
+        for it). The 5-50 Hz band: ``noise_band_lo_hz``, ``noise_band_hi_hz`` of
+        :class:`studies.audit.AuditSettings`.
 
     Notes
     -----
@@ -95,6 +109,7 @@ class Requirements:
     phase_margin_min_deg: float = 35.0
     gain_margin_min_db: float = 6.0
     disk_alpha_min: float = 0.5
+    damping_min: float = 0.3
     damping_band_fraction: float = 0.5
     noise_rolloff_max_ratio: float = 0.5
 
@@ -107,6 +122,7 @@ class Requirements:
             "bandwidth_max_hz",
             "gain_margin_min_db",
             "disk_alpha_min",
+            "damping_min",
             "damping_band_fraction",
             "noise_rolloff_max_ratio",
         ):

@@ -25,12 +25,14 @@ reward is computed in the env's compiled step (:func:`lanekeep_env.kernel.step_r
 
 from __future__ import annotations
 
+from .requirements import REQUIREMENTS
 from .road import A_REF_MAX
 
 __all__ = ["ACC_REF", "DY_REF", "JERK_REF", "RATE_REF"]
 
-#: Displacement requirement [m] (section 2.2).
-DY_REF = 0.15
+#: Displacement scale [m]: the nominal displacement requirement (section 2.2,
+#: ``REQUIREMENTS.dy_nominal_m``).
+DY_REF = REQUIREMENTS.dy_nominal_m
 #: Acceleration scale [m/s^2] (eq. 10).
 ACC_REF = A_REF_MAX
 #: Jerk scale [m/s^3] (a common ride-comfort limit).

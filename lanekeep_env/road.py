@@ -25,12 +25,14 @@ Road types (:data:`ROAD_TYPES`):
 
 from __future__ import annotations
 
-__all__ = ["A_REF_MAX", "ROAD_TYPES", "G", "rho_max"]
+from .requirements import REQUIREMENTS
 
-#: Gravitational acceleration [m/s^2] (eq. 10).
-G = 9.81
-#: Largest lateral acceleration demanded by the road, 0.2 g [m/s^2] (eq. 10).
-A_REF_MAX = 0.2 * G
+__all__ = ["A_REF_MAX", "ROAD_TYPES", "rho_max"]
+
+#: Largest lateral acceleration demanded by the road, 0.2 g [m/s^2] (eq. 10): the
+#: requirements' ``a_ref_max`` (:data:`~lanekeep_env.requirements.REQUIREMENTS`, where g
+#: and the 0.2 are defined).
+A_REF_MAX = REQUIREMENTS.a_ref_max
 #: Known road types.
 ROAD_TYPES = ("straight", "steps", "reversal")
 

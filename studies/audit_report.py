@@ -30,8 +30,8 @@ __all__ = ["VERDICT_TEXT", "render_markdown", "summary_text", "write_report"]
 #: What each verdict checks (thresholds from the Requirements, lanekeep_env.requirements).
 VERDICT_TEXT = {
     "stable": "closed loop stable (eigenvalues)",
-    "H_bound": "||H||inf <= bound (17), 0.15 / (0.2 g / v^2)",
-    "peak_dy": "peak |dy_S| <= {dy_nominal_m} m for the step 0.2 g / v^2",
+    "H_bound": "||H||inf <= bound (17), {dy_nominal_m} / ({a_ref_max_g} g / v^2)",
+    "peak_dy": "peak |dy_S| <= {dy_nominal_m} m for the step {a_ref_max_g} g / v^2",
     "bandwidth": "bandwidth ddot y_ref -> ddot y_S < {bandwidth_max_hz} Hz",
     "damping": ("least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p"),
     "noise_rolloff": (

@@ -50,6 +50,7 @@ import numpy as np
 
 from lanekeep_env.controller import Controller
 from lanekeep_env.highway import DEFAULT_SIM_HZ, LaneKeepHighwayEnv, check_supported
+from lanekeep_env.road import rho_max
 from lanekeep_env.scenarios import Scenario, get_scenario
 from lanekeep_env.serialize import jsonify
 from studies.evaluate import (
@@ -337,7 +338,7 @@ def _curve_commands(controller: Controller, v: float, scale: float, mu: float, b
         noise_rho_ref=0.0, lane_margin=5.0,
     )  # fmt: skip
     env = make_env(sc, g)
-    rho = scale * 0.2 * 9.81 / (v * v)
+    rho = rho_max(v, scale)  # the nominal curvature step, scale * 0.2 g / v^2
 
     class _Fixed(gym.Wrapper):
         def reset(self, *, seed=None, options=None):

@@ -283,6 +283,20 @@ def test_render_rgb_array() -> None:
     env.close()
 
 
+@pytest.mark.parametrize("scenario, band", [("extreme", 0.3), ("nominal", 0.15)])
+def test_render_draws_the_scenarios_pass_limit(scenario: str, band: float) -> None:
+    """The dy_S panel marks the scenario's own pass limit (and the lane margin), not 0.15 m
+    for every scenario."""
+    env = LaneKeepEnv(scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.array([0.2], np.float32))
+    env.render()
+    ax1 = env._renderer._fig.axes[1]
+    levels = {round(abs(ln.get_ydata()[0]), 9) for ln in ax1.get_lines()[1:]}
+    assert levels == {band, env.scenario.lane_margin}
+    env.close()
+
+
 def test_info_function_names_the_rows() -> None:
     f = info_function(("a", "it's"), ("x", "y"), 3)
     vals = [0.5, 1.5, 2.5, 3.5, 4.5]

@@ -255,3 +255,56 @@ def test_new_scenario_without_a_limit_is_an_error_not_015() -> None:
 
     with pytest.raises(ValueError, match="dy_limit_m"):
         evaluate(["case1"], Scenario(name="mine"), episodes=1, progress=False)
+
+
+# ---------------------------------------------------------------------------------------
+# The env, the reward, the audit report and the training read the requirements
+# ---------------------------------------------------------------------------------------
+
+
+def test_env_curvature_steps_and_reward_scales_are_the_requirements() -> None:
+    """The env's curvature steps are ``(rho_ref)_max = 0.2 g / v^2`` of the Requirements
+    (drawn by the kernel), and the reward's scales are its 0.15 m and 0.2 g."""
+    from lanekeep_env.env import LaneKeepEnv
+    from lanekeep_env.reward import ACC_REF, DY_REF
+    from lanekeep_env.road import A_REF_MAX
+
+    assert A_REF_MAX == ACC_REF == REQUIREMENTS.a_ref_max
+    assert DY_REF == REQUIREMENTS.dy_nominal_m
+    v = 30.0
+    env = LaneKeepEnv(get_scenario("nominal", v_range=(v, v), noise_rho_ref=0.0))
+    env.reset(seed=4)
+    rho, done = set(), False
+    while not done:
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        rho.add(abs(info["rho_ref"]))
+        done = term or trunc
+    env.close()
+    steps = sorted(r for r in rho if r > 0)
+    assert steps, "no curvature step in the episode"
+    np.testing.assert_allclose(steps, REQUIREMENTS.rho_ref_max(v), rtol=1e-12)
+
+
+def test_report_verdict_text_follows_the_requirements() -> None:
+    """The audit report's verdict texts take every number from the Requirements."""
+    from studies.audit_report import VERDICT_TEXT
+
+    th = dataclasses.asdict(Requirements(dy_nominal_m=0.1, a_ref_max_g=0.3, dy_extreme_m=0.3))
+    text = {k: t.format(**th) for k, t in VERDICT_TEXT.items()}
+    assert "0.1 / (0.3 g / v^2)" in text["H_bound"]
+    assert "0.1 m" in text["peak_dy"] and "0.3 g" in text["peak_dy"]
+    assert not any("0.15" in t or "0.2 g" in t for t in text.values())
+
+
+def test_training_damping_must_is_the_requirements() -> None:
+    """The margin-aware training's damping must is ``REQUIREMENTS.damping_min`` (below the
+    audit's verdict, the car's D_p, everywhere on the training grid)."""
+    from agents.loop_loss import default_requirements, default_targets
+    from lanekeep_env.analysis import pole_pair
+
+    assert default_requirements()["zeta_min"] == REQUIREMENTS.damping_min == 0.3
+    assert default_targets()["zeta_min"] > REQUIREMENTS.damping_min
+    d_p = [pole_pair(v, mu)[1] for v in (30.0, 40.0) for mu in (0.5, 1.0)]
+    assert min(d_p) > REQUIREMENTS.damping_min  # the docstring's "may still fail"
+    with pytest.raises(ValueError, match="damping_min"):
+        Requirements(damping_min=0.0)

@@ -345,3 +345,23 @@ def test_sigterm_writes_a_checkpoint_and_names_the_signal(tmp_path: Path, capsys
     assert "SIGTERM received" in capsys.readouterr().err
     assert latest_checkpoint(out)[0] == 400
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is restored
+
+
+def test_training_curve_marks_the_evaluations_pass_limit(
+    ppo_run: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """The training curve's limit line is the pass limit it is given (the evaluation's
+    scenario limit), not a fixed 0.15 m."""
+    import matplotlib.figure
+
+    from agents.train import _plot_curve
+
+    for name in ("episodes.csv", "eval.csv"):
+        shutil.copy2(ppo_run / name, tmp_path / name)
+    figs = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: figs.append(fig))
+    _plot_curve(tmp_path, 0.27)
+    (fig,) = figs
+    limits = [ln for ln in fig.axes[1].get_lines() if "pass limit" in ln.get_label()]
+    assert len(limits) == 1 and limits[0].get_ydata()[0] == 0.27
+    assert "0.27 m" in limits[0].get_label()
