@@ -16,6 +16,7 @@ SB3 algorithm's constructor) is an error that names it.
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
@@ -126,6 +127,60 @@ def sb3_hyperparams(
     return out
 
 
+#: Most parallel training envs: the largest batch the env benchmarks measure (a PPO
+#: rollout holds n_steps x n_envs transitions in memory, 8 M at 512 steps).
+MAX_N_ENVS = 16384
+#: Ranges of the numeric SB3 hyperparameters (those a preset or ``--params`` may set):
+#: name -> (low, high, low included, integer). stable-baselines3 checks few of them: a
+#: gamma of 1.5 or a learning rate of 0 trains without an error, ``n_epochs: 0`` fails after
+#: the first rollout, a NaN one halfway through training.
+HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "learning_rate": (0.0, math.inf, False, False),
+    "gamma": (0.0, 1.0, True, False),
+    "gae_lambda": (0.0, 1.0, True, False),
+    "tau": (0.0, 1.0, False, False),
+    "clip_range": (0.0, math.inf, False, False),
+    "ent_coef": (0.0, math.inf, True, False),
+    "vf_coef": (0.0, math.inf, True, False),
+    "max_grad_norm": (0.0, math.inf, False, False),
+    "target_kl": (0.0, math.inf, False, False),
+    "sde_sample_freq": (-1.0, math.inf, True, True),
+    "n_steps": (2.0, math.inf, True, True),
+    "batch_size": (2.0, math.inf, True, True),
+    "n_epochs": (1.0, math.inf, True, True),
+    "buffer_size": (1.0, math.inf, True, True),
+    "learning_starts": (0.0, math.inf, True, True),
+    "gradient_steps": (-1.0, math.inf, True, True),
+    "policy_delay": (1.0, math.inf, True, True),
+    "target_policy_noise": (0.0, math.inf, True, False),
+    "target_noise_clip": (0.0, math.inf, True, False),
+}
+
+
+def _check_hyperparam_values(hyperparams: dict[str, Any], where: str = "") -> None:
+    """Every number of ``hyperparams`` (nested ones included) finite, and those of
+    :data:`HYPERPARAM_RANGES` in their range; a ``ValueError`` naming the key."""
+    for key, value in hyperparams.items():
+        name = f"{where}{key}"
+        if isinstance(value, dict):
+            _check_hyperparam_values(value, f"{name}.")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue  # names, lists, schedules: SB3 checks them
+        if not math.isfinite(value):
+            raise ValueError(f"--params: {name} must be finite, got {value!r}")
+        if where or key not in HYPERPARAM_RANGES:
+            continue
+        lo, hi, lo_in, integer = HYPERPARAM_RANGES[key]
+        ok = (value >= lo if lo_in else value > lo) and value <= hi
+        if integer and value != int(value):
+            ok = False
+        if not ok:
+            kind = "an integer" if integer else "a number"
+            rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi < math.inf else ')'}"
+            raise ValueError(f"--params: {name} must be {kind} in {rng}, got {value!r}")
+
+
 def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     cls = algo_class(algo)
     allowed = set(inspect.signature(cls.__init__).parameters) - {"self"} - _RESERVED
@@ -135,6 +190,7 @@ def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
             f"--params: unknown hyperparameter(s) {unknown} for {algo}; "
             f"allowed: {', '.join(sorted(allowed))}"
         )
+    _check_hyperparam_values(hyperparams)
     pk = hyperparams.get("policy_kwargs")
     act = pk.get("activation_fn") if isinstance(pk, dict) else None
     if act is not None and act not in ACTIVATIONS:
@@ -257,6 +313,8 @@ def resolve_config(
     n_envs = int(n_envs if n_envs is not None else base.get("n_envs", 1))
     if n_envs < 1:
         raise ValueError(f"--n-envs must be >= 1, got {n_envs}")
+    if n_envs > MAX_N_ENVS:
+        raise ValueError(f"--n-envs must be at most {MAX_N_ENVS}, got {n_envs}")
     vec_env = vec_env if vec_env is not None else base.get("vec_env", "batched")
     if vec_env not in VEC_ENVS:
         raise ValueError(f"--vec-env must be one of {', '.join(VEC_ENVS)}, got {vec_env!r}")

@@ -137,12 +137,23 @@ def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
             f"observations of size {builder.dim}, the model takes {shape} (observe, history or "
             "command_history changed: was config.yml edited?)"
         )
+    bad = [name for name, t in model.policy.state_dict().items()
+           if t.is_floating_point() and not bool(t.isfinite().all())]  # fmt: skip
+    if bad:
+        raise ValueError(
+            f"{model_path}: the policy's weights are not finite (NaN or inf in "
+            f"{', '.join(bad[:4])}{', ...' if len(bad) > 4 else ''}): training diverged, or "
+            "the file was changed"
+        )
     try:
         vn = VecNormalize.load(str(vn_path), DummyVecEnv([lambda: env]))
     except Exception as exc:
         raise ValueError(
             f"corrupt normalization file {vn_path}: {type(exc).__name__}: {exc}"
         ) from None
+    stats = (vn.obs_rms.mean, vn.obs_rms.var, vn.clip_obs, vn.epsilon)
+    if not all(bool(np.isfinite(x).all()) for x in stats):
+        raise ValueError(f"{vn_path}: the observation statistics are not finite (NaN or inf)")
     if vn.obs_rms.mean.shape != (builder.dim,):
         raise ValueError(
             f"{vn_path}: observation size {vn.obs_rms.mean.shape} does not match the env's "

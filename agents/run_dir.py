@@ -126,9 +126,20 @@ def load_run_config(run_dir: Path) -> TrainConfig:
         raise FileNotFoundError(f"run directory {run_dir} does not exist")
     if not path.exists():
         raise FileNotFoundError(f"{run_dir} is not a run directory: no config.yml")
+    from lanekeep_env.scenarios import get_scenario
+
     try:
         data = yaml.safe_load(path.read_text())
-        return TrainConfig.from_dict(data)
+        if not isinstance(data, dict):
+            got = "an empty file" if data is None else f"a {type(data).__name__}"
+            raise ValueError(f"expected a mapping of config keys, got {got}")
+        cfg = TrainConfig.from_dict(data)
+        if not isinstance(cfg.env, dict) or not isinstance(cfg.eval_env, dict):
+            raise ValueError("env and eval_env must be mappings of scenario fields")
+        get_scenario(cfg.scenario, **cfg.env)  # the env kwargs, checked here: the file is named
+        scenario, kwargs = _eval_env_args(cfg)
+        get_scenario(scenario, **kwargs)
+        return cfg
     except (yaml.YAMLError, TypeError, ValueError) as exc:
         raise ValueError(f"corrupt run config {path}: {exc}") from None
 

@@ -3,8 +3,11 @@
 The lock is ``fcntl.flock`` on a sibling file ``.<name>.lock`` next to the directory (so it
 exists before the directory does and survives its atomic rename into place). The kernel
 releases a flock when its process dies, so a killed writer never leaves the directory
-stuck; the file itself may stay behind and is harmless. If the writer creates nothing (a
-refused input), the lock file and any parent directories made for it are removed again.
+stuck; the file itself may stay behind and is harmless. If the directory does not exist
+when the writer is done (a refused input for a new directory), the lock file and any parent
+directories made for it are removed again; next to a path that existed before (a refused
+existing ``--out``) the lock file stays (removing a lock file another process may have
+opened would let two writers hold a lock each).
 The lock file records the holder's pid, for the message a second writer gets.
 """
 

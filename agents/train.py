@@ -365,11 +365,54 @@ def train(
     from .run_lock import locked
 
     check_writable(out)
+    out = Path(out)
+    created = None if resume else _first_missing(out)  # what a new run makes
     with locked(out):
-        return _train(
-            cfg, Path(out), resume=resume, progress=progress, args=args, command=command,
-            extra_callbacks=extra_callbacks,
-        )  # fmt: skip
+        try:
+            return _train(
+                cfg, out, resume=resume, progress=progress, args=args, command=command,
+                extra_callbacks=extra_callbacks,
+            )  # fmt: skip
+        except Exception as exc:
+            kept = created is not None and created.exists() and latest_checkpoint(out) is not None
+            if created is not None and not kept:  # a new run that failed before a checkpoint
+                shutil.rmtree(created, ignore_errors=True)
+            diverged = _divergence(exc)
+            if diverged is None:
+                raise
+            where = (f"{out} keeps its checkpoints" if kept else f"{out} was removed"
+                     ) if created is not None else f"{out} keeps its last checkpoints"  # fmt: skip
+            raise ValueError(f"{diverged} ({where})") from None
+
+
+def _steps_per_collection(model) -> int | None:
+    """Env steps that SB3's ``learn`` collects between its checks of the step budget: a
+    rollout of ``n_steps`` per env (on-policy), or ``train_freq`` steps of every env
+    (off-policy, counted in steps); None if counted in episodes."""
+    if hasattr(model, "n_steps"):
+        return int(model.n_steps) * int(model.n_envs)
+    freq = getattr(model, "train_freq", None)
+    if freq is not None and getattr(freq.unit, "value", None) == "step":
+        return int(freq.frequency) * int(model.n_envs)
+    return None
+
+
+def _block_text(model) -> str:
+    if hasattr(model, "n_steps"):
+        return f"whole rollouts of n_steps {model.n_steps} x {model.n_envs} envs"
+    return f"train_freq {model.train_freq.frequency} x {model.n_envs} envs"
+
+
+def _divergence(exc: BaseException) -> str | None:
+    """The message for a training that diverged (torch's check of the policy's action
+    distribution found NaN: its parameters or the normalized observations are not finite),
+    or None for any other error."""
+    text = str(exc)
+    if isinstance(exc, ValueError) and text.startswith("Expected parameter") and (
+            "invalid values" in text):  # fmt: skip
+        return ("training diverged: the policy's action distribution became NaN (try a lower "
+                "learning_rate or other --params)")  # fmt: skip
+    return None
 
 
 def _train(
@@ -518,6 +561,11 @@ def _train(
     callbacks.insert(0, stopper)
 
     remaining = cfg.steps - int(model.num_timesteps)
+    block = _steps_per_collection(model)
+    if remaining > 0 and block and remaining % block:
+        total = int(model.num_timesteps) + -(-remaining // block) * block
+        print(f"note: {cfg.algo} collects {block} env steps at a time ({_block_text(model)}): "
+              f"it trains to {total} steps, not --steps {cfg.steps}", file=sys.stderr)  # fmt: skip
     if remaining <= 0:  # the newest checkpoint already reached --steps: only finish the run
         evaluator.init_callback(model)
     else:

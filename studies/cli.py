@@ -72,7 +72,7 @@ def _path_error(args: argparse.Namespace, exc: OSError) -> str:
         if f == user or user in f.parents or (f.parent == user.parent
                                                and f.name.startswith(f".{user.name}")):
             failing = out  # not the internal temporary name
-    reason = exc.strerror or type(exc).__name__
+    reason = exc.strerror or str(exc) or type(exc).__name__
     return f"cannot write {failing}: {reason}" if failing is not None else reason
 
 

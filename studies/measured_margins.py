@@ -461,6 +461,23 @@ def _agree(m: float | None, lin: float | None, rel: float, res: float, beyond: b
     return abs(m - lin) <= max(rel * abs(lin), res)
 
 
+def check_excitation(excitation: float, v: float) -> float:
+    """``excitation`` (a fraction of the nominal step ``0.2 g / v^2``) if it is > 0 and its
+    pulse lies in the env's curvature range (``OPTION_RANGES["rho"]``, +-2 x 0.2 g / (1 m/s)^2:
+    an excitation of at most ``2 v^2``, 3200 at 40 m/s); else a ``ValueError`` naming it."""
+    from lanekeep_env.env import OPTION_RANGES
+
+    e = check_positive("excitation (fraction of the nominal step)", excitation)
+    hi = OPTION_RANGES["rho"][1]
+    if e * REQUIREMENTS.rho_ref_max(v) > hi:
+        e_max = hi / REQUIREMENTS.rho_ref_max(v)
+        raise ValueError(
+            f"excitation (fraction of the nominal step) must lie in (0, {e_max:.6g}] at "
+            f"v = {v:g} m/s (a curvature pulse of at most {hi:.4g} 1/m), got {excitation!r}"
+        )
+    return e
+
+
 def measure_point(
     controller: Controller,
     v: float,
@@ -495,7 +512,7 @@ def measure_point(
     t0 = time.perf_counter()
     v, mu = check_v(v), check_mu(mu)
     actuator_hz = check_actuator_hz(actuator_hz)
-    excitation = check_positive("excitation (fraction of the nominal step)", excitation)
+    excitation = check_excitation(excitation, v)
     st = settings or MarginSettings()
     geom = geometry or controller_geometry(controller)
     lin_pt = audit or audit_point(controller, v, mu, actuator_hz, geometry=geom)
@@ -621,7 +638,7 @@ def measure_margins(
     vs, mus, hzs = check_grid(v, mu, actuator_hz)
     if not excitations:
         raise ValueError("excitation: the list is empty")
-    exc = [check_positive("excitation (fraction of the nominal step)", e) for e in excitations]
+    exc = [check_excitation(e, min(vs)) for e in excitations]  # tightest at the lowest v
     jobs = [(c, a, b, h) for c in controllers for a in vs for b in mus for h in hzs]
     out: list[MarginPoint] = []
     bar = tqdm(total=len(jobs) * len(exc), desc="margins", unit="point", disable=not progress)

@@ -48,8 +48,13 @@ def resolve_controller(spec: str) -> Controller:
         from agents.policy import LearnedController
 
         return LearnedController(spec)
-    from classical.registry import get_controller
+    from classical.registry import get_controller, list_controllers
 
+    if spec not in list_controllers() and (os.sep in spec or os.path.exists(spec)):
+        raise ValueError(
+            f"CONTROLLER {spec!r}: no such run directory (and not a registered controller "
+            "name; see `lanekeep controllers`)"
+        )
     return get_controller(spec)
 
 

@@ -16,6 +16,7 @@ interrupted ones resume. One process at a time may write ``DIR`` (an advisory lo
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -23,7 +24,14 @@ from pathlib import Path
 
 import yaml
 
-from studies.sweep_backends import BACKENDS, Outcome, SweepDisplay, run_local, run_ray
+from studies.sweep_backends import (
+    BACKENDS,
+    Outcome,
+    SweepDisplay,
+    ray_session,
+    run_local,
+    run_ray,
+)
 from studies.sweep_cell import cell_status
 from studies.sweep_spec import SweepSpec, load_spec, parse_spec
 
@@ -112,7 +120,8 @@ def run_sweep(
 
     spec = load_spec(spec_path)
     out = check_writable(out).absolute()
-    with locked(out, "--out"):
+    session = ray_session(workers, address) if backend == "ray" else contextlib.nullcontext()
+    with session, locked(out, "--out"):  # Ray first: an unreachable cluster leaves no DIR
         _prepare(out, spec)
         cells = spec.cells()
         skipped = [c.id for c in cells if cell_status(out, spec, c) == "done"]
@@ -127,7 +136,7 @@ def run_sweep(
             if backend == "local":
                 outcome = run_local(spec.to_dict(), out, todo, workers, display)
             else:
-                outcome = run_ray(spec.to_dict(), out, todo, workers, display, address)
+                outcome = run_ray(spec.to_dict(), out, todo, display)
         report = None
         if not outcome.failed:
             report = write_sweep_report(out, spec, reps=reps)

@@ -27,7 +27,8 @@ from typing import Any
 from studies.sweep_cell import cell_dir, read_progress, run_cell
 from studies.sweep_spec import Cell
 
-__all__ = ["BACKENDS", "SweepDisplay", "SweepInterrupted", "run_local", "run_ray"]
+__all__ = ["BACKENDS", "SweepDisplay", "SweepInterrupted", "ray_session", "run_local",
+           "run_ray"]
 
 BACKENDS = ("local", "ray")
 
@@ -302,11 +303,12 @@ def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: 
 
 
 # --------------------------------------------------------------------------- ray
-def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
-            display: SweepDisplay, address: str | None = None) -> Outcome:  # fmt: skip
-    """Run ``cells`` as Ray tasks (1 CPU each): on the cluster at ``address``, else on a new
-    local Ray instance with ``workers`` CPUs. Run directories are written to ``sweep_dir``,
-    which every node must see at the same path (a shared filesystem)."""
+@contextmanager
+def ray_session(workers: int, address: str | None = None) -> Iterator[None]:
+    """Ray for a sweep: connected to the cluster at ``address``, else a new local Ray
+    instance with ``workers`` CPUs; shut down at the end if this call started it. Entered
+    before the sweep directory is made, so that a cluster that cannot be reached leaves
+    nothing behind (a ``ValueError`` naming ``--address``)."""
     try:
         import ray
     except ImportError:
@@ -321,52 +323,70 @@ def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: in
                               "runtime_env": {"env_vars": dict(WORKER_ENV)}}  # fmt: skip
         if address is None:
             kw["num_cpus"] = workers
-        ray.init(address=address, **kw)
-    task = ray.remote(num_cpus=1, max_retries=0)(_logged_run)
-    outcome = Outcome()
-    refs = {}
+        try:
+            ray.init(address=address, **kw)
+        except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
+            what = f"--address {address}: cannot connect to the Ray cluster" if address else (
+                "--backend ray: cannot start a local Ray instance")  # fmt: skip
+            detail = str(exc).strip().splitlines()
+            raise ValueError(
+                f"{what} ({type(exc).__name__}{': ' + detail[0] if detail else ''})"
+            ) from None
     try:
-        with _signals() as stopped:
-            for cell in cells:
-                refs[task.remote(spec_data, str(sweep_dir), cell.to_dict())] = cell
-            shown: set[Cell] = set()
-            cancelled = False
-            while refs:
-                sig = stopped()
-                if sig is not None and not cancelled:
-                    for ref in refs:
-                        ray.cancel(ref, force=False)  # KeyboardInterrupt inside the task
-                    cancelled = True
-                for cell in refs.values():  # a Ray task has started once it wrote progress
-                    if cell not in shown and read_progress(sweep_dir, cell) is not None:
-                        shown.add(cell)
-                        display.started(cell)
-                ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
-                for ref in ready:
-                    cell = refs.pop(ref)
-                    if cell not in shown:
-                        display.started(cell)
-                    try:
-                        ray.get(ref)
-                    except (ray.exceptions.TaskCancelledError, KeyboardInterrupt):
-                        display.finished(cell, "interrupted")
-                    except ray.exceptions.RayError as exc:
-                        if cancelled:
-                            display.finished(cell, "interrupted")
-                        else:
-                            err = _error_line(sweep_dir, cell) if (
-                                cell_dir(sweep_dir, cell) / "error.log").is_file() else str(
-                                exc).splitlines()[0]  # fmt: skip
-                            outcome.failed[cell.id] = err
-                            display.finished(cell, err)
-                    else:
-                        outcome.done.append(cell.id)
-                        display.finished(cell)
-                display.poll([c for c in refs.values() if c in shown])
-            sig = stopped()
+        yield
     finally:
         if started_here:
             ray.shutdown()
+
+
+def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], display: SweepDisplay
+            ) -> Outcome:  # fmt: skip
+    """Run ``cells`` as Ray tasks (1 CPU each), inside :func:`ray_session`. Run directories
+    are written to ``sweep_dir``, which every node must see at the same path (a shared
+    filesystem)."""
+    import ray
+
+    task = ray.remote(num_cpus=1, max_retries=0)(_logged_run)
+    outcome = Outcome()
+    refs = {}
+    with _signals() as stopped:
+        for cell in cells:
+            refs[task.remote(spec_data, str(sweep_dir), cell.to_dict())] = cell
+        shown: set[Cell] = set()
+        cancelled = False
+        while refs:
+            sig = stopped()
+            if sig is not None and not cancelled:
+                for ref in refs:
+                    ray.cancel(ref, force=False)  # KeyboardInterrupt inside the task
+                cancelled = True
+            for cell in refs.values():  # a Ray task has started once it wrote progress
+                if cell not in shown and read_progress(sweep_dir, cell) is not None:
+                    shown.add(cell)
+                    display.started(cell)
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+            for ref in ready:
+                cell = refs.pop(ref)
+                if cell not in shown:
+                    display.started(cell)
+                try:
+                    ray.get(ref)
+                except (ray.exceptions.TaskCancelledError, KeyboardInterrupt):
+                    display.finished(cell, "interrupted")
+                except ray.exceptions.RayError as exc:
+                    if cancelled:
+                        display.finished(cell, "interrupted")
+                    else:
+                        err = _error_line(sweep_dir, cell) if (
+                            cell_dir(sweep_dir, cell) / "error.log").is_file() else str(
+                            exc).splitlines()[0]  # fmt: skip
+                        outcome.failed[cell.id] = err
+                        display.finished(cell, err)
+                else:
+                    outcome.done.append(cell.id)
+                    display.finished(cell)
+            display.poll([c for c in refs.values() if c in shown])
+        sig = stopped()
     if sig is not None:
         raise SweepInterrupted(sig)
     return outcome

@@ -140,3 +140,12 @@ def test_cli_env_kwargs_fix_the_speed(capsys):
     assert [r["v0"] for r in d["draws"]] == [40.0, 40.0]
     assert main(["evaluate", "lqg", "--episodes", "1", "--env-kwargs", "nope:1"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_a_missing_run_directory_is_named_as_a_path(tmp_path, capsys):
+    missing = tmp_path / "no_such_run"
+    assert main(["evaluate", str(missing), "--episodes", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"CONTROLLER '{missing}': no such run directory" in err and "known:" not in err
+    assert main(["evaluate", "no_such_design", "--episodes", "1", "--no-progress"]) == 2
+    assert "unknown controller 'no_such_design'; known: case1" in capsys.readouterr().err

@@ -162,8 +162,11 @@ def test_bad_options_and_unsupported_scenarios_are_named() -> None:
         LaneKeepHighwayEnv("nominal", v_range=(1.0, 40.0))
     with pytest.raises(ValueError, match="d_s"):
         LaneKeepHighwayEnv("nominal", d_s=30.0)
-    with pytest.raises(ValueError, match="sim_hz"):
-        LaneKeepHighwayEnv("nominal", sim_hz=75.0)
+    for hz in (75.0, 0.0, -50.0, math.inf, math.nan, 1e9, 100_050.0):  # 1e9 Hz: no hang
+        with pytest.raises(ValueError, match=r"sim_hz must be a multiple of 1/dt = 50 Hz in "
+                                             r"\[50, 100000\] Hz"):  # fmt: skip
+            LaneKeepHighwayEnv("nominal", sim_hz=hz)
+    assert LaneKeepHighwayEnv("nominal", sim_hz=100_000.0).substeps == 2000  # the top end
     with pytest.raises(ValueError, match="action"):
         env.reset(seed=0)
         env.step(np.array([np.nan]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import control as ct
 import numpy as np
@@ -285,6 +286,9 @@ def test_cli_linearize_writes_json(pd_policy, tmp_path, capsys):
     np.testing.assert_allclose(np.array(d["D"]), ref.controller.D)
     assert d["inputs"] == ["dy_S", "rho_ref"] and d["outputs"] == ["delta"] and d["dt"] == DT
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lin.json", "run"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() makes it, not 0600
     assert main(["linearize", str(run), "--v", "0"]) == 2
     assert "v (speed)" in capsys.readouterr().err
     assert main(["linearize", str(tmp_path / "nope")]) == 2

@@ -229,3 +229,11 @@ def test_cli_bad_input_writes_nothing(tmp_path, capsys):
     assert not out.exists()
     rc = main(["margins", "nope", "--no-progress"])
     assert rc == 2
+    # an excitation beyond the env's curvature range (2 v^2 = 3200 at 40 m/s): named, with
+    # its range at that speed, before any point is measured
+    capsys.readouterr()
+    rc = main(["margins", "case2", "--v", "40", "--excitation", "0.01,3201", "--out", str(out),
+               "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "excitation" in err and "(0, 3200] at v = 40 m/s" in err, err
+    assert not out.exists()

@@ -150,7 +150,7 @@ def _edited(run: Path, tmp_path: Path, edit) -> Path:
     shutil.copytree(run, copy)
     cfg = yaml.safe_load((copy / "config.yml").read_text())
     edit(cfg)
-    (copy / "config.yml").write_text(yaml.safe_dump(cfg))
+    (copy / "config.yml").write_text(yaml.safe_dump(cfg) if cfg else "")
     return copy
 
 
@@ -160,14 +160,44 @@ def _edited(run: Path, tmp_path: Path, edit) -> Path:
         (lambda c: c.update(algo="dqn"), "algo 'dqn' is not one of ppo, sac, td3"),
         (lambda c: c.update(algo="sac"), "says algo sac, but"),
         (lambda c: c["env"].update(history=9), "disagree: the config's env gives observations"),
+        (lambda c: c["env"].update(v_range=[-1, 5]), "v_range[0] must lie in [1.0, 150.0]"),
+        (lambda c: c["eval_env"].update(mu_range=[0.5, 2]), "mu_range"),
+        (lambda c: c.clear(), "expected a mapping of config keys, got an empty file"),
     ],
-    ids=["unknown algo", "other algo", "other history"],
+    ids=[
+        "unknown algo",
+        "other algo",
+        "other history",
+        "bad env value",
+        "bad eval env value",
+        "empty",
+    ],
 )
 def test_an_edited_config_is_blamed_not_the_model(tiny_run, tmp_path, edit, words, capsys):
     run = _edited(tiny_run, tmp_path, edit)
     assert main(["evaluate", str(run), "--episodes", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert words in err and "config.yml" in err and "corrupt model" not in err, err
+
+
+def test_a_model_with_non_finite_weights_is_named(tiny_run, tmp_path, capsys) -> None:
+    """A model file whose weights are NaN (a diverged training, or an edited file) is named
+    when it is loaded, not reported as torch's complaint about a NaN distribution."""
+    import torch
+    from stable_baselines3 import PPO
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    model = PPO.load(run / "best" / "model.zip", device="cpu")
+    with torch.no_grad():
+        model.policy.action_net.bias.fill_(float("nan"))
+    model.save(run / "best" / "model.zip")
+    out = tmp_path / "ev"
+    assert main(["evaluate", str(run), "--episodes", "1", "--no-progress", "--out",
+                 str(out)]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "best/model.zip: the policy's weights are not finite" in err and "action_net.bias" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
 def test_a_corrupt_replay_buffer_is_named(tmp_path: Path, capsys) -> None:

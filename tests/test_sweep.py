@@ -264,3 +264,21 @@ def test_issue_spec_on_both_backends_gives_the_same_cells(tmp_path: Path) -> Non
     sa = json.loads((tmp_path / "local" / "report" / "report.json").read_text())["statistics"]
     sb = json.loads((tmp_path / "ray" / "report" / "report.json").read_text())["statistics"]
     assert sa == sb
+
+
+def test_unreachable_ray_cluster_names_the_address_and_leaves_nothing(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A cluster that cannot be reached is an error naming --address, before the sweep
+    directory (or its lock) is made."""
+    import ray  # a test dependency (pyproject's "test" extra)
+
+    def refuse(*args, **kwargs):
+        raise ConnectionError("Could not find any running Ray instance.")
+
+    monkeypatch.setattr(ray, "init", refuse)
+    spec = _write_spec(tmp_path / "spec.yml", SMALL)
+    match = r"--address 10\.0\.0\.9:6379: cannot connect.*running Ray"
+    with pytest.raises(ValueError, match=match):
+        run_sweep(spec, tmp_path / "out", backend="ray", address="10.0.0.9:6379", progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spec.yml"]

@@ -365,3 +365,51 @@ def test_training_curve_marks_the_evaluations_pass_limit(
     limits = [ln for ln in fig.axes[1].get_lines() if "pass limit" in ln.get_label()]
     assert len(limits) == 1 and limits[0].get_ydata()[0] == 0.27
     assert "0.27 m" in limits[0].get_label()
+
+
+class _PoisonAt(BaseCallback):
+    """Sets the policy's action head to NaN once ``steps`` env steps are done (a diverged
+    training), or raises ``error`` there."""
+
+    def __init__(self, steps: int, error: Exception | None = None) -> None:
+        super().__init__()
+        self.steps, self.error = steps, error
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps:
+            if self.error is not None:
+                raise self.error
+            import torch
+
+            with torch.no_grad():
+                self.model.policy.action_net.weight.fill_(float("nan"))
+        return True
+
+
+def _ppo_config(steps: int, eval_freq: int):
+    return resolve_config(
+        algo="ppo", scenario="nominal", preset="small", steps=steps, seed=2, n_envs=2,
+        params={"n_steps": 128, "batch_size": 128},
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        eval_episodes=1, eval_freq=eval_freq,
+    )  # fmt: skip
+
+
+def test_diverged_training_is_named_and_a_new_run_without_checkpoint_removed(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "a" / "run"
+    with pytest.raises(ValueError, match=r"training diverged: .*NaN.*was removed") as exc:
+        train(_ppo_config(1024, 5000), out, progress=False, extra_callbacks=[_PoisonAt(300)])
+    assert "tensor" not in str(exc.value)  # one line, not torch's dump of the tensors
+    assert list(tmp_path.iterdir()) == []  # the parent it made too, and no lock file
+
+
+def test_failed_training_keeps_a_run_that_has_checkpoints(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="disk full"):
+        train(_ppo_config(1024, 256), out, progress=False,
+              extra_callbacks=[_PoisonAt(700, RuntimeError("disk full"))])  # fmt: skip
+    assert latest_checkpoint(out)[0] == 512  # resumable
+    res = train(_ppo_config(1024, 256), out, resume=True, progress=False)
+    assert res.summary["steps"] == 1024

@@ -43,6 +43,19 @@ def test_resolve_merges_preset_and_overrides() -> None:
         ({"params": {"learning_rat": 1e-3}}, "learning_rat"),
         ({"params": {"seed": 1}}, "seed"),
         ({"seed": -5}, "--seed"),
+        ({"n_envs": 16385}, "--n-envs must be at most 16384"),
+        # values SB3 takes without a word (or fails on halfway through training)
+        ({"params": {"gamma": 1.5}}, r"gamma must be a number in \[0, 1\], got 1.5"),
+        ({"params": {"gae_lambda": -0.1}}, r"gae_lambda must be a number in \[0, 1\]"),
+        ({"params": {"learning_rate": 0}}, r"learning_rate must be a number in \(0, inf\)"),
+        ({"params": {"clip_range": -1}}, "clip_range"),
+        ({"params": {"n_epochs": 0}}, r"n_epochs must be an integer in \[1, inf\)"),
+        ({"params": {"batch_size": 64.5}}, "batch_size must be an integer"),
+        ({"params": {"ent_coef": float("nan")}}, "ent_coef must be finite"),
+        (
+            {"params": {"policy_kwargs": {"log_std_init": float("inf")}}},
+            "policy_kwargs.log_std_init must be finite",
+        ),
     ],
 )
 def test_bad_input_names_the_parameter(kwargs: dict, match: str) -> None:
@@ -92,3 +105,30 @@ def test_activation_by_name_becomes_the_torch_class() -> None:
             algo="sac", scenario="train", preset="small",
             params={"policy_kwargs": {"activation_fn": "sigmoid"}},
         )  # fmt: skip
+
+
+def test_every_shipped_preset_passes_the_value_checks() -> None:
+    from agents.config import _preset_file
+
+    names = {algo: list(_preset_file(algo)["default"]) for algo in ("ppo", "sac", "td3")}
+    assert "robust" in names["ppo"] and "reference" in names["sac"]
+    for algo, presets in names.items():
+        for preset in presets:
+            resolve_config(algo=algo, scenario="train", preset=preset)
+
+
+def test_steps_rounded_up_to_whole_rollouts_is_said(tmp_path, capsys) -> None:
+    """SB3 trains whole rollouts: --steps 100 with 2 envs x n_steps 64 trains 128 steps,
+    and the CLI says so."""
+    import json
+
+    from studies.cli import main
+
+    out = tmp_path / "run"
+    args = ["train", "--steps", "100", "--n-envs", "2", "--params", "n_steps:64",
+            "batch_size:64", "--eval-episodes", "1", "--no-progress", "--out", str(out),
+            "--env-kwargs", "episode_steps:100", "event_time_range:[0.5, 1.5]"]  # fmt: skip
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "collects 128 env steps at a time" in err and "trains to 128 steps" in err, err
+    assert json.loads((out / "summary.json").read_text())["steps"] == 128

@@ -91,6 +91,10 @@ __all__ = [
 HIGHWAY_ENV_ID = "lanekeep/LaneKeepHighway-v0"
 #: Default simulation frequency [Hz] of the Euler integration (see the module docstring).
 DEFAULT_SIM_HZ = 1000.0
+#: Highest simulation frequency [Hz]: a hundred times the default, beyond the reference of a
+#: convergence study of the Euler step (the tests use 16 kHz); a higher one only costs time
+#: (every substep is a Python call of highway-env: 2000 per env step here).
+MAX_SIM_HZ = 100_000.0
 #: Lowest supported speed [m/s] (highway-env switches to a damping model below 1 m/s).
 MIN_SPEED = 2.0
 #: The true signals of the info this env computes (LaneKeep-v0's, in its order).
@@ -164,10 +168,13 @@ class LaneKeepHighwayEnv(gym.Env):
         self.dt: float = sc.dt
         self.delta_max: float = sc.delta_max
         self.metadata = {**self.metadata, "render_fps": round(1.0 / sc.dt)}
-        n_sub = round(float(sim_hz) * sc.dt)
-        if not math.isfinite(float(sim_hz)) or n_sub < 1 or abs(n_sub - sim_hz * sc.dt) > 1e-6:
+        hz = float(sim_hz)
+        ok = math.isfinite(hz) and 0.0 < hz <= MAX_SIM_HZ
+        n_sub = round(hz * sc.dt) if ok else 0
+        if not ok or n_sub < 1 or abs(n_sub - hz * sc.dt) > 1e-6:
             raise ValueError(
-                f"sim_hz must be a positive multiple of 1/dt = {1 / sc.dt:g} Hz, got {sim_hz!r}"
+                f"sim_hz must be a multiple of 1/dt = {1 / sc.dt:g} Hz in "
+                f"[{1 / sc.dt:g}, {MAX_SIM_HZ:g}] Hz, got {sim_hz!r}"
             )
         self.substeps = int(n_sub)
         self.sim_hz = n_sub / sc.dt

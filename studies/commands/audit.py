@@ -22,7 +22,10 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("controller", metavar="CONTROLLER", help="registered controller name")
+    p.add_argument(
+        "controller", metavar="CONTROLLER",
+        help="registered controller name (see `lanekeep controllers`) or a run directory",
+    )  # fmt: skip
     p.add_argument(
         "--v", type=float_list, default=None,
         help="speeds [m/s], comma-separated, each in 1-150 (default 10,15,...,40)",

@@ -27,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of episode 0, >= 0 (default 0)")
     p.add_argument(
         "--sim-hz", dest="sim_hz", type=float, default=None,
-        help="simulation frequency of highway-env's vehicle [Hz] (default the env's, 1000)",
+        help="simulation frequency of highway-env's vehicle [Hz]: a multiple of 1/dt, at most "
+        "100000 (default the env's, 1000)",
     )  # fmt: skip
     p.add_argument(
         "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",

@@ -31,7 +31,7 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="run directory (from lanekeep train)")
-    p.add_argument("--v", type=float, default=40.0, help="speed v [m/s], > 0 (default 40)")
+    p.add_argument("--v", type=float, default=40.0, help="speed v [m/s] in [1, 150] (default 40)")
     p.add_argument(
         "--mu",
         type=float,
@@ -46,8 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HZ",
         type=float,
         default=10.0,
-        help="actuator -3 dB bandwidth [Hz] > 0 of the plant point: trim offset, validity and "
-        "the exported loop (default 10; --bandwidth-hz is the same option)",
+        help="actuator -3 dB bandwidth [Hz] in [1, 50] of the plant point: trim offset, validity "
+        "and the exported loop (default 10; --bandwidth-hz is the same option)",
     )
     p.add_argument(
         "--at",
@@ -80,6 +80,9 @@ def _write_atomic(path: Path, text: str) -> None:
         raise FileNotFoundError(f"--out: directory {path.parent} does not exist")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 -> what open() would have made
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)

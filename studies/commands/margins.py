@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--excitation", type=float_list, default=[0.01, 1.0],
         help="curvature pulse amplitudes as fractions of the nominal step 0.2 g / v^2, "
-        "each > 0 (default 0.01,1)",
+        "each in (0, 2 v^2] (the env's curvature range; default 0.01,1)",
     )  # fmt: skip
     p.add_argument("--limits", action="store_true",
                    help="keep the env's steering-angle and steering-rate limits")  # fmt: skip

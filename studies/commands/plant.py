@@ -15,7 +15,7 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--v", type=float, default=40.0, help="speed v [m/s], > 0 (default 40)")
+    p.add_argument("--v", type=float, default=40.0, help="speed v [m/s] in [1, 150] (default 40)")
     p.add_argument("--mu", type=float, default=1.0, help="road adhesion in [0.05, 1] (default 1)")
     p.add_argument(
         "--d-s",

@@ -24,7 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--scenario", default=None, help="env scenario: train (default), nominal, extreme"
     )
     p.add_argument("--preset", default=None, help="hyperparameter preset (default small)")
-    p.add_argument("--steps", type=int, default=None, help="total env steps (default: preset's)")
+    p.add_argument(
+        "--steps", type=int, default=None,
+        help="total env steps (default: preset's); SB3 collects whole rollouts (PPO: n_steps "
+        "x n_envs), so training may go on to the end of the last one (a note says so)",
+    )  # fmt: skip
     p.add_argument(
         "--seed", type=int, default=None,
         help="seed of every random draw (default 0); -1 draws one and prints it"
@@ -43,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument(
         "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
-        help="override env kwargs, e.g. v:40 history:4",
+        help="override env kwargs (scenario fields), e.g. v_range:[40,40] history:4",
     )  # fmt: skip
     p.add_argument(
         "--eval-episodes", type=int, default=None, help="episodes per evaluation (default 5)"
