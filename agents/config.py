@@ -145,8 +145,8 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "max_grad_norm": (0.0, math.inf, False, False),
     "target_kl": (0.0, math.inf, False, False),
     "sde_sample_freq": (-1.0, math.inf, True, True),
-    "n_steps": (2.0, math.inf, True, True),
-    "batch_size": (2.0, math.inf, True, True),
+    "n_steps": (1.0, math.inf, True, True),  # PPO: SB3 checks n_steps x n_envs > 1
+    "batch_size": (1.0, math.inf, True, True),  # PPO: SB3 checks > 1
     "n_epochs": (1.0, math.inf, True, True),
     "buffer_size": (1.0, math.inf, True, True),
     "learning_starts": (0.0, math.inf, True, True),
@@ -158,27 +158,33 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
 
 
 def _check_hyperparam_values(hyperparams: dict[str, Any], where: str = "") -> None:
-    """Every number of ``hyperparams`` (nested ones included) finite, and those of
-    :data:`HYPERPARAM_RANGES` in their range; a ``ValueError`` naming the key."""
+    """Every number of ``hyperparams`` (in nested mappings and lists too) finite, and those
+    of :data:`HYPERPARAM_RANGES` in their range (integers given as integers, not 1e3); a
+    ``ValueError`` naming the key."""
     for key, value in hyperparams.items():
         name = f"{where}{key}"
         if isinstance(value, dict):
             _check_hyperparam_values(value, f"{name}.")
             continue
+        if isinstance(value, (list, tuple)):
+            _check_hyperparam_values(dict(enumerate(value)), f"{name}.")
+            continue
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            continue  # names, lists, schedules: SB3 checks them
+            continue  # names, schedules: SB3 checks them
         if not math.isfinite(value):
-            raise ValueError(f"--params: {name} must be finite, got {value!r}")
+            raise ValueError(f"hyperparameter {name} (--params or preset) must be finite, "
+                             f"got {value!r}")  # fmt: skip
         if where or key not in HYPERPARAM_RANGES:
             continue
         lo, hi, lo_in, integer = HYPERPARAM_RANGES[key]
         ok = (value >= lo if lo_in else value > lo) and value <= hi
-        if integer and value != int(value):
+        if integer and not isinstance(value, int):
             ok = False
         if not ok:
             kind = "an integer" if integer else "a number"
             rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi < math.inf else ')'}"
-            raise ValueError(f"--params: {name} must be {kind} in {rng}, got {value!r}")
+            raise ValueError(f"hyperparameter {name} (--params or preset) must be {kind} in "
+                             f"{rng}, got {value!r}")  # fmt: skip
 
 
 def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:

@@ -16,12 +16,11 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
-import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["DirectoryLocked", "lock_path", "locked"]
+__all__ = ["DirectoryLocked", "lock_path", "locked", "remove_empty_parents"]
 
 
 class DirectoryLocked(ValueError):
@@ -32,6 +31,22 @@ def lock_path(directory: str | Path) -> Path:
     """The lock file of ``directory``: ``<parent>/.<name>.lock``."""
     directory = Path(directory).absolute()
     return directory.with_name(f".{directory.name}.lock")
+
+
+def remove_empty_parents(path: Path, top: Path | None) -> None:
+    """Remove the directories from ``path``'s parent up to ``top`` (the outermost one a call
+    made) while they are empty: another writer may have started a run in one of them
+    meanwhile, which stays."""
+    if top is None:
+        return
+    top = Path(top).absolute()
+    for p in Path(path).absolute().parents:
+        if top != p and top not in p.parents:
+            break
+        try:
+            p.rmdir()
+        except OSError:
+            break
 
 
 @contextmanager
@@ -67,8 +82,7 @@ def locked(directory: str | Path, what: str = "--out") -> Iterator[None]:
             os.ftruncate(fd, 0)
             if not Path(directory).exists():  # nothing was written: leave no trace either
                 path.unlink(missing_ok=True)
-                if created is not None:
-                    shutil.rmtree(created, ignore_errors=True)
+                remove_empty_parents(path, created)
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)

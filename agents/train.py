@@ -36,6 +36,7 @@ from .run_dir import (
     make_env,
     make_training_env,
 )
+from .run_lock import locked, remove_empty_parents
 
 __all__ = ["TrainResult", "train"]
 
@@ -206,7 +207,7 @@ class TrainResult:
     trained: bool = True
 
 
-def _plot_curve(run_dir: Path, pass_limit_m: float) -> None:
+def _plot_curve(run_dir: Path, pass_limit_m: float | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -223,15 +224,17 @@ def _plot_curve(run_dir: Path, pass_limit_m: float) -> None:
     if ev.size:
         ax_r.plot(ev["steps"], ev["mean_reward"], "o-", label="evaluation (fixed seeds), mean")
         ax_p.plot(ev["steps"], ev["max_peak_dy_S_m"], "o-", label="evaluation, max over episodes")
-    label = f"pass limit {pass_limit_m:g} m (the evaluation's)"
-    ax_p.axhline(pass_limit_m, color="k", ls="--", lw=1, label=label)
+    if pass_limit_m is not None:
+        label = f"pass limit {pass_limit_m:g} m (the evaluation's)"
+        ax_p.axhline(pass_limit_m, color="k", ls="--", lw=1, label=label)
     ax_r.set_ylabel("episode reward [-]")
     ax_p.set_ylabel("peak |Δy_S| [m]")
     ax_p.set_xlabel("environment steps")
     ax_p.set_yscale("log")
     for ax in (ax_r, ax_p):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a run too short for an episode has none
+            ax.legend(fontsize=8)
     fig.suptitle(f"Training curve: {run_dir.name}")
     fig.tight_layout()
     fig.savefig(run_dir / "training_curve.png", dpi=100)
@@ -362,34 +365,40 @@ def train(
     """
     from studies.output import check_writable
 
-    from .run_lock import locked
-
     check_writable(out)
     out = Path(out)
-    created = None if resume else _first_missing(out)  # what a new run makes
     with locked(out):
+        new = not resume and not out.exists()  # with the lock held: this call makes the run
+        top = _first_missing(out) if new else None
         try:
             return _train(
                 cfg, out, resume=resume, progress=progress, args=args, command=command,
                 extra_callbacks=extra_callbacks,
             )  # fmt: skip
         except Exception as exc:
-            kept = created is not None and created.exists() and latest_checkpoint(out) is not None
-            if created is not None and not kept:  # a new run that failed before a checkpoint
-                shutil.rmtree(created, ignore_errors=True)
+            kept = not new or not out.exists() or _has_results(out)
+            if not kept:  # a new run that failed before its first checkpoint or model
+                shutil.rmtree(out, ignore_errors=True)
+                remove_empty_parents(out, top)
             diverged = _divergence(exc)
             if diverged is None:
                 raise
-            where = (f"{out} keeps its checkpoints" if kept else f"{out} was removed"
-                     ) if created is not None else f"{out} keeps its last checkpoints"  # fmt: skip
+            where = f"{out} was removed" if not kept else f"{out} keeps its checkpoints"
             raise ValueError(f"{diverged} ({where})") from None
+
+
+def _has_results(out: Path) -> bool:
+    """Whether a run directory holds something to resume or use: a checkpoint or a model."""
+    return latest_checkpoint(out) is not None or (out / "model.zip").exists()
 
 
 def _steps_per_collection(model) -> int | None:
     """Env steps that SB3's ``learn`` collects between its checks of the step budget: a
     rollout of ``n_steps`` per env (on-policy), or ``train_freq`` steps of every env
     (off-policy, counted in steps); None if counted in episodes."""
-    if hasattr(model, "n_steps"):
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    if isinstance(model, OnPolicyAlgorithm):
         return int(model.n_steps) * int(model.n_envs)
     freq = getattr(model, "train_freq", None)
     if freq is not None and getattr(freq.unit, "value", None) == "step":
@@ -398,7 +407,9 @@ def _steps_per_collection(model) -> int | None:
 
 
 def _block_text(model) -> str:
-    if hasattr(model, "n_steps"):
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    if isinstance(model, OnPolicyAlgorithm):
         return f"whole rollouts of n_steps {model.n_steps} x {model.n_envs} envs"
     return f"train_freq {model.train_freq.frequency} x {model.n_envs} envs"
 
@@ -411,6 +422,9 @@ def _divergence(exc: BaseException) -> str | None:
     if isinstance(exc, ValueError) and text.startswith("Expected parameter") and (
             "invalid values" in text):  # fmt: skip
         return ("training diverged: the policy's action distribution became NaN (try a lower "
+                "learning_rate or other --params)")  # fmt: skip
+    if isinstance(exc, ValueError) and text.startswith("action must be finite"):  # TD3
+        return ("training diverged: the policy's actions became NaN or infinite (try a lower "
                 "learning_rate or other --params)")  # fmt: skip
     return None
 
@@ -528,8 +542,7 @@ def _train(
             tmp.rename(out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
-            if created is not None and created != out:
-                shutil.rmtree(created, ignore_errors=True)
+            remove_empty_parents(out, created)
             raise
 
     model.set_logger(
@@ -599,7 +612,11 @@ def _train(
         (out / "best").mkdir(exist_ok=True)
         shutil.copy2(out / "model.zip", out / "best" / "model.zip")
         shutil.copy2(out / "vecnormalize.pkl", out / "best" / "vecnormalize.pkl")
-    _plot_curve(out, evaluator.pass_limit_m())
+    try:
+        limit = evaluator.pass_limit_m()
+    except ValueError:  # the evaluation's scenario states no pass limit: no line
+        limit = None
+    _plot_curve(out, limit)
     summary = {
         "algo": cfg.algo, "scenario": cfg.scenario, "preset": cfg.preset, "seed": cfg.seed,
         "steps": int(model.num_timesteps), "n_envs": cfg.n_envs, "vec_env": cfg.vec_env,

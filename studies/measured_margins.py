@@ -468,11 +468,14 @@ def check_excitation(excitation: float, v: float) -> float:
     from lanekeep_env.env import OPTION_RANGES
 
     e = check_positive("excitation (fraction of the nominal step)", excitation)
-    hi = OPTION_RANGES["rho"][1]
-    if e * REQUIREMENTS.rho_ref_max(v) > hi:
-        e_max = hi / REQUIREMENTS.rho_ref_max(v)
+    hi, step = OPTION_RANGES["rho"][1], REQUIREMENTS.rho_ref_max(v)
+    if e * step > hi:
+        e_max = hi / step
+        while e_max * step > hi:  # the largest excitation whose pulse the env accepts
+            e_max = math.nextafter(e_max, 0.0)
+        shown = f"{e_max:.6g}" if float(f"{e_max:.6g}") <= e_max else repr(e_max)
         raise ValueError(
-            f"excitation (fraction of the nominal step) must lie in (0, {e_max:.6g}] at "
+            f"excitation (fraction of the nominal step) must lie in (0, {shown}] at "
             f"v = {v:g} m/s (a curvature pulse of at most {hi:.4g} 1/m), got {excitation!r}"
         )
     return e

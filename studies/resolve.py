@@ -51,9 +51,10 @@ def resolve_controller(spec: str) -> Controller:
     from classical.registry import get_controller, list_controllers
 
     if spec not in list_controllers() and (os.sep in spec or os.path.exists(spec)):
+        what = "not a run directory" if os.path.exists(spec) else "no such run directory"
         raise ValueError(
-            f"CONTROLLER {spec!r}: no such run directory (and not a registered controller "
-            "name; see `lanekeep controllers`)"
+            f"CONTROLLER {spec!r}: {what} (and not a registered controller name; see "
+            "`lanekeep controllers`)"
         )
     return get_controller(spec)
 

@@ -121,7 +121,7 @@ def run_sweep(
     spec = load_spec(spec_path)
     out = check_writable(out).absolute()
     session = ray_session(workers, address) if backend == "ray" else contextlib.nullcontext()
-    with session, locked(out, "--out"):  # Ray first: an unreachable cluster leaves no DIR
+    with locked(out, "--out"), session:  # Ray before DIR: an unreachable cluster leaves none
         _prepare(out, spec)
         cells = spec.cells()
         skipped = [c.id for c in cells if cell_status(out, spec, c) == "done"]

@@ -307,8 +307,8 @@ def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: 
 def ray_session(workers: int, address: str | None = None) -> Iterator[None]:
     """Ray for a sweep: connected to the cluster at ``address``, else a new local Ray
     instance with ``workers`` CPUs; shut down at the end if this call started it. Entered
-    before the sweep directory is made, so that a cluster that cannot be reached leaves
-    nothing behind (a ``ValueError`` naming ``--address``)."""
+    (after the lock) before the sweep directory is made, so that a cluster that cannot be
+    reached leaves nothing behind (a ``ValueError`` naming ``--address``)."""
     try:
         import ray
     except ImportError:

@@ -278,7 +278,12 @@ def test_cli_linearize_writes_json(pd_policy, tmp_path, capsys):
 
     run = save_run(pd_policy, tmp_path / "run")
     out = tmp_path / "lin.json"
-    assert main(["linearize", str(run), "--v", "40", "--out", str(out)]) == 0
+    umask = os.umask(0o027)  # a umask that tells 0600 (mkstemp's) from open()'s 0640
+    try:
+        assert main(["linearize", str(run), "--v", "40", "--out", str(out)]) == 0
+    finally:
+        os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o640
     text = capsys.readouterr().out
     assert "trim" in text and "Jacobian vs FD" in text
     d = json.loads(out.read_text())
@@ -286,9 +291,6 @@ def test_cli_linearize_writes_json(pd_policy, tmp_path, capsys):
     np.testing.assert_allclose(np.array(d["D"]), ref.controller.D)
     assert d["inputs"] == ["dy_S", "rho_ref"] and d["outputs"] == ["delta"] and d["dt"] == DT
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lin.json", "run"]
-    umask = os.umask(0)
-    os.umask(umask)
-    assert out.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() makes it, not 0600
     assert main(["linearize", str(run), "--v", "0"]) == 2
     assert "v (speed)" in capsys.readouterr().err
     assert main(["linearize", str(tmp_path / "nope")]) == 2

@@ -413,3 +413,59 @@ def test_failed_training_keeps_a_run_that_has_checkpoints(tmp_path: Path) -> Non
     assert latest_checkpoint(out)[0] == 512  # resumable
     res = train(_ppo_config(1024, 256), out, resume=True, progress=False)
     assert res.summary["steps"] == 1024
+
+
+def test_a_failed_new_run_removes_only_itself(tmp_path: Path, monkeypatch) -> None:
+    """The parent a failed run made is removed only while it is empty: a run another process
+    started in it meanwhile stays, checkpoints and all."""
+    import agents.train as tr
+
+    def fail_after_a_sibling(cfg, out, **kw):
+        out.mkdir(parents=True)
+        (out / "config.yml").write_text("partial")
+        sibling = out.parent / "run2" / "checkpoints"
+        sibling.mkdir(parents=True)
+        (sibling / "model_5000_steps.zip").write_text("theirs")
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(tr, "_train", fail_after_a_sibling)
+    with pytest.raises(RuntimeError, match="boom"):
+        train(_ppo_config(256, 256), tmp_path / "exp" / "run1", progress=False)
+    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["run2"]
+    assert (tmp_path / "exp" / "run2" / "checkpoints" / "model_5000_steps.zip").is_file()
+
+
+def test_a_failure_after_the_model_is_written_keeps_the_run(tmp_path: Path, monkeypatch) -> None:
+    """A run shorter than eval_freq has no checkpoint; a failure after its model.zip is
+    written (here: the training curve) keeps the trained model."""
+    import agents.train as tr
+
+    def no_plot(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(tr, "_plot_curve", no_plot)
+    out = tmp_path / "run"
+    with pytest.raises(OSError, match="No space"):
+        train(_ppo_config(256, 5000), out, progress=False)
+    assert (out / "model.zip").is_file() and latest_checkpoint(out) is None
+
+
+def test_a_scenario_without_pass_limit_trains_and_plots_no_limit(tmp_path: Path) -> None:
+    cfg = _ppo_config(256, 5000)
+    cfg.env["dy_limit_m"] = None
+    res = train(cfg, tmp_path / "run", progress=False)
+    assert res.summary["steps"] == 256 and (tmp_path / "run" / "training_curve.png").is_file()
+
+
+def test_off_policy_rounding_note_counts_train_freq(tmp_path: Path, capsys) -> None:
+    """SAC collects train_freq steps of every env at a time: 5 x 3 envs = 15."""
+    cfg = resolve_config(
+        algo="sac", scenario="nominal", preset="small", steps=100, seed=1, n_envs=3,
+        params={"learning_starts": 50, "train_freq": 5, "policy_kwargs": {"net_arch": [8]}},
+        env_kwargs={"episode_steps": 100, "event_time_range": [0.5, 1.5]},
+        eval_episodes=1, eval_freq=5000,
+    )  # fmt: skip
+    res = train(cfg, tmp_path / "sac", progress=False)
+    err = capsys.readouterr().err
+    assert "collects 15 env steps at a time (train_freq 5 x 3 envs)" in err, err
+    assert "trains to 105 steps" in err and res.summary["steps"] == 105

@@ -32,6 +32,10 @@ def test_resolve_merges_preset_and_overrides() -> None:
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 
+#: The message of a hyperparameter value check: name, then what it must be.
+HP = r"hyperparameter {} \(--params or preset\) must be {}"
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
@@ -45,16 +49,21 @@ def test_resolve_merges_preset_and_overrides() -> None:
         ({"seed": -5}, "--seed"),
         ({"n_envs": 16385}, "--n-envs must be at most 16384"),
         # values SB3 takes without a word (or fails on halfway through training)
-        ({"params": {"gamma": 1.5}}, r"gamma must be a number in \[0, 1\], got 1.5"),
-        ({"params": {"gae_lambda": -0.1}}, r"gae_lambda must be a number in \[0, 1\]"),
-        ({"params": {"learning_rate": 0}}, r"learning_rate must be a number in \(0, inf\)"),
+        ({"params": {"gamma": 1.5}}, HP.format("gamma", r"a number in \[0, 1\], got 1.5")),
+        ({"params": {"gae_lambda": -0.1}}, HP.format("gae_lambda", r"a number in \[0, 1\]")),
+        ({"params": {"learning_rate": 0}}, HP.format("learning_rate", r"a number in \(0, inf\)")),
         ({"params": {"clip_range": -1}}, "clip_range"),
-        ({"params": {"n_epochs": 0}}, r"n_epochs must be an integer in \[1, inf\)"),
-        ({"params": {"batch_size": 64.5}}, "batch_size must be an integer"),
-        ({"params": {"ent_coef": float("nan")}}, "ent_coef must be finite"),
+        ({"params": {"n_epochs": 0}}, HP.format("n_epochs", r"an integer in \[1, inf\)")),
+        ({"params": {"n_epochs": 1e1}}, HP.format("n_epochs", r"an integer .*, got 10.0")),
+        ({"params": {"batch_size": 64.5}}, HP.format("batch_size", "an integer")),
+        ({"params": {"ent_coef": float("nan")}}, HP.format("ent_coef", "finite")),
         (
             {"params": {"policy_kwargs": {"log_std_init": float("inf")}}},
-            "policy_kwargs.log_std_init must be finite",
+            HP.format(r"policy_kwargs\.log_std_init", "finite"),
+        ),
+        (
+            {"params": {"policy_kwargs": {"net_arch": [64, float("nan")]}}},
+            HP.format(r"policy_kwargs\.net_arch\.1", "finite"),
         ),
     ],
 )

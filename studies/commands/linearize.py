@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 import os
-import tempfile
+import secrets
 from pathlib import Path
 
 HELP = "linearize a trained policy at the lane centre and write its LTI controller as JSON"
@@ -78,11 +78,9 @@ def _write_atomic(path: Path, text: str) -> None:
     path = Path(path)
     if path.parent and not path.parent.exists():
         raise FileNotFoundError(f"--out: directory {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 -> what open() would have made
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)
