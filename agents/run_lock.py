@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["DirectoryLocked", "lock_path", "locked", "remove_empty_parents"]
+__all__ = ["DirectoryLocked", "lock_path", "locked"]
 
 
 class DirectoryLocked(ValueError):
@@ -33,7 +33,7 @@ def lock_path(directory: str | Path) -> Path:
     return directory.with_name(f".{directory.name}.lock")
 
 
-def remove_empty_parents(path: Path, top: Path | None) -> None:
+def _remove_empty_parents(path: Path, top: Path | None) -> None:
     """Remove the directories from ``path``'s parent up to ``top`` (the outermost one a call
     made) while they are empty: another writer may have started a run in one of them
     meanwhile, which stays."""
@@ -82,7 +82,7 @@ def locked(directory: str | Path, what: str = "--out") -> Iterator[None]:
             os.ftruncate(fd, 0)
             if not Path(directory).exists():  # nothing was written: leave no trace either
                 path.unlink(missing_ok=True)
-                remove_empty_parents(path, created)
+                _remove_empty_parents(path, created)
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)

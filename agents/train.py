@@ -36,7 +36,7 @@ from .run_dir import (
     make_env,
     make_training_env,
 )
-from .run_lock import locked, remove_empty_parents
+from .run_lock import locked
 
 __all__ = ["TrainResult", "train"]
 
@@ -247,16 +247,6 @@ def _write_yaml(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
-def _first_missing(path: Path) -> Path | None:
-    """The outermost ancestor of ``path`` (or itself) that does not exist yet, or None."""
-    missing = None
-    for p in [path, *path.parents]:
-        if p.exists():
-            break
-        missing = p
-    return missing
-
-
 def _observed(cfg: TrainConfig) -> tuple[str, ...]:
     """The signals the training env observes (its scenario with the env kwargs)."""
     from lanekeep_env.scenarios import get_scenario
@@ -369,21 +359,21 @@ def train(
     out = Path(out)
     with locked(out):
         new = not resume and not out.exists()  # with the lock held: this call makes the run
-        top = _first_missing(out) if new else None
         try:
             return _train(
                 cfg, out, resume=resume, progress=progress, args=args, command=command,
                 extra_callbacks=extra_callbacks,
             )  # fmt: skip
         except Exception as exc:
-            kept = not new or not out.exists() or _has_results(out)
-            if not kept:  # a new run that failed before its first checkpoint or model
+            # a new run that failed before its first checkpoint or model: removed (the
+            # parents made for it go with the lock, while they are empty)
+            removed = new and out.exists() and not _has_results(out)
+            if removed:
                 shutil.rmtree(out, ignore_errors=True)
-                remove_empty_parents(out, top)
             diverged = _divergence(exc)
             if diverged is None:
                 raise
-            where = f"{out} was removed" if not kept else f"{out} keeps its checkpoints"
+            where = f"{out} was removed" if removed else f"{out} keeps its checkpoints"
             raise ValueError(f"{diverged} ({where})") from None
 
 
@@ -392,26 +382,19 @@ def _has_results(out: Path) -> bool:
     return latest_checkpoint(out) is not None or (out / "model.zip").exists()
 
 
-def _steps_per_collection(model) -> int | None:
-    """Env steps that SB3's ``learn`` collects between its checks of the step budget: a
-    rollout of ``n_steps`` per env (on-policy), or ``train_freq`` steps of every env
-    (off-policy, counted in steps); None if counted in episodes."""
+def _steps_per_collection(model) -> tuple[int, str] | None:
+    """Env steps that SB3's ``learn`` collects between its checks of the step budget, and
+    what they are: a rollout of ``n_steps`` per env (on-policy), or ``train_freq`` steps of
+    every env (off-policy, counted in steps); None if counted in episodes."""
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+    n = int(model.n_envs)
     if isinstance(model, OnPolicyAlgorithm):
-        return int(model.n_steps) * int(model.n_envs)
+        return int(model.n_steps) * n, f"whole rollouts of n_steps {model.n_steps} x {n} envs"
     freq = getattr(model, "train_freq", None)
     if freq is not None and getattr(freq.unit, "value", None) == "step":
-        return int(freq.frequency) * int(model.n_envs)
+        return int(freq.frequency) * n, f"train_freq {freq.frequency} x {n} envs"
     return None
-
-
-def _block_text(model) -> str:
-    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-
-    if isinstance(model, OnPolicyAlgorithm):
-        return f"whole rollouts of n_steps {model.n_steps} x {model.n_envs} envs"
-    return f"train_freq {model.train_freq.frequency} x {model.n_envs} envs"
 
 
 def _divergence(exc: BaseException) -> str | None:
@@ -530,7 +513,6 @@ def _train(
                 file=sys.stderr,
             )
     else:
-        created = _first_missing(out)
         tmp = out.with_name(f".{out.name}.partial")
         try:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -541,8 +523,7 @@ def _train(
             (tmp / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
             tmp.rename(out)
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            remove_empty_parents(out, created)
+            shutil.rmtree(tmp, ignore_errors=True)  # the parents the lock made: locked() removes
             raise
 
     model.set_logger(
@@ -574,10 +555,10 @@ def _train(
     callbacks.insert(0, stopper)
 
     remaining = cfg.steps - int(model.num_timesteps)
-    block = _steps_per_collection(model)
+    block, what = _steps_per_collection(model) or (0, "")
     if remaining > 0 and block and remaining % block:
         total = int(model.num_timesteps) + -(-remaining // block) * block
-        print(f"note: {cfg.algo} collects {block} env steps at a time ({_block_text(model)}): "
+        print(f"note: {cfg.algo} collects {block} env steps at a time ({what}): "
               f"it trains to {total} steps, not --steps {cfg.steps}", file=sys.stderr)  # fmt: skip
     if remaining <= 0:  # the newest checkpoint already reached --steps: only finish the run
         evaluator.init_callback(model)
