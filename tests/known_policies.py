@@ -20,7 +20,7 @@ from agents.run_dir import make_env
 from lanekeep_env.observation import ObservationBuilder
 from lanekeep_env.params import check_positive
 
-__all__ = ["reference_policy", "save_run"]
+__all__ = ["float32_resolution", "reference_policy", "save_run"]
 
 
 def reference_policy(
@@ -110,6 +110,25 @@ def reference_policy(
         dt=float(u.dt),
         config=cfg,
     )
+
+
+def float32_resolution(policy, weights: Mapping[str, float]) -> float:
+    """Relative float32 resolution of a known law's command where its ``dy_S`` entries
+    cancel (a steady state, or a response slower than the sample time: dy_S[k] ~ dy_S[k-1]).
+
+    The network computes ``w . o + bias`` in float32 from float32 observations: the dot
+    product errs by at most gamma_m sum |w_i o_i| (m = entries + 1, gamma_m ~ m u,
+    u = 2^-24) and the observations' own rounding adds u sum |w_i o_i|. Where the ``dy_S``
+    weights cancel, sum |w_i o_i| is ``C = sum |w_dy| / |sum w_dy|`` times the command
+    (129 for the PD law ``-0.5078125, 0.5`` of the tests), so the command, and a
+    displacement solved from it, is resolved to ``(m + 1) u C`` relative; an activation
+    and the output layer add an ulp each, below that.
+    """
+    names = list(policy.builder.names)
+    w_dy = [float(weights.get(nm, 0.0)) for nm in names if nm.startswith("dy_S[")]
+    C = sum(abs(x) for x in w_dy) / abs(sum(w_dy))
+    m = len(names) + 1
+    return (m + 1) * 2.0**-24 * C
 
 
 def save_run(policy, out: Path) -> Path:

@@ -184,7 +184,10 @@ def test_bandwidth_vs_ct_bandwidth():
     K = ct.ss([], [], [], [[-0.03]], inputs=["dy_S"], outputs=["delta"])
     cl = ct.interconnect([P, K], inplist=["rho_ref"], outlist=["ay_S"], check_unused=False)
     Ta = ct.tf(cl) / v**2
-    assert abs(ct.dcgain(Ta)) == pytest.approx(1.0, rel=1e-9)
+    # the DC gain of the state space (one solve; the transfer function's polynomial
+    # coefficients carry slycot's conversion error instead): n eps cond(A) relative
+    dc_tol = 10 * cl.nstates * np.finfo(float).eps * np.linalg.cond(cl.A)
+    assert abs(float(np.squeeze(ct.dcgain(cl)))) / v**2 == pytest.approx(1.0, rel=dc_tol)
     assert p.bandwidth_hz == pytest.approx(ct.bandwidth(Ta) / (2 * math.pi), rel=1e-4)
 
 

@@ -9,7 +9,7 @@ import os
 import control as ct
 import numpy as np
 import pytest
-from known_policies import reference_policy, save_run
+from known_policies import float32_resolution, reference_policy, save_run
 
 from agents.config import resolve_config
 from agents.linearize import Linearization, closed_loop, discrete_plant, linearize
@@ -221,7 +221,8 @@ def test_biased_policy_trim_and_offset():
     kp = -(_gain(p, "dy_S[k]") + _gain(p, "dy_S[k-1]"))
     assert o.offset_dy_S == pytest.approx(trim / kp, rel=1e-9)
     assert o.offset_formula == pytest.approx(trim / kp, rel=1e-9)
-    assert o.offset_policy == pytest.approx(trim / kp, rel=1e-5)
+    # the float32 policy's own offset (brentq on it): resolved to (m + 1) u C
+    assert o.offset_policy == pytest.approx(trim / kp, rel=float32_resolution(p, W_PD))
     # the real policy in the env settles at that offset
     r = policy_step_response(p, 0.0, V, duration=25.0)
     assert r["dy_S"][-1] == pytest.approx(trim / kp, rel=1e-4)
@@ -321,7 +322,7 @@ def test_offset_formula_passes_the_trim_through_the_command_history():
     assert o.stable and not o.integral_action
     assert o.offset_dy_S == pytest.approx(dy, rel=1e-9)
     assert o.offset_formula == pytest.approx(dy, rel=1e-9)
-    assert o.offset_policy == pytest.approx(dy, rel=1e-5)
+    assert o.offset_policy == pytest.approx(dy, rel=float32_resolution(p, W_PD))  # as above
 
 
 def test_cli_linearize_at_equilibrium(tmp_path, capsys):

@@ -41,6 +41,10 @@ from studies.loop_export import (
 )
 from studies.resolve import controller_geometry, resolve_controller
 
+#: on one xdist worker with the other tests that build the gain-scheduled designs (vla1-3,
+#: zeromod): their schedules are tuned once per process (classical.designs.schedule), ~5 s each
+pytestmark = pytest.mark.xdist_group("gain_schedules")
+
 #: The audit's AuditSettings.epsw [rad/s]: crossings below it (the double integrator's at
 #: omega -> 0) are not margins.
 EPSW = 1e-4
@@ -182,26 +186,51 @@ def test_classical_margins_with_python_control_alone(tmp_path, name, v, mu, hz):
     _assert_margins_match(_margins_python_control(d), _point_dict(p))
 
 
-def test_plain_margins_of_discrete_loop_report_spurious_crossings():
-    """Why the w-plane form: ct.stability_margins on the discrete L itself (0.10.2, its
-    default method) works on a transfer function in z that is wrong at low frequencies and
-    reports crossings below 0.2 rad/s that the loop does not have."""
+def _gain_crossovers_by_evaluation(d: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Every gain crossover of the discrete loop of ``d`` in (EPSW, pi/dt) and its phase
+    margin [deg], from L(e^{j omega dt}) = C (zI - A)^-1 B + D evaluated with numpy alone
+    (no margin routine): sign changes of log|L| on a 20 000-point log grid, each refined by
+    ``brentq`` to 1e-14 rad/s."""
+    from scipy.optimize import brentq
+
+    A, B, C, D = (np.asarray(d[k], dtype=float) for k in ("A", "B", "C", "D"))
+    dt = float(d["dt"])
+    n = A.shape[0]
+
+    def L(w: float) -> complex:
+        z = np.exp(1j * w * dt)
+        return complex((C @ np.linalg.solve(z * np.eye(n) - A, B) + D)[0, 0])
+
+    def log_mag(w: float) -> float:
+        return math.log(abs(L(w)))
+
+    grid = np.geomspace(EPSW, math.pi / dt * (1 - 1e-6), 20000)
+    f = np.array([log_mag(w) for w in grid])
+    idx = np.flatnonzero(np.sign(f[:-1]) != np.sign(f[1:]))
+    wgc = np.array([brentq(log_mag, grid[i], grid[i + 1], xtol=1e-14) for i in idx])
+    pm = np.array([math.degrees(np.angle(-L(w))) for w in wgc])  # 180 deg + arg L, wrapped
+    return wgc, pm
+
+
+def test_discrete_loop_margin_equals_direct_evaluation_of_the_loop():
+    """The audit's phase margin and gain crossover of a discrete loop (frd method on its
+    grid) against L(e^{j omega dt}) of the exported loop evaluated directly, and the w-plane
+    form's (the exported route for python-control's polynomial method) against both. The
+    loop has a single gain crossover above EPSW: a spurious low-frequency crossing, which
+    the polynomial method in z reports for loops like this one, would fail the count.
+    Tolerances as in the module docstring: the audit's crossing is interpolated on its grid,
+    the direct one exact to brentq's 1e-14 rad/s."""
     c = get_controller("case2")
     d = loop_json(c, 40.0, 0.5, 5.0)
     p = audit_point(c, 40.0, 0.5, 5.0, geometry=controller_geometry(c))
-    L = ct.ss(d["A"], d["B"], d["C"], d["D"], d["dt"])
-    with pytest.warns(UserWarning, match="frd"):
-        _gm, pm, *_ = ct.stability_margins(L)
-    assert abs(pm - p.phase_margin_deg) > 10.0  # measured: 0.001 deg vs 27.87 deg
-    with pytest.warns(UserWarning, match="frd"):
-        *_, wgc, _wms = ct.stability_margins(L, returnall=True)
-    spurious = np.asarray(wgc)[(np.asarray(wgc) > EPSW) & (np.asarray(wgc) < 0.2)]
-    assert len(spurious) > 0
-    # the loop has a single gain crossover, at the audit's frequency
-    assert p.crossover_hz * 2 * math.pi > 1.0
-    assert _margins_python_control(d)["crossover_rad_s"] == pytest.approx(
-        2 * math.pi * p.crossover_hz, rel=TOL_OMEGA_REL
-    )
+    wgc, pm = _gain_crossovers_by_evaluation(d)
+    assert len(wgc) == 1, wgc
+    assert wgc[0] > 1.0  # well above the double integrator's crossing at omega -> 0
+    assert wgc[0] == pytest.approx(2 * math.pi * p.crossover_hz, rel=TOL_OMEGA_REL)
+    assert pm[0] == pytest.approx(p.phase_margin_deg, abs=TOL_DB_DEG)
+    mine = _margins_python_control(d)
+    assert mine["crossover_rad_s"] == pytest.approx(wgc[0], rel=TOL_OMEGA_REL)
+    assert mine["phase_margin_deg"] == pytest.approx(pm[0], abs=TOL_DB_DEG)
 
 
 def test_continuous_idealization_has_no_w_plane():

@@ -140,8 +140,38 @@ def test_exactly_linear_policy_loss_equals_the_classical_controllers_audit():
     assert float(loss.detach()) == pytest.approx(float(from_audit), rel=0.01)
 
 
+def _rounding_noise(loss, param, idx, g: float, n: int = 7, step: float = 1e-12) -> float:
+    """Peak-to-peak spread of ``loss`` over ``n`` weights ``step`` apart around
+    ``param[idx]``, its linear part ``g * step`` removed: the loss's own rounding error (the
+    conditioning of its eigenvalues and frequency responses times float64 epsilon)."""
+    x0 = float(param.data[idx])
+    vals = []
+    for k in range(-(n // 2), n // 2 + 1):
+        param.data[idx] = x0 + k * step
+        vals.append(float(loss().detach()) - g * k * step)
+    param.data[idx] = x0
+    return float(np.ptp(vals))
+
+
+def _fd_with_tolerance(loss, param, idx, g: float, h: float = 1e-6) -> tuple[float, float]:
+    """A central difference of ``loss`` in ``param[idx]`` and the error it can have: the
+    rounding ``noise / h`` (:func:`_rounding_noise`) plus the discretization error by step
+    halving, ``max |fd(h) - fd(h/2)|, |fd(h) - fd(2h)|``."""
+    fd = _central_difference(loss, param, idx, h)
+    halving = max(abs(fd - _central_difference(loss, param, idx, s)) for s in (h / 2, 2 * h))
+    return fd, _rounding_noise(loss, param, idx, g) / h + halving
+
+
 def test_loss_gradient_equals_finite_differences(tanh_pd):
-    """d loss / d weight by autograd against central differences (float64 copy)."""
+    """d loss / d weight by autograd against central differences (float64 copy).
+
+    Tolerance, derived per weight: a central difference of step h is off by at most
+    ``noise / h`` from rounding (``noise``: the loss's measured rounding spread, about
+    1e-7 on a loss of ~400, i.e. 1e6 float64 epsilons) plus its discretization error,
+    estimated by step halving as ``max |fd(h) - fd(h/2)|, |fd(h) - fd(2h)|``: the loss is
+    only piecewise smooth at this scale (the interpolated crossings kink where they pass a
+    grid point), which the halving estimate measures (about 1e-5 relative for the action
+    weight, below 1e-6 for the others)."""
     pol = copy.copy(tanh_pd)
     model = copy.deepcopy(tanh_pd.model)
     model.policy.double()
@@ -165,9 +195,10 @@ def test_loss_gradient_equals_finite_differences(tanh_pd):
     checks.append((A, (0, 0)))
     for param, idx in checks:
         g = float(param.grad[idx])
-        fd = _central_difference(loss, param, idx)
+        fd, tol = _fd_with_tolerance(loss, param, idx, g)
         assert abs(fd) > 1e-6  # the weight matters
-        assert g == pytest.approx(fd, rel=1e-4, abs=1e-8), idx
+        assert abs(g - fd) <= tol, (idx, g, fd, tol)
+        assert tol < 0.01 * abs(g), (idx, tol)  # it resolves each gradient to 1 %
 
 
 @pytest.mark.parametrize("bias", [0.0, 0.2])
@@ -226,9 +257,9 @@ def test_step_action_penalty_and_its_gradient():
     w = model.policy.action_net.weight
     idx = (0, pol.builder.names.index("rho_ref[k]"))
     g = float(w.grad[idx])
-    fd = _central_difference(loss, w, idx)
+    fd, tol = _fd_with_tolerance(loss, w, idx, g)  # tolerance derived as in the test above
     assert abs(fd) > 1e-3
-    assert g == pytest.approx(fd, rel=1e-5)
+    assert abs(g - fd) <= tol and tol < 0.01 * abs(g), (g, fd, tol)
     skipped = loop_metrics(lm, _gain(pol), step_action=False)  # as the loss with weight 0
     assert all("step_action" not in m for m in skipped)
     assert float(loop_penalty(skipped, SPEC)[0].detach()) == pytest.approx(

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from known_policies import reference_policy
+from known_policies import float32_resolution, reference_policy
 
 from agents.linearize import discrete_plant, linearize
 from agents.validity import (
@@ -30,8 +30,11 @@ def test_linear_policy_env_equals_forced_response():
     # up to 1.5 x: |dy_S| < 1.5 m stays inside VecNormalize's clip (10 x 0.15 m)
     st = validity_study(p, lin, fractions=(0.01, 1.0, 1.5), max_fraction=1.5, n_samples=16)
     assert st.linear_stable and math.isinf(st.parting_fraction)
+    # the float32 network's resolution, through the loop's amplification X of a relative
+    # change of the law (agents.validity): deviation <= (1 + X) (m + 1) u C
+    tol = (1.0 + st.amplification.step_change) * float32_resolution(p, W_PD)
     for c in st.comparisons:
-        assert c.deviation < 1e-5, c  # float32 network
+        assert c.deviation < tol, (c, tol)
         assert not (c.angle_limit_active or c.rate_limit_active or c.terminated)
     assert st.spread.max_rel_deviation == 0.0
     assert "up to 1.5 x" in st.verdict()

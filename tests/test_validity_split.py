@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from known_policies import reference_policy
+from known_policies import float32_resolution, reference_policy
 from scipy.optimize import brentq
 
 from agents.linearize import Linearization, closed_loop, discrete_plant, linearize
@@ -87,8 +87,10 @@ def test_exactly_linear_policy_has_open_loop_fidelity_zero(bias):
         lin_inc = p.delta_max * ((r["obs"] - b["obs"]) @ w)
         bound = sum(_float32_bound(p, w, bias, x["obs"], x["obs"] @ w + bias) for x in (r, b))
         assert c.open_loop_deviation <= np.max(bound) / np.max(np.abs(lin_inc)), c
-        if bias == 0.0:  # then the baseline is o* itself and the bound is ~1e-7 relative
-            assert c.open_loop_deviation < 1e-5 and c.deviation < 1e-5, c
+        if bias == 0.0:  # then the baseline is o* itself: the float32 resolution of the law
+            res = float32_resolution(p, W_PD)  # (m + 1) u C, and through the loop (1 + X)
+            assert c.open_loop_deviation < res, (c, res)
+            assert c.deviation < (1.0 + st.amplification.step_change) * res, (c, res)
     assert math.isinf(st.open_loop_parting_fraction) and math.isinf(st.parting_fraction)
     assert st.case == "trustworthy" and "(case c)" in st.verdict()
     # the measure is not blind: the same observations against a 1 % stronger law give 1 %
@@ -340,16 +342,19 @@ def test_equilibrium_point_of_a_biased_tanh_law():
     lz = linearize(p, V)
     le = linearize(p, V, at="equilibrium")
     assert (lz.at, le.at) == ("zero", "equilibrium")
+    # the settled float32 policy resolves its equilibrium to (m + 1) u C (the PD pair
+    # cancels by C = 129; settle's 1e-6-per-step criterion stops well inside that band)
+    res = float32_resolution(p, W_PD)
     for lin in (lz, le):
         assert lin.jacobian_difference == pytest.approx((b / s) ** 2, rel=1e-4)
-        assert lin.equilibrium_dy == pytest.approx(dy, rel=1e-5)
-    assert le.point_dy == pytest.approx(dy, rel=1e-5) and lz.point_dy == 0.0
+        assert lin.equilibrium_dy == pytest.approx(dy, rel=res)
+    assert le.point_dy == pytest.approx(dy, rel=res) and lz.point_dy == 0.0
     assert abs(le.trim) < 1e-6 * p.delta_max and 0 < le.settle_time_s < 120
     np.testing.assert_allclose(le.jacobian, _w(p, W_PD) * (1 - (b / s) ** 2), rtol=1e-5)
     # the affine law through the equilibrium: its linear offset is that equilibrium
     assert le.offset.offset_dy_S == pytest.approx(dy, rel=1e-4)
     d = json.loads(le.dumps())
-    assert d["at"] == "equilibrium" and d["operating_point"]["dy_CG_m"] == pytest.approx(dy, 1e-5)
+    assert d["at"] == "equilibrium" and d["operating_point"]["dy_CG_m"] == pytest.approx(dy, res)
     back = Linearization.from_json(d)
     assert back.at == "equilibrium" and back.affine_trim == le.affine_trim
     np.testing.assert_array_equal(back.command_state, le.command_state)
