@@ -88,6 +88,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from lanekeep_env.blas import one_blas_thread
 from lanekeep_env.loop_analysis import build_closed_loop, dc_gain, is_stable
 from lanekeep_env.params import (
     ActuatorParams,
@@ -939,6 +940,7 @@ def _fd_check(policy, o_star: np.ndarray, J: np.ndarray, steps, copy_err: float)
     return JacobianCheck(steps, tuple(max_abs), tuple(rel), min(rel), copy_err)
 
 
+@one_blas_thread
 def linearize(
     policy,
     v: float,

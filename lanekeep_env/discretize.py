@@ -18,7 +18,7 @@ the outputs at the end of a step are ``y_{k+1} = C x_{k+1} = C Phi x_k + C Gamma
 the state and evaluates the outputs.
 
 Matrices are cached in a bounded module-level :func:`functools.lru_cache`, keyed on values
-rounded to 12 decimals.
+rounded to 12 decimals, and computed on one BLAS thread (:mod:`lanekeep_env.blas`).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ import functools
 import numpy as np
 import scipy.linalg
 
+from .blas import one_blas_thread
 from .params import ActuatorParams, SensorGeometry, VehicleParams
 from .plant import PLANT_OUTPUTS, PLANT_STATES, lateral_plant_matrices
 
@@ -76,6 +77,7 @@ def discretize_zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray,
 
 
 @functools.lru_cache(maxsize=_CACHE_SIZE)
+@one_blas_thread
 def _step_matrix_cached(
     v: float, mu: float, bandwidth_hz: float, dt: float, d_s: float, d_t: float
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -67,6 +67,7 @@ import control as ct
 import numpy as np
 
 from lanekeep_env.analysis import pole_pair
+from lanekeep_env.blas import one_blas_thread
 from lanekeep_env.controller import Controller
 from lanekeep_env.loop_analysis import (
     DISPLACEMENT_INPUTS,
@@ -270,6 +271,7 @@ def _step_peak(sys: ct.StateSpace, poles: np.ndarray, amplitude: float, s: Audit
     return peak
 
 
+@one_blas_thread
 def audit_point(
     controller: Controller,
     v: float,
@@ -490,6 +492,7 @@ class AuditGrid:
         )
 
 
+@one_blas_thread
 def audit_grid(
     controller: Controller,
     v: Sequence[float] = DEFAULT_V,

@@ -92,6 +92,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from lanekeep_env.blas import one_blas_thread
 from lanekeep_env.controller import Controller
 from lanekeep_env.params import SensorGeometry, check_actuator_hz, check_mu, check_positive, check_v
 from lanekeep_env.requirements import REQUIREMENTS
@@ -353,7 +354,8 @@ def simulate(
                 u[:, j] = out
         src = (i - delays) // M
         a = np.where(src >= 0, hist[rows, np.maximum(src, 0)], 0.0) * scale
-        np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+        if not np.isfinite(a).all():  # rare: nan_to_num alone costs more than the step
+            np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
         _, _, term, _, info = env.step(a)
         alive &= ~term
     dy[:, ticks] = info["dy_S"]
@@ -481,6 +483,7 @@ def check_excitation(excitation: float, v: float) -> float:
     return e
 
 
+@one_blas_thread
 def measure_point(
     controller: Controller,
     v: float,
