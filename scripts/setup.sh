@@ -17,4 +17,12 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 echo "[setup] installing lanekeep and pinned dependencies (torch 2.13.0 CPU build)"
 .venv/bin/python -m pip install --quiet -c constraints.txt -e '.[test]'
+# The env's numba kernel is compiled on first use and cached next to it (lanekeep_env/
+# __pycache__); compiling it here, once, spares the first env of every later process
+# (and each test worker) about 20 s. Nothing happens when the cache is current.
+echo "[setup] compiling the env kernel (numba cache; about 20 s the first time)"
+.venv/bin/python -c 'import numpy as np, gymnasium as gym, lanekeep_env
+env = gym.make("lanekeep/LaneKeep-v0"); env.reset(seed=0); env.step(np.zeros(1, np.float32))
+venv = gym.make_vec("lanekeep/LaneKeep-v0", num_envs=2, vectorization_mode="vector_entry_point")
+venv.reset(seed=0); venv.step(np.zeros((2, 1)))'
 echo "[setup] done: $(.venv/bin/python -c 'import control, gymnasium, stable_baselines3, torch; print(f"control {control.__version__}, gymnasium {gymnasium.__version__}, sb3 {stable_baselines3.__version__}, torch {torch.__version__}")')"

@@ -202,23 +202,32 @@ def _interval(scores: np.ndarray, *, task_bootstrap: bool, reps: int, seed: int)
     return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
 
 
+def _poi(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement`` of ``x`` (runs x tasks) over ``y``
+    (runs x tasks): per task the Mann-Whitney ``U / (n_x n_y)``, i.e. the fraction of pairs
+    with ``x > y`` plus half the ties, averaged over the tasks (NaN in a task: NaN). The
+    same number, from one array comparison instead of a scipy call per task (about 1 ms
+    each, mostly argument handling; a bootstrap makes thousands)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    a, b = x[:, None, :], y[None, :, :]
+    per_task = ((a > b) + 0.5 * (a == b)).mean(axis=(0, 1))
+    per_task[np.isnan(x).any(axis=0) | np.isnan(y).any(axis=0)] = np.nan
+    return float(np.mean(per_task))
+
+
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, higher_is_better: bool) -> float:
     """P(X better than Y), rliable's form: per task Mann-Whitney, averaged over tasks."""
-    from rliable import metrics
-
     sign = 1.0 if higher_is_better else -1.0
-    return float(metrics.probability_of_improvement(sign * x, sign * y))
+    return _poi(sign * x, sign * y)
 
 
 def _poi_interval(x, y, higher: bool, reps: int, seed: int):
     from rliable import library as rly
-    from rliable import metrics
 
     sign = 1.0 if higher else -1.0
     with _quiet(seed):
         point, ci = rly.get_interval_estimates(
-            {"p": [sign * x, sign * y]},
-            lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+            {"p": [sign * x, sign * y]}, lambda a, b: np.array([_poi(a, b)]),
             reps=reps, random_state=np.random.RandomState(seed),
         )  # fmt: skip
     return float(point["p"][0]), (float(ci["p"][0, 0]), float(ci["p"][1, 0]))

@@ -23,6 +23,10 @@ from lanekeep_env.params import ActuatorParams, SensorGeometry
 from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.transfer import V_S
 
+#: on one xdist worker with the other tests that build the gain-scheduled designs (vla1-3,
+#: zeromod): their schedules are tuned once per process (classical.designs.schedule), ~5 s each
+pytestmark = pytest.mark.xdist_group("gain_schedules")
+
 GRID = [(v, mu, fa) for v in (10.0, 25.0, 40.0) for mu in (0.5, 1.0) for fa in (5.0, 10.0)]
 STABLE_DESIGNS = [n for n in DESIGN_NAMES if n != "case1_lookdown"]
 

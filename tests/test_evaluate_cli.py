@@ -104,6 +104,7 @@ def test_report_failure_leaves_nothing(tmp_path, monkeypatch):
         write_report(result, [resolve_controller("case1")], tmp_path / "rep")
 
 
+@pytest.mark.xdist_group("gain_schedules")  # see tests/test_classical.py
 def test_registered_classical_designs_run():
     from classical.designs import DESIGN_NAMES
 

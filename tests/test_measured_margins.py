@@ -3,6 +3,7 @@ and against the loop's own eigenvalues."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
@@ -24,21 +25,39 @@ from studies.measured_margins import (
 )
 from studies.resolve import controller_geometry
 
+#: on one xdist worker with the other tests that build the gain-scheduled designs (vla1-3,
+#: zeromod): their schedules are tuned once per process (classical.designs.schedule), ~5 s each
+pytestmark = pytest.mark.xdist_group("gain_schedules")
+
 POINT = (40.0, 0.5, 5.0)
 LTI_DESIGNS = ("case1", "case2", "vla1", "vla2", "vla3", "zeromod", "lqg")
+#: one design of each kind in the default suite (a continuous design sampled by Tustin, a
+#: gain-scheduled one with curvature feedforward, a discrete one); the others with ``slow``
+DEFAULT_DESIGNS = ("case2", "vla3", "lqg")
+
+
+@functools.cache
+def _measure(name: str):
+    """An LTI design of the registry and its margins measured at v = 40, mu = 0.5, 5 Hz,
+    1 % excitation (once per test process: the designs spread over the xdist workers)."""
+    c = get_controller(name)
+    return c, measure_point(c, *POINT, 0.01)
 
 
 @pytest.fixture(scope="module")
-def measured() -> dict:
-    """Every LTI design of the registry, measured at v = 40, mu = 0.5, 5 Hz, 1 % excitation."""
-    out = {}
-    for name in LTI_DESIGNS:
-        c = get_controller(name)
-        out[name] = (c, measure_point(c, *POINT, 0.01))
-    return out
+def measured():
+    """``measured[name]`` -> (controller, MarginPoint), measured on first use."""
+
+    class _Lazy:
+        def __getitem__(self, name: str):
+            return _measure(name)
+
+    return _Lazy()
 
 
-@pytest.mark.parametrize("name", LTI_DESIGNS)
+@pytest.mark.parametrize("name", [
+    n if n in DEFAULT_DESIGNS else pytest.param(n, marks=pytest.mark.slow) for n in LTI_DESIGNS
+])
 def test_measured_margins_equal_the_audit_for_lti_designs(measured, name):
     """Gain margins within 2 %, the delay margin within the measurement's resolution."""
     _, p = measured[name]

@@ -53,6 +53,7 @@ def small_sweep(tmp_path_factory) -> tuple[Path, Path]:
     return spec, root / "out"
 
 
+@pytest.mark.xdist_group("small_sweep")  # one worker builds the module fixture
 def test_cells_hold_what_the_single_commands_write(small_sweep) -> None:
     _spec, out = small_sweep
     for cid in ("ppo-small-train-seed0", "ppo-small-train-seed1"):
@@ -69,6 +70,7 @@ def test_cells_hold_what_the_single_commands_write(small_sweep) -> None:
     assert (out / "spec.yml").is_file() and (out / "versions.json").is_file()
 
 
+@pytest.mark.xdist_group("small_sweep")  # one worker builds the module fixture
 def test_statistics_match_the_cells_files(small_sweep) -> None:
     _spec, out = small_sweep
     rep = json.loads((out / "report" / "report.json").read_text())
@@ -98,6 +100,7 @@ def test_statistics_match_the_cells_files(small_sweep) -> None:
     assert (out / "cells" / "classical-lqg" / "audit" / "report.html").is_file()
 
 
+@pytest.mark.xdist_group("small_sweep")  # one worker builds the module fixture
 def test_rerun_skips_complete_cells_and_refuses_another_spec(small_sweep, tmp_path) -> None:
     spec, out = small_sweep
     before = _snapshot(out / "cells")
@@ -126,7 +129,12 @@ def _wait_for_training(cell: Path, proc: subprocess.Popen, timeout: float = 120.
     raise AssertionError("training did not start")
 
 
-@pytest.mark.parametrize("how", ["SIGINT to the process group", "SIGTERM to the sweep"])
+@pytest.mark.parametrize("how", [
+    # every process gets the signal at once (the train-side SIGINT path is in the default
+    # suite through tests/test_train_interrupts.py): with the slow tests
+    pytest.param("SIGINT to the process group", marks=pytest.mark.slow),
+    "SIGTERM to the sweep",  # the sweep forwards it to its worker
+])
 def test_real_signal_then_resume(tmp_path: Path, how: str) -> None:
     data = {**SMALL, "seeds": [3], "steps": 8192, "classical": []}
     spec = _write_spec(tmp_path / "spec.yml", data)
@@ -202,12 +210,13 @@ def _check_page(driver, page: Path, shot: Path) -> None:
     assert (pixels.reshape(-1, 3) < 0.5).all(axis=1).mean() > 0.005  # some dark text/lines
 
 
+@pytest.mark.xdist_group("small_sweep")  # one worker builds the module fixture
 def test_html_reports_render_in_headless_chromium(small_sweep, tmp_path: Path) -> None:
     from studies.cli import main
 
     _spec, out = small_sweep
     report = tmp_path / "report"
-    assert main(["report", "lqg", "vla1", "--out", str(report), "--episodes", "2",
+    assert main(["report", "lqg", "case1", "--out", str(report), "--episodes", "2",
                  "--v", "40", "--mu", "0.5", "--actuator-hz", "5", "--no-margins",
                  "--quiet"]) == 0  # fmt: skip
     html = (report / "report.html").read_text()

@@ -50,6 +50,26 @@ def test_probability_of_improvement_counts_pairs() -> None:
     assert probability_of_improvement(ties, ties, True) == pytest.approx(0.5)
 
 
+def test_probability_of_improvement_equals_rliables() -> None:
+    """The vectorized form against rliable's own per-task Mann-Whitney function, on scores
+    with ties (rounded), equal columns, infinities and a NaN: equal to float64 rounding of a
+    mean of a few hundred halves (1e-12 relative)."""
+    from rliable import metrics
+
+    rng = np.random.default_rng(9)
+    for nx, ny, tasks in ((5, 1, 8), (3, 4, 2), (6, 6, 3)):
+        x = np.round(rng.normal(0.2, 1, size=(nx, tasks)), 1)
+        y = np.round(rng.normal(0.0, 1, size=(ny, tasks)), 1)
+        x[0, 0], y[0, -1] = np.inf, -np.inf
+        if nx == ny:
+            y[:, 1] = x[:, 1]
+        with np.errstate(invalid="ignore"):
+            want = metrics.probability_of_improvement(x, y)
+        assert probability_of_improvement(x, y, True) == pytest.approx(want, rel=1e-12)
+    x[1, 1] = np.nan
+    assert math.isnan(probability_of_improvement(x, y, True))
+
+
 def test_performance_profile_is_the_fraction_better_than_tau() -> None:
     rng = np.random.default_rng(3)
     s = rng.uniform(size=(3, 10))

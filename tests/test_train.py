@@ -26,13 +26,6 @@ from studies.cli import main
 _snapshot = snapshot
 
 
-@pytest.fixture(scope="module")
-def ppo_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("ppo") / "run"
-    assert main([*PPO_ARGS, "--out", str(out)]) == 0
-    return out
-
-
 def test_cli_writes_complete_run_directory(ppo_run: Path) -> None:
     for name in [
         "config.yml", "args.yml", "command.txt", "versions.json", "model.zip",

@@ -37,8 +37,12 @@ def _tb_steps(run: Path) -> dict[int, list[int]]:
     return out
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL],
-                         ids=["SIGINT", "SIGTERM", "SIGKILL"])  # fmt: skip
+@pytest.mark.parametrize("sig", [
+    pytest.param(signal.SIGINT, id="SIGINT"),
+    # the same handler as SIGINT (agents.train): with the slow tests
+    pytest.param(signal.SIGTERM, id="SIGTERM", marks=pytest.mark.slow),
+    pytest.param(signal.SIGKILL, id="SIGKILL"),
+])
 def test_signal_then_resume_leaves_consistent_files(tmp_path: Path, sig: int) -> None:
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "studies.cli", *ARGS, "--out", str(run)],

@@ -24,17 +24,11 @@ ARGS = PPO_ARGS
 _snapshot = snapshot
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("resume") / "run"
-    assert main([*ARGS, "--out", str(out)]) == 0
-    return out
-
-
 @pytest.fixture
-def run(finished: Path, tmp_path: Path) -> Path:
+def run(ppo_run: Path, tmp_path: Path) -> Path:
+    """A copy of the session's finished tiny run (conftest.ppo_run)."""
     copy = tmp_path / "run"
-    shutil.copytree(finished, copy)
+    shutil.copytree(ppo_run, copy)
     return copy
 
 
@@ -125,20 +119,17 @@ def test_a_second_writer_is_refused_and_the_run_stays_intact(tmp_path: Path) -> 
     first = _start([*long, "--out", str(out)])
     try:
         _wait_for(lambda: (out / "config.yml").is_file(), first)
-        # a new run with another seed into the same directory
-        second = subprocess.run(
-            [sys.executable, "-m", "studies.cli", *ARGS[:-4], "--seed", "9", "--out", str(out)],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+        # a new run with another seed into the same directory, and a concurrent resume (both
+        # started at once: each is refused while the first holds the lock)
+        second = _start([*ARGS[:-4], "--seed", "9", "--out", str(out)])
+        third = _start(["train", "--resume", "--out", str(out), "--no-progress"])
+        _, err2 = second.communicate(timeout=120)
+        _, err3 = third.communicate(timeout=120)
+        assert first.poll() is None  # the first writer still runs
         assert second.returncode == 2
-        assert f"another lanekeep process (pid {first.pid})" in second.stderr
-        assert len(second.stderr.strip().splitlines()) == 1
-        # and a concurrent resume
-        third = subprocess.run(
-            [sys.executable, "-m", "studies.cli", "train", "--resume", "--out", str(out),
-             "--no-progress"], capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        assert third.returncode == 2 and "another lanekeep process" in third.stderr
+        assert f"another lanekeep process (pid {first.pid})" in err2
+        assert len(err2.strip().splitlines()) == 1
+        assert third.returncode == 2 and "another lanekeep process" in err3
     finally:
         first.send_signal(signal.SIGTERM)
         _out, err = first.communicate(timeout=120)
