@@ -75,8 +75,15 @@ def test_jacobian_equals_finite_differences(trained):
     c = lin.jacobian_check
     assert c.actor_copy_error < 1e-5
     assert c.best_rel_error < 1e-3, c
-    # truncation error falls with h: the largest step is not the best one
-    assert c.rel_error[1] < c.rel_error[0]
+    # truncation error falls with h: the largest step is not the best one, up to the float32
+    # rounding left at the second step (sqrt(n) noise / h relative to ||J||, the noise
+    # measured as the spread of the action along a 1e-4 line with its linear part removed)
+    J, keep = lin.jacobian, np.array([not nm.startswith("v[") for nm in trained.builder.names])
+    line = np.where(keep, 1.0, 0.0)
+    spread = [float(np.squeeze(trained.action(lin.obs_point + k * 1e-4 * line)))
+              - k * 1e-4 * float(J @ line) for k in range(-3, 4)]  # fmt: skip
+    floor = math.sqrt(keep.sum()) * np.ptp(spread) / (c.steps[1] * np.linalg.norm(J[keep]))
+    assert c.rel_error[1] < c.rel_error[0] + floor, (c, floor)
     # an independent float64 FD of the delta path in raw units agrees with the gains
     b = trained.builder
     o = lin.obs_point
