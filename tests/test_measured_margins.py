@@ -226,13 +226,13 @@ def test_bad_input():
 
 
 def test_cli_json_and_report(tmp_path, capsys):
-    out = tmp_path / "m"
-    rc = main(["margins", "case2", "--v", "40", "--mu", "1", "--actuator-hz", "10",
+    out = tmp_path / "m"  # lqg: the design whose measurement is quickest (2 s, case2's 7 s)
+    rc = main(["margins", "lqg", "--v", "40", "--mu", "1", "--actuator-hz", "10",
                "--excitation", "0.01", "--json", "--no-progress", "--out", str(out)])  # fmt: skip
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     (p,) = d["points"]
-    assert p["controller"] == "case2" and p["excitation"] == 0.01
+    assert p["controller"] == "lqg" and p["excitation"] == 0.01
     assert p["verdict"] == CONFIRMED
     lin = p["linear"]["gain_margin_up"]
     assert p["measured"]["gain_margin_up"] == pytest.approx(lin, rel=0.02)

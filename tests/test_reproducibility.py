@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from llvmlite import binding
 
 from agents.provenance import hardware, record_resume, versions
@@ -93,6 +94,7 @@ def test_record_resume_appends_and_names_what_differs(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["versions.json"]
 
 
+@pytest.mark.slow  # compiles the whole kernel for another CPU (20 s); CI runs it
 def test_kernel_results_do_not_depend_on_the_cpu_numba_compiles_for(tmp_path):
     """The kernel is compiled without FMA contraction or reassociation (numba's default), so
     code for a CPU without any SIMD beyond SSE2 (``generic``, compiled into its own cache)
