@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         hw_rate = results["highway-env lane-keeping-v0"]
         print(f"  LaneKeep-v0 / highway-env lane-keeping-v0     {single[0] / hw_rate[0]:8.1f} "
               f"{single[1] / hw_rate[1]:8.1f}")  # fmt: skip
-    # issue 11: single >= 1.2 x CartPole; batched >= 12 M steps per CPU-second (one thread)
+    # targets: single >= 1.2 x CartPole; batched >= 12 M steps per CPU-second (one thread)
     met_single = "met" if single[0] >= 1.2 * cp[0] else "NOT met"
     best_one = max((results[f"LaneKeepVectorEnv N={n}"][1] for n in args.batch_sizes),
                    default=0.0)  # fmt: skip

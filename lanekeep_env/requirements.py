@@ -54,10 +54,9 @@ class Requirements:
         for the double integrator (9) that lead is the phase margin). With a 5 Hz actuator
         (eq. 8) and integral action the virtual look-ahead designs cannot reach 45 deg at
         every speed (measured; :mod:`classical.designs`), so this limit is a project choice,
-        not the paper's number. 35 deg is the value the
-        gain scheduling and the margin-aware training (issue 10) were already built
-        around; the audit's former 30 deg is the bottom of the usual 30-60 deg design
-        range and admitted loops whose margin had shrunk by sampling. Consequence: the LQG
+        not the paper's number. 35 deg is the value the gain scheduling and the
+        margin-aware training are built around; 30 deg, the bottom of the usual 30-60 deg
+        design range, admits loops whose margin has shrunk by sampling. Consequence: the LQG
         design, tuned for 35 deg on the continuous loop, fails this verdict where its
         sampled margin is lower (worst 32.3 deg), and zeromod, which cannot reach it at
         all, is scheduled below it and fails it too (both visible in the audit).
@@ -67,12 +66,12 @@ class Requirements:
     disk_alpha_min : float
         Least balanced disk margin ``alpha`` [-] (``ct.disk_margins``, skew 0): 0.5, i.e.
         simultaneous gain in [0.6, 1.67] (about +-4.4 dB) and phase +-28 deg. Not one of the
-        paper's numbers: the margin-aware training's target (issue 10); the audit reports
+        paper's numbers: the margin-aware training's target; the audit reports
         the disk margin without a verdict.
     damping_min : float
         Least closed-loop damping [-] that the margin-aware training demands of a policy
         (:func:`agents.loop_loss.default_requirements`, the checkpoint choice): 0.3. Not one
-        of the paper's numbers (issue 10's must): a fixed stand-in for the paper's
+        of the paper's numbers: a fixed stand-in for the paper's
         damping requirement, ``D_p`` of the manually steered car (see
         ``damping_band_fraction``), which depends on ``v`` and ``mu`` (0.45-0.69 over
         v = 30-40 m/s, mu = 0.5-1) and which the audit's damping verdict checks. A policy

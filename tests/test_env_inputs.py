@@ -1,5 +1,5 @@
-"""Bad reset options and actions are refused with the option or the expected shape named
-(issue 14, items 4 and 5); good ones still run."""
+"""Bad reset options and actions are refused with the option or the expected shape named;
+good ones still run."""
 
 from __future__ import annotations
 

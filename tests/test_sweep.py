@@ -1,6 +1,6 @@
 """``lanekeep sweep`` end to end: a small local sweep, its statistics against the cells'
 own files, skipping complete cells, refusing another spec or a second writer, a real
-signal followed by a resume, both HTML reports in headless Chromium, and (slow) the issue's
+signal followed by a resume, both HTML reports in headless Chromium, and (slow) the
 2 algorithms x 3 seeds x 20k steps on the local and the Ray backend with equal results."""
 
 from __future__ import annotations
