@@ -2,9 +2,10 @@
 
 lanekeep's matrices are tiny (the plant has 7 states; an audit loop a few dozen): a matrix
 exponential, an eigenvalue problem or a frequency response of such a system costs
-microseconds of arithmetic, but a threaded BLAS (OpenBLAS, as numpy and scipy ship it)
-hands each call to its worker threads and pays their start-up and spinning, milliseconds
-on a shared 2-core machine. :func:`one_blas_thread` limits every BLAS library loaded in the
+microseconds of arithmetic. A threaded BLAS (OpenBLAS, as numpy and scipy ship it) may hand
+such calls to its worker threads and pay their start-up (a reset was reported to take
+~4 ms so on one machine; OpenBLAS 0.3.30 and 0.3.31 on an AMD EPYC keep these sizes on one
+thread by themselves). :func:`one_blas_thread` limits every BLAS library loaded in the
 process to one thread for the duration of a call (threadpoolctl, the library numpy and
 scikit-learn use for this) and restores the caller's setting after it, so that a user's
 plain script runs as fast as one started with ``OPENBLAS_NUM_THREADS=1``.

@@ -2,7 +2,7 @@
 
 One thread per library in every test process: pytest-xdist runs one worker per core, so
 torch's OpenMP threads and OpenBLAS's threads of two workers would oversubscribe the cores
-and spin (on 2 cores that cost about a fifth of the default suite's wall time). Set here,
+and spin (on 2 cores, one run each: 228 s with them, 188 s with one thread). Set here,
 before numpy or torch load in the worker, and inherited by the processes the tests start;
 a test that needs a threaded BLAS (tests/test_blas_threads.py) removes them for its child.
 
