@@ -45,8 +45,10 @@ Gain margin
     > 1 at a phase crossover (inf: none), the lower one the largest factor < 1 (0: none).
     A conditionally stable loop (integral action on the double integrator) has both.
 Phase margin, gain crossover
-    Likewise from ``ct.stability_margins``: the phase margin of smallest magnitude and its
-    gain crossover frequency; inf if there is no gain crossover.
+    Likewise from ``ct.stability_margins``: the worst (least) phase margin over all gain
+    crossovers, each in [-180, 180) deg, and its gain crossover frequency; inf if there is
+    no gain crossover. A loop whose gain comes back to 1 at a high frequency with the
+    wrong phase has that crossover's margin, not the benign one's.
 Delay margin
     ``min_i (PM_i mod 2 pi) / omega_ci`` over all gain crossovers [s]; for a discrete loop
     the continuous-time delay equivalent (not rounded to whole periods).
@@ -178,6 +180,13 @@ class ClosedLoop:
         and ``delta``.
     K_disp : StateSpace or None
         Controller from its displacement inputs to ``delta`` (None if it reads none).
+    K : StateSpace
+        The controller form that was closed (inputs named by signal, output ``delta``).
+    N : StateSpace
+        The closed loop from additive measurement noise at each signal the controller
+        reads (its feedback inputs and ``rho_ref``; one input per signal name, in the
+        order of ``K``'s inputs) to ``dy_S``, ``ay_S``, ``delta``: the noise enters the
+        controller only, not the plant or the road.
     dt : float
         0 for continuous, else the sampling period [s].
     feedback_inputs, feedforward_inputs : tuple of str
@@ -188,6 +197,8 @@ class ClosedLoop:
     T: ct.StateSpace
     Y: ct.StateSpace
     K_disp: ct.StateSpace | None
+    K: ct.StateSpace
+    N: ct.StateSpace
     dt: float
     feedback_inputs: tuple[str, ...]
     feedforward_inputs: tuple[str, ...]
@@ -288,11 +299,23 @@ def build_closed_loop(K: ct.StateSpace, P: ct.StateSpace) -> ClosedLoop:
     K_disp = None
     if disp:
         K_disp = ct.ss(K.A, K.B[:, disp], K.C, K.D[:, disp], dt)
+    # measurement noise: added to what the controller reads, not to the plant or the road
+    noisy = list(dict.fromkeys(s for s in inputs if s in FEEDBACK_INPUTS or s == "rho_ref"))
+    B_n, D_n = [], []
+    for name in noisy:
+        Bk, Dk = controller_columns(name)
+        B_n.append(np.vstack([Bd @ Dk, Bk]))
+        D_n.append(Dk)
+    D_N = np.vstack([P.D[:, [0]] @ np.hstack(D_n), np.hstack(D_n)])
+    N = ct.ss(A_cl, np.hstack(B_n), C_Y[keep], D_N[keep], dt, inputs=noisy,
+              outputs=["dy_S", "ay_S", "delta"], name="noise_loop")  # fmt: skip
     return ClosedLoop(
         L=L,
         T=T,
         Y=Y,
         K_disp=K_disp,
+        K=K,
+        N=N,
         dt=dt,
         feedback_inputs=tuple(inputs[i] for i in fb),
         feedforward_inputs=tuple(s for s in inputs if s in EXOGENOUS_INPUTS),
@@ -444,7 +467,7 @@ class LoopMargins:
     phase_crossover_lower : float
         Frequency of the lower gain margin [rad/s] (nan if none).
     gain_crossover : float
-        Frequency of the reported phase margin [rad/s] (nan if none).
+        Frequency of the reported (worst) phase margin [rad/s] (nan if none).
     delay_margin_s : float
         [s] (inf if no gain crossover; only meaningful for a stable closed loop).
     disk_alpha, disk_gain_margin_db, disk_phase_margin_deg : float
@@ -452,6 +475,9 @@ class LoopMargins:
         computed).
     gain_crossovers, phase_crossovers : tuple of float
         All crossovers kept [rad/s].
+    phase_margins_deg, gain_margins : tuple of float
+        The phase margin [deg] at each gain crossover and the gain factor at each phase
+        crossover, in the same order.
     frd_gain_margin, frd_phase_margin_deg : float
         The same margins by ``ct.stability_margins(ct.frd(L, omega))`` (nan if not run).
     """
@@ -468,6 +494,8 @@ class LoopMargins:
     disk_phase_margin_deg: float
     gain_crossovers: tuple[float, ...] = ()
     phase_crossovers: tuple[float, ...] = ()
+    phase_margins_deg: tuple[float, ...] = ()
+    gain_margins: tuple[float, ...] = ()
     frd_gain_margin: float = math.nan
     frd_phase_margin_deg: float = math.nan
 
@@ -498,10 +526,6 @@ class LoopMargins:
                 and self.gain_margin_lower_db <= -req.gain_margin_min_db
             ),
         }
-
-
-def _pick_closest(values: np.ndarray) -> int:
-    return int(np.argmin(np.abs(values)))
 
 
 def _disk_margin(L: ct.StateSpace, omega: np.ndarray) -> tuple[float, float, float]:
@@ -607,7 +631,7 @@ def loop_margins(
     else:
         gain_margin_lower, phase_crossover_lower = 0.0, math.nan
     if len(pm):
-        i = _pick_closest(pm)
+        i = int(np.argmin(pm))
         phase_margin, gain_crossover = float(pm[i]), float(wgc[i])
         delay = float(np.min(np.remainder(np.radians(pm), 2 * math.pi) / wgc))
     else:
@@ -620,7 +644,7 @@ def loop_margins(
     if s.frd_check and not (dt or is_frd):
         fgm, _, fpm, _ = _crossings(L, w, "frd", s)
         frd_gm = float(np.min(fgm[fgm > 1.0])) if np.any(fgm > 1.0) else math.inf
-        frd_pm = float(fpm[_pick_closest(fpm)]) if len(fpm) else math.inf
+        frd_pm = float(np.min(fpm)) if len(fpm) else math.inf
     return LoopMargins(
         gain_margin=gain_margin,
         gain_margin_lower=gain_margin_lower,
@@ -634,6 +658,8 @@ def loop_margins(
         disk_phase_margin_deg=dpm,
         gain_crossovers=tuple(float(x) for x in wgc),
         phase_crossovers=tuple(float(x) for x in wpc),
+        phase_margins_deg=tuple(float(x) for x in pm),
+        gain_margins=tuple(float(x) for x in gm),
         frd_gain_margin=frd_gm,
         frd_phase_margin_deg=frd_pm,
     )

@@ -66,8 +66,8 @@ class Requirements:
     disk_alpha_min : float
         Least balanced disk margin ``alpha`` [-] (``ct.disk_margins``, skew 0): 0.5, i.e.
         simultaneous gain in [0.6, 1.67] (about +-4.4 dB) and phase +-28 deg. Not one of the
-        paper's numbers: the margin-aware training's target; the audit reports
-        the disk margin without a verdict.
+        paper's numbers: the margin-aware training's target, and the ``disk_margin``
+        verdict of the project's verdict set.
     damping_min : float
         Least closed-loop damping [-] that the margin-aware training demands of a policy
         (:func:`agents.loop_loss.default_requirements`, the checkpoint choice): 0.3. Not one
@@ -89,7 +89,36 @@ class Requirements:
         controller must roll off beyond crossover, so that high-frequency displacement noise
         does not reach the actuator, and because the uncertain actuator cannot be relied on
         for it). The 5-50 Hz band: ``noise_band_lo_hz``, ``noise_band_hi_hz`` of
-        :class:`studies.audit.AuditSettings`.
+        :class:`studies.audit.AuditSettings`. The audit applies the same ratio to every
+        signal the controller reads, each on its own (``rolloff_inputs``), and to the
+        sum over the displacement sensors (``noise_rolloff``, the paper's case).
+    phase_margin_paper_deg : float
+        The paper's phase-margin aim [deg]: 50 (section 3.2, Fig. 8), the
+        ``phase_margin_paper`` verdict of the paper's verdict set; ``phase_margin_min_deg``
+        is the project's.
+    damping_floor : float
+        Least damping of *every* closed-loop pole [-], also those outside the damping band
+        (the actuator's and the controller's fast modes; discrete poles by
+        ``s = ln(z)/dt``, so a pole near ``z = -1`` rings at the Nyquist frequency with
+        damping near 0): 0.3, the project's ``damping_min``. The actuator alone has 0.5
+        (eq. 8); a mode of damping 0.3 has a resonance peak of 1.75 (4.9 dB).
+    hf_gain_max_db : float
+        Largest closed-loop gain ``|ddot y_S / ddot y_ref|`` [dB] at any frequency at or
+        above ``bandwidth_max_hz``: -3 (the bandwidth requirement read as "stay below -3 dB
+        above 5 Hz", which a first -3 dB point below 5 Hz does not imply).
+    noise_rate_3sigma_fraction : float
+        The env's sensor noise may drive the steering rate to at most this fraction of the
+        rate limit at 3 sigma [-]: 0.5, i.e. RMS rate <= 0.5 * 0.6 / 3 = 0.1 rad/s with
+        the default limit, so that noise alone leaves half the rate for steering.
+    comfort_ay_max : float
+        Ride comfort, ISO 11270 (lane keeping assistance systems): the lateral acceleration
+        imposed by the system at most 3 m/s^2. The steering here is all the system's, so
+        the whole lateral acceleration counts, the curve's steady ``v^2 rho_ref`` (at most
+        0.2 g = 1.96 m/s^2 in the presets) included (:mod:`studies.evaluate`,
+        ``peak_ay``).
+    comfort_jerk_max, comfort_jerk_window_s : float
+        ISO 11270: the lateral jerk, averaged over a moving window of 0.5 s, at most
+        5 m/s^3 (:mod:`studies.evaluate`, ``jerk_0p5s``).
 
     Notes
     -----
@@ -111,6 +140,13 @@ class Requirements:
     damping_min: float = 0.3
     damping_band_fraction: float = 0.5
     noise_rolloff_max_ratio: float = 0.5
+    phase_margin_paper_deg: float = 50.0
+    damping_floor: float = 0.3
+    hf_gain_max_db: float = -3.0
+    noise_rate_3sigma_fraction: float = 0.5
+    comfort_ay_max: float = 3.0
+    comfort_jerk_max: float = 5.0
+    comfort_jerk_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
@@ -124,12 +160,23 @@ class Requirements:
             "damping_min",
             "damping_band_fraction",
             "noise_rolloff_max_ratio",
+            "damping_floor",
+            "noise_rate_3sigma_fraction",
+            "comfort_ay_max",
+            "comfort_jerk_max",
+            "comfort_jerk_window_s",
         ):
             check_positive(name, getattr(self, name))
-        if not (math.isfinite(self.phase_margin_min_deg) and 0 < self.phase_margin_min_deg < 90):
+        for name in ("phase_margin_min_deg", "phase_margin_paper_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value < 90):
+                raise ValueError(
+                    f"{name} (least phase margin [deg]) must lie in (0, 90), got {value!r}"
+                )
+        if not (math.isfinite(self.hf_gain_max_db) and self.hf_gain_max_db <= 0.0):
             raise ValueError(
-                "phase_margin_min_deg (least phase margin [deg]) must lie in (0, 90), "
-                f"got {self.phase_margin_min_deg!r}"
+                "hf_gain_max_db (closed-loop gain above the bandwidth limit [dB]) must be a "
+                f"finite number <= 0, got {self.hf_gain_max_db!r}"
             )
         if self.dy_extreme_m < self.dy_nominal_m:
             raise ValueError(
@@ -141,6 +188,16 @@ class Requirements:
     def a_ref_max(self) -> float:
         """``(a_ref)_max = 0.2 g`` [m/s^2] (eq. 10)."""
         return self.a_ref_max_g * self.g
+
+    @property
+    def hf_gain_max(self) -> float:
+        """:attr:`hf_gain_max_db` as a factor [-] (-3 dB: 0.708)."""
+        return 10.0 ** (self.hf_gain_max_db / 20.0)
+
+    def noise_rate_rms_max(self, delta_rate_max: float) -> float:
+        """Largest noise-driven RMS steering rate [rad/s] for the rate limit
+        ``delta_rate_max`` [rad/s]: ``noise_rate_3sigma_fraction * delta_rate_max / 3``."""
+        return self.noise_rate_3sigma_fraction * delta_rate_max / 3.0
 
     @property
     def gain_margin_min(self) -> float:

@@ -43,12 +43,43 @@ Bandwidth
     the first frequency where the gain falls 3 dB (a factor 10^(-3/20), as in
     ``ct.bandwidth``) below its DC value (which is 1).
     ``None``: unstable, or no -3 dB point below ``omega_max``.
+HF gain
+    ``hf_gain``: the largest ``|ddot y_S / ddot y_ref|`` at or above ``bandwidth_max_hz``
+    (5 Hz; discrete: up to the Nyquist frequency), at ``hf_gain_hz``
+    (:func:`lanekeep_env.loop_checks.band_peak`). The ``hf_gain`` verdict asks it to stay
+    at or below ``hf_gain_max_db`` (-3 dB): the gain may not come back above -3 dB in the
+    5-10 Hz body resonance after a first -3 dB point below 5 Hz.
 Noise gain
     ``noise_gain_hf`` [rad/m]: ``max sum_i |K_i(j omega)|`` over the displacement inputs
     (``dy_S``, ``dy_T``) for ``noise_band_lo_hz <= f <= noise_band_hi_hz`` (discrete: up to
     the Nyquist frequency); ``noise_gain_crossover`` the same sum at the gain crossover.
     The roll-off verdict asks ``noise_gain_hf <= noise_rolloff_max_ratio *
     noise_gain_crossover`` (the controller must roll off itself, docs/model.md section 2.3).
+    The crossover is the loop's first (lowest) gain crossover, ``first_crossover_hz``.
+    ``rolloff``: the same ratio for each signal the controller reads, on its own (a gyro
+    or curvature-preview gain that grows towards the Nyquist frequency fails
+    ``rolloff_inputs`` however the displacement inputs roll off).
+Margins over every crossover
+    ``phase_margin_deg`` is the worst over all gain crossovers
+    (``crossover_phase_margins_deg`` lists them all), so a second crossover at a high
+    frequency with a bad phase is not hidden by a benign first one; ``crossover_hz`` is
+    where the worst one is.
+Damping of every pole
+    ``damping_all`` asks ``min_damping_all >= damping_floor``: a controller mode outside the
+    band (e.g. a pole near z = -1, ringing at the Nyquist frequency) is held to a floor.
+Steering
+    ``step_delta_peak_rad`` and ``step_rate_peak_rad_s``: peak steering angle and rate for
+    the nominal curvature step (:func:`lanekeep_env.loop_checks.step_steering`), against the
+    angle and rate limits of the env's scenario (``AuditSettings.scenario``;
+    ``delta_max``, ``delta_rate_max``). ``noise_delta_rms_rad`` and
+    ``noise_rate_rms_rad_s``: the stationary RMS steering angle and rate that the scenario's
+    white sensor noise causes through the sampled closed loop
+    (:func:`lanekeep_env.loop_checks.noise_steering`, a discrete Lyapunov equation; NaN for
+    the continuous idealization, which then fails ``steering_noise``); the verdict asks
+    ``3 sigma <= noise_rate_3sigma_fraction * delta_rate_max``.
+Verdict sets
+    :data:`VERDICT_SETS`: ``project`` and ``paper``; a point passes a set if it passes each
+    of the set's verdicts.
 Step
     ``peak_dy_step_m``: ``max_t |dy_S(t)|`` for the nominal curvature step
     ``rho_ref = 0.2 g / v^2`` (``ct.forced_response`` of the closed loop, long enough to
@@ -58,6 +89,7 @@ Step
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -86,6 +118,13 @@ from lanekeep_env.loop_analysis import (
     peak_gain,
     poles_damping,
 )
+from lanekeep_env.loop_checks import (
+    SteeringLimits,
+    band_peak,
+    noise_steering,
+    rolloff_ratios,
+    step_steering,
+)
 from lanekeep_env.params import (
     SensorGeometry,
     VehicleParams,
@@ -105,6 +144,7 @@ __all__ = [
     "FEEDBACK_INPUTS",
     "FEEDFORWARD_INPUTS",
     "VERDICTS",
+    "VERDICT_SETS",
     "AuditGrid",
     "AuditPoint",
     "AuditSettings",
@@ -135,16 +175,41 @@ DEFAULT_ACTUATOR_HZ: tuple[float, ...] = (5.0, 10.0)
 #: Controller inputs that are feedforward from the road (not in the loop); the core also
 #: admits a linearized policy's ``trim`` (:data:`lanekeep_env.loop_analysis.EXOGENOUS_INPUTS`).
 FEEDFORWARD_INPUTS = SignalNames("feedforward")  # of the table lanekeep_env.signals
-#: Verdict names, in report order.
+#: The two verdict sets. ``project``: the margins that the gain scheduling and the
+#: margin-aware training are built around (PM 35 deg, GM 6 dB, disk alpha 0.5, damping
+#: 0.3). ``paper``: the paper's requirements (sections 2.2-2.3: PM 50 deg, damping of the
+#: manually steered car, bandwidth < 5 Hz, noise roll-off). Both hold a loop to bound (17),
+#: the nominal step's 0.15 m and the checks that a law passing the margins can still fail
+#: (every pole damped, the closed loop below -3 dB above 5 Hz, every input rolled off, the
+#: nominal step's steering and the noise-driven steering rate within the env's limits).
+VERDICT_SETS: dict[str, tuple[str, ...]] = {
+    "project": (
+        "stable", "H_bound", "peak_dy", "phase_margin", "gain_margin", "disk_margin",
+        "damping_all", "hf_gain", "rolloff_inputs", "steering_peak", "steering_noise",
+    ),
+    "paper": (
+        "stable", "H_bound", "peak_dy", "phase_margin_paper", "gain_margin", "damping",
+        "damping_all", "bandwidth", "hf_gain", "noise_rolloff", "rolloff_inputs",
+        "steering_peak", "steering_noise",
+    ),
+}  # fmt: skip
+#: Verdict names, in report order (every verdict of either set).
 VERDICTS = (
     "stable",
     "H_bound",
     "peak_dy",
     "bandwidth",
+    "hf_gain",
     "damping",
+    "damping_all",
     "noise_rolloff",
+    "rolloff_inputs",
     "phase_margin",
+    "phase_margin_paper",
     "gain_margin",
+    "disk_margin",
+    "steering_peak",
+    "steering_noise",
 )
 
 
@@ -171,6 +236,9 @@ class AuditSettings(AnalysisSettings):
     step_settle_factor : float
         Simulated time = this / (slowest closed-loop decay rate) [s], clipped to
         ``[step_t_min_s, step_t_max_s]``.
+    scenario : str
+        The env scenario whose steering limits and sensor noise the steering checks use
+        (:meth:`lanekeep_env.loop_checks.SteeringLimits.from_scenario`).
     """
 
     noise_band_lo_hz: float = 5.0
@@ -180,6 +248,16 @@ class AuditSettings(AnalysisSettings):
     step_t_min_s: float = 10.0
     step_t_max_s: float = 120.0
     step_max_samples: int = 2000
+    scenario: str = "nominal"
+
+    def limits(self) -> SteeringLimits:
+        """The env's steering limits and noise levels of :attr:`scenario`."""
+        return _limits(self.scenario)
+
+
+@functools.lru_cache(maxsize=8)
+def _limits(scenario: str) -> SteeringLimits:
+    return SteeringLimits.from_scenario(scenario)
 
 
 def H_bound(v: float, thresholds: Requirements | None = None) -> float:
@@ -226,6 +304,17 @@ class AuditPoint:
     noise_gain_hf: float
     noise_gain_crossover: float
     peak_dy_step_m: float
+    first_crossover_hz: float
+    crossover_phase_margins_deg: tuple[float, ...]
+    hf_gain: float
+    hf_gain_hz: float
+    rolloff: dict[str, float]
+    step_delta_peak_rad: float
+    step_rate_peak_rad_s: float
+    noise_delta_rms_rad: float
+    noise_rate_rms_rad_s: float
+    delta_max: float
+    delta_rate_max: float
     verdicts: dict[str, bool]
     checks: dict[str, float]
     poles: tuple[complex, ...] = field(default=(), repr=False)
@@ -326,7 +415,13 @@ def audit_point(
 
     m = loop_margins(cl.L, omega, st)
     bound = H_bound(v, th)
-    wc = m.gain_crossover
+    # roll-off is measured against the loop's first gain crossover, its bandwidth
+    wc = min(m.gain_crossovers) if m.gain_crossovers else math.nan
+    w_band = omega[
+        (omega >= 2 * math.pi * st.noise_band_lo_hz) & (omega <= 2 * math.pi * st.noise_band_hi_hz)
+    ]
+    rolloff = rolloff_ratios(cl, w_band, wc)
+    limits = st.limits()
     if cl.K_disp is not None:
         w_noise = omega[
             (omega >= 2 * math.pi * st.noise_band_lo_hz)
@@ -358,8 +453,15 @@ def audit_point(
         peak = _step_peak(cl.T, poles, th.rho_ref_max(v), st)
         delay = m.delay_margin_s
         alpha = m.disk_alpha
+        hf, w_hf = band_peak(cl.T, omega, 2 * math.pi * th.bandwidth_max_hz, out=1, scale=v**2)
+        step_delta, step_rate = step_steering(
+            cl, th.rho_ref_max(v), factor=st.step_settle_factor, t_min=st.step_t_min_s,
+            t_max=st.step_t_max_s, dt_cont=st.step_dt_s / 2,
+        )  # fmt: skip
+        noise_delta, noise_rate = noise_steering(cl, limits.noise)
     else:
         H_inf = H_paper_inf = bandwidth_hz = peak = math.nan
+        hf = w_hf = step_delta = step_rate = noise_delta = noise_rate = math.nan
         delay = alpha = 0.0
 
     gm_db = m.gain_margin_db
@@ -369,16 +471,30 @@ def audit_point(
         and math.isfinite(noise_wc)
         and noise_hf <= th.noise_rolloff_max_ratio * noise_wc
     )
+    meets = m.meets(th)  # enough margin: the one definition the gain scheduling uses too
     verdicts = {
         "stable": stable,
         "H_bound": stable and H_inf <= bound,
         "peak_dy": stable and peak <= th.dy_nominal_m,
         "bandwidth": stable and math.isfinite(bandwidth_hz) and bandwidth_hz < th.bandwidth_max_hz,
+        "hf_gain": stable and hf <= th.hf_gain_max,
         "damping": stable and math.isfinite(min_damping) and min_damping >= car_D_p,
+        "damping_all": stable and min_damping_all >= th.damping_floor,
         "noise_rolloff": stable and ratio_ok,
-        # enough margin: the one definition the gain scheduling uses too
-        **{k: stable and ok for k, ok in m.meets(th).items()},
+        "rolloff_inputs": stable
+        and bool(rolloff)
+        and all(x <= th.noise_rolloff_max_ratio for x in rolloff.values()),
+        "phase_margin": stable and meets["phase_margin"],
+        "phase_margin_paper": stable and pm >= th.phase_margin_paper_deg,
+        "gain_margin": stable and meets["gain_margin"],
+        "disk_margin": stable and alpha >= th.disk_alpha_min,
+        "steering_peak": stable
+        and step_delta <= limits.delta_max
+        and step_rate <= limits.delta_rate_max,
+        "steering_noise": stable
+        and noise_rate <= th.noise_rate_rms_max(limits.delta_rate_max),
     }
+    assert tuple(verdicts) == VERDICTS
     checks = {
         "gm_pole_distance": gm_pole_distance(cl, m),
         "frd_gain_margin_db": (
@@ -401,7 +517,7 @@ def audit_point(
         disk_margin_alpha=alpha,
         disk_gain_margin_db=m.disk_gain_margin_db if stable else 0.0,
         disk_phase_margin_deg=m.disk_phase_margin_deg if stable else 0.0,
-        crossover_hz=wc / (2 * math.pi),
+        crossover_hz=m.gain_crossover / (2 * math.pi),
         phase_crossover_hz=m.phase_crossover / (2 * math.pi),
         phase_crossover_lower_hz=m.phase_crossover_lower / (2 * math.pi),
         min_damping=min_damping,
@@ -414,6 +530,17 @@ def audit_point(
         noise_gain_hf=noise_hf,
         noise_gain_crossover=noise_wc,
         peak_dy_step_m=peak,
+        first_crossover_hz=wc / (2 * math.pi),
+        crossover_phase_margins_deg=m.phase_margins_deg,
+        hf_gain=hf,
+        hf_gain_hz=w_hf / (2 * math.pi),
+        rolloff=rolloff,
+        step_delta_peak_rad=step_delta,
+        step_rate_peak_rad_s=step_rate,
+        noise_delta_rms_rad=noise_delta,
+        noise_rate_rms_rad_s=noise_rate,
+        delta_max=limits.delta_max,
+        delta_rate_max=limits.delta_rate_max,
         verdicts=verdicts,
         checks=checks,
         poles=tuple(complex(p) for p in poles),
@@ -466,14 +593,14 @@ class AuditGrid:
     runtime_s: float
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """Per verdict (and ``all``): points passed, total and fraction."""
+        """Points passed, total and fraction: per verdict, per verdict set of
+        :data:`VERDICT_SETS` (a point passes a set if it passes each of its verdicts) and
+        ``all`` (every verdict)."""
         n = len(self.points)
+        groups = {**{k: (k,) for k in VERDICTS}, **VERDICT_SETS, "all": VERDICTS}
         out: dict[str, dict[str, float]] = {}
-        for key in (*VERDICTS, "all"):
-            if key == "all":
-                k = sum(all(p.verdicts.values()) for p in self.points)
-            else:
-                k = sum(bool(p.verdicts[key]) for p in self.points)
+        for key, names in groups.items():
+            k = sum(all(p.verdicts[x] for x in names) for p in self.points)
             out[key] = {"passed": k, "total": n, "fraction": k / n if n else math.nan}
         return out
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from lanekeep_env.controller import Controller
 from lanekeep_env.params import VehicleParams
 from studies.audit import (
+    VERDICT_SETS,
     VERDICTS,
     AuditGrid,
     AuditPoint,
@@ -27,21 +28,43 @@ from studies.output import check_new_output_dir, new_output_dir
 
 __all__ = ["VERDICT_TEXT", "render_markdown", "summary_text", "write_report"]
 
-#: What each verdict checks (thresholds from the Requirements, lanekeep_env.requirements).
+#: What each verdict checks (thresholds from the Requirements, lanekeep_env.requirements;
+#: the steering limits from the env's scenario, AuditSettings.scenario).
 VERDICT_TEXT = {
     "stable": "closed loop stable (eigenvalues)",
     "H_bound": "||H||inf <= bound (17), {dy_nominal_m} / ({a_ref_max_g} g / v^2)",
     "peak_dy": "peak |dy_S| <= {dy_nominal_m} m for the step {a_ref_max_g} g / v^2",
-    "bandwidth": "bandwidth ddot y_ref -> ddot y_S < {bandwidth_max_hz} Hz",
-    "damping": ("least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p"),
+    "bandwidth": "first -3 dB point of ddot y_ref -> ddot y_S below {bandwidth_max_hz} Hz",
+    "hf_gain": "|ddot y_S / ddot y_ref| <= {hf_gain_max_db} dB at every f >= {bandwidth_max_hz} Hz",
+    "damping": "least closed-loop damping (poles <= {damping_band_fraction} omega_a) >= car D_p",
+    "damping_all": "every closed-loop pole damped >= {damping_floor}",
     "noise_rolloff": (
         "HF displacement gain of K <= {noise_rolloff_max_ratio} x its gain at crossover"
     ),
-    "phase_margin": "phase margin >= {phase_margin_min_deg} deg",
+    "rolloff_inputs": (
+        "HF gain of K from each signal it reads <= {noise_rolloff_max_ratio} x its gain at "
+        "the first crossover"
+    ),
+    "phase_margin": "worst phase margin over all crossovers >= {phase_margin_min_deg} deg",
+    "phase_margin_paper": (
+        "worst phase margin over all crossovers >= {phase_margin_paper_deg} deg (the paper's)"
+    ),
     "gain_margin": (
         "upper GM >= {gain_margin_min_db} dB, lower GM (if any) <= -{gain_margin_min_db} dB"
     ),
+    "disk_margin": "balanced disk margin alpha >= {disk_alpha_min}",
+    "steering_peak": (
+        "nominal step: peak |delta| <= the env's angle limit, peak rate <= its rate limit"
+    ),
+    "steering_noise": (
+        "RMS steering rate from the env's sensor noise <= {noise_rate_3sigma_fraction} x rate "
+        "limit / 3"
+    ),
 }
+
+
+def _sets(key: str) -> str:
+    return ", ".join(name for name, keys in VERDICT_SETS.items() if key in keys) or "-"
 
 
 def _f(x: float, fmt: str = ".3g") -> str:
@@ -68,9 +91,11 @@ def summary_text(grid: AuditGrid) -> str:
         f"Audit of {grid.controller} (d_S = {grid.geometry.d_s:g} m, d_T = "
         f"{grid.geometry.d_t:g} m): {len(grid.points)} points in {grid.runtime_s:.2f} s"
     ]
-    for key in (*VERDICTS, "all"):
+    for key in (*VERDICTS, *VERDICT_SETS, "all"):
         e = s[key]
-        lines.append(f"  {key:14s} {e['passed']:3d}/{e['total']:<3d} ({100 * e['fraction']:.0f}%)")
+        label = f"set {key}" if key in VERDICT_SETS else key
+        frac = f"({100 * e['fraction']:.0f}%)"
+        lines.append(f"  {label:18s} {e['passed']:3d}/{e['total']:<3d} {frac}")
     return "\n".join(lines)
 
 
@@ -98,6 +123,16 @@ def _extremes(grid: AuditGrid) -> list[tuple[str, str, str]]:
     add("largest peak dy_S [m]", lambda p: p.peak_dy_step_m, lambda x: f"{x:.4f}", True)
     add("largest bandwidth [Hz]", lambda p: p.bandwidth_hz, lambda x: f"{x:.3f}", True)
     add("least min_damping - car D_p", lambda p: p.min_damping - p.car_D_p, lambda x: f"{x:.3f}")
+    add("least damping of any pole", lambda p: p.min_damping_all, lambda x: f"{x:.3f}")
+    add("largest closed-loop gain above 5 Hz", lambda p: p.hf_gain, lambda x: f"{x:.3g}", True)
+    add("largest roll-off ratio of any input", lambda p: max(p.rolloff.values(), default=math.nan),
+        lambda x: f"{x:.3g}", True)  # fmt: skip
+    add("largest step steering angle [rad]", lambda p: p.step_delta_peak_rad,
+        lambda x: f"{x:.4f}", True)  # fmt: skip
+    add("largest step steering rate [rad/s]", lambda p: p.step_rate_peak_rad_s,
+        lambda x: f"{x:.3g}", True)  # fmt: skip
+    add("largest noise-driven RMS steering rate [rad/s]", lambda p: p.noise_rate_rms_rad_s,
+        lambda x: f"{x:.4f}", True)  # fmt: skip
     return rows
 
 
@@ -152,18 +187,26 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str], learned: dict | No
         "",
         "## Verdicts",
         "",
-        "| requirement | check | passed | fraction |",
-        "|---|---|---|---|",
+        "Two verdict sets: `project` (the margins the gain scheduling and the margin-aware "
+        "training are built around) and `paper` (the paper's requirements, sections 2.2-2.3). "
+        "A point passes a set if it passes every verdict of the set.",
+        "",
+        "| requirement | check | sets | passed | fraction |",
+        "|---|---|---|---|---|",
     ]
     s = grid.summary()
     for key in VERDICTS:
         e = s[key]
         L.append(
-            f"| {key} | {_cell(VERDICT_TEXT[key].format(**th))} | {e['passed']}/{e['total']} "
-            f"| {100 * e['fraction']:.0f}% |"
+            f"| {key} | {_cell(VERDICT_TEXT[key].format(**th))} | {_sets(key)} "
+            f"| {e['passed']}/{e['total']} | {100 * e['fraction']:.0f}% |"
         )
+    for key in VERDICT_SETS:
+        e = s[key]
+        L.append(f"| **set {key}** | every verdict of the set | {key} | {e['passed']}/{e['total']} "
+                 f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
     e = s["all"]
-    L.append(f"| **all** | every requirement | {e['passed']}/{e['total']} "
+    L.append(f"| **all** | every verdict | both | {e['passed']}/{e['total']} "
              f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
     if learned is not None:
         from studies.learned import learned_markdown
@@ -181,12 +224,14 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str], learned: dict | No
         "GM upper gain margin [dB], GMl lower gain margin [dB], PM phase margin [deg], "
         "DM delay margin [s], alpha disk margin, "
         "f_c gain crossover [Hz], zeta least closed-loop damping (band), D_p car damping, "
-        "H_inf/bound, bw bandwidth [Hz], noise HF gain of K [rad/m], peak |dy_S| [m]; "
-        "failed verdicts listed.",
+        "H_inf/bound, bw bandwidth [Hz], noise HF gain of K [rad/m], peak |dy_S| [m], "
+        "zeta_all least damping of any pole, HF closed-loop gain above 5 Hz, roll-off "
+        "largest ratio of any input, delta/rate peak steering [rad, rad/s] for the nominal "
+        "step, noise RMS steering rate from sensor noise [rad/s]; failed verdicts listed.",
         "",
         "| v | mu | act. Hz | GM | GMl | PM | DM | alpha | f_c | zeta | D_p | H/bound | bw | "
-        "noise | peak | failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "noise | peak | zeta_all | HF | roll-off | delta | rate | noise rate | failed |",
+        "|" + "---|" * 22,
     ]
     for p in grid.points:
         failed = [k for k in VERDICTS if not p.verdicts[k]]
@@ -198,6 +243,10 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str], learned: dict | No
             f"| {_f(p.min_damping, '.3f')} | {_f(p.car_D_p, '.3f')} "
             f"| {_f(p.H_inf / p.H_bound, '.3f')} | {_f(p.bandwidth_hz, '.3f')} "
             f"| {_f(p.noise_gain_hf, '.3g')} | {_f(p.peak_dy_step_m, '.4f')} "
+            f"| {_f(p.min_damping_all, '.3f')} | {_f(p.hf_gain, '.3g')} "
+            f"| {_f(max(p.rolloff.values(), default=math.nan), '.3g')} "
+            f"| {_f(p.step_delta_peak_rad, '.4f')} | {_f(p.step_rate_peak_rad_s, '.3g')} "
+            f"| {_f(p.noise_rate_rms_rad_s, '.4f')} "
             f"| {', '.join(failed) or 'none'} |"
         )
     return "\n".join(L) + "\n"

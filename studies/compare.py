@@ -32,6 +32,7 @@ from studies.audit import (
     DEFAULT_ACTUATOR_HZ,
     DEFAULT_MU,
     DEFAULT_V,
+    VERDICT_SETS,
     VERDICTS,
     AuditGrid,
     audit_grid,
@@ -156,7 +157,7 @@ def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
         s = cmp.audits[c.name].summary()
         es = cmp.evaluation.summary[c.name]
         out[c.name] = {
-            "audit": {k: s[k]["fraction"] for k in (*VERDICTS, "all")},
+            "audit": {k: s[k]["fraction"] for k in (*VERDICTS, *VERDICT_SETS, "all")},
             "eval_pass_rate": es.pass_rate,
             "eval_failure_rate": es.failure_rate,
             "eval_mean_peak_dy_m": es.mean["peak_dy_m"],
@@ -175,7 +176,10 @@ def summary_lines(cmp: Comparison) -> list[str]:
         met = [k for k in VERDICTS if a[k] == 1.0]
         partly = [f"{k} {a[k]:.0%}" for k in VERDICTS if 0.0 < a[k] < 1.0]
         never = [k for k in VERDICTS if a[k] == 0.0]
-        s = f"**{name}**: all audit requirements at {a['all']:.0%} of the {n} grid points"
+        s = (
+            f"**{name}**: the project's verdict set at {a['project']:.0%} and the paper's at "
+            f"{a['paper']:.0%} of the {n} grid points"
+        )
         if met:
             s += f"; everywhere: {', '.join(met)}"
         if partly:
@@ -216,14 +220,13 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
     ]
     L += [f"- {s}" for s in summary_lines(cmp)]
     L += ["", "## Audit verdicts (fraction of grid points passing)", ""]
-    head = ["controller", *VERDICTS, "all"]
+    L += ["Sets: `project` = " + ", ".join(VERDICT_SETS["project"]) + "; `paper` = "
+          + ", ".join(VERDICT_SETS["paper"]) + ".", ""]  # fmt: skip
+    keys = (*VERDICTS, *VERDICT_SETS, "all")
+    head = ["controller", *VERDICTS, *(f"set {k}" for k in VERDICT_SETS), "all"]
     L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, row in summary_table(cmp).items():
-        L.append(
-            "| "
-            + " | ".join([name, *(f"{row['audit'][k]:.0%}" for k in (*VERDICTS, "all"))])
-            + " |"
-        )
+        L.append("| " + " | ".join([name, *(f"{row['audit'][k]:.0%}" for k in keys)]) + " |")
     L += ["", f"## Margins at the focus point v = {v:g} m/s, µ = {mu:g}, actuator {hz:g} Hz", ""]
     cols = [
         ("stable", "stable", "s"), ("GM [dB]", "gain_margin_db", ".3g"),

@@ -36,7 +36,16 @@ signals (``info``), not the measurements:
     RMS and peak of ``|ay_S|``, the lateral acceleration at the sensor position S (the
     plant output ``ay_S`` of eq. 1; it includes the steady-state ``v^2 rho_ref`` of a curve).
 ``peak_jerk`` [m/s^3]
-    ``max_k |ay_S[k] - ay_S[k-1]| / dt``.
+    ``max_k |ay_S[k] - ay_S[k-1]| / dt``: a one-sample difference, dominated by what the
+    sensor noise does to the steering; not the comfort metric.
+``jerk_0p5s`` [m/s^3]
+    The ride-comfort jerk of ISO 11270: the lateral jerk averaged over a moving window of
+    ``T_w = Requirements.comfort_jerk_window_s`` (0.5 s), i.e.
+    ``max_k |ay_S[k] - ay_S[k-n]| / (n dt)`` with ``n = round(T_w / dt)`` (25 samples at
+    0.02 s), over the windows that lie in the episode (if the episode is shorter than one
+    window, over the whole episode). The curve's steady ``v^2 rho_ref`` is not subtracted:
+    it is constant between curvature steps, and at a step the jerk felt is the car's
+    response, not the road's discontinuity.
 ``rms_steer_rate`` [rad/s]
     RMS of ``(delta[k] - delta[k-1]) / dt`` with ``delta`` the applied command (after the
     env's limits; ``delta[0] = 0``).
@@ -45,6 +54,11 @@ signals (``info``), not the measurements:
     ``P`` the one-sided Welch PSD (``scipy.signal.welch``, Hann window, segments of
     ``min(n, 256)`` samples, 50 % overlap, mean removed per segment) [(m/s^2)^2/Hz].
     Needs ``dt <= 0.05 s`` (Nyquist >= 10 Hz).
+``comfort_ay_passed``, ``comfort_jerk_passed``
+    ISO 11270's limits: ``peak_ay <= Requirements.comfort_ay_max`` (3 m/s^2; the whole
+    lateral acceleration at S, the curve's steady ``v^2 rho_ref`` included, because all
+    the steering is the system's) and ``jerk_0p5s <= Requirements.comfort_jerk_max``
+    (5 m/s^3).
 ``failed``
     The episode terminated: the car left the lane, ``|dy_CG + d_lane dpsi| > lane_margin``.
 ``passed``
@@ -64,13 +78,13 @@ with failures understate how far it would have gone (evaluate with a larger
 
 Aggregates (per controller, over episodes)
 ------------------------------------------
-``mean`` and ``cvar`` of every real-valued metric above, ``failure_rate`` and
-``pass_rate`` (fractions of episodes), ``saturation_fraction`` (saturated steps over all
-steps). ``CVaR_alpha`` of a metric (larger is worse) is the mean of its worst ``alpha``
-fraction of episodes: with the values sorted in decreasing order and ``m = alpha N``, the
-first ``floor(m)`` values get weight 1 and the next one weight ``m - floor(m)``, divided
-by ``m`` (the discrete Rockafellar-Uryasev CVaR; alpha = 0.1, N = 20: the mean of the two
-worst).
+``mean`` and ``cvar`` of every real-valued metric above, ``failure_rate``, ``pass_rate``,
+``comfort_ay_pass_rate`` and ``comfort_jerk_pass_rate`` (fractions of episodes),
+``saturation_fraction`` (saturated steps over all steps). ``CVaR_alpha`` of a metric
+(larger is worse) is the mean of its worst ``alpha`` fraction of episodes: with the
+values sorted in decreasing order and ``m = alpha N``, the first ``floor(m)`` values get
+weight 1 and the next one weight ``m - floor(m)``, divided by ``m`` (the discrete
+Rockafellar-Uryasev CVaR; alpha = 0.1, N = 20: the mean of the two worst).
 """
 
 from __future__ import annotations
@@ -85,6 +99,7 @@ import scipy.signal
 
 from lanekeep_env.controller import SIGNALS, Controller
 from lanekeep_env.params import SensorGeometry
+from lanekeep_env.requirements import REQUIREMENTS, Requirements
 from lanekeep_env.scenarios import Episode, Scenario, get_scenario
 from lanekeep_env.serialize import jsonify as _jsonify
 
@@ -103,6 +118,7 @@ __all__ = [
     "replay",
     "rollout",
     "summarize",
+    "window_jerk",
 ]
 
 #: Band of the high-frequency content of the lateral acceleration [Hz].
@@ -115,6 +131,7 @@ EPISODE_METRICS: dict[str, str] = {
     "rms_ay": "m/s^2",
     "peak_ay": "m/s^2",
     "peak_jerk": "m/s^3",
+    "jerk_0p5s": "m/s^3",
     "rms_steer_rate": "rad/s",
     "ay_5_10hz": "m/s^2",
 }
@@ -227,8 +244,11 @@ class EpisodeMetrics:
     rms_ay: float
     peak_ay: float
     peak_jerk: float
+    jerk_0p5s: float
     rms_steer_rate: float
     ay_5_10hz: float
+    comfort_ay_passed: bool
+    comfort_jerk_passed: bool
     failed: bool
     passed: bool
     steps: int
@@ -236,12 +256,28 @@ class EpisodeMetrics:
     rate_limited_steps: int
 
 
-def episode_metrics(traj: Trajectory, seed: int, dy_limit_m: float) -> EpisodeMetrics:
-    """The metrics of the module docstring for one trajectory."""
+def window_jerk(ay: np.ndarray, dt: float, window_s: float) -> float:
+    """Peak lateral jerk averaged over a moving window [m/s^3]: ``max_k |ay[k] - ay[k-n]| /
+    (n dt)``, ``n = round(window_s / dt)`` (at least 1; shortened to the trace if it is
+    shorter); 0 for a single sample."""
+    ay = np.asarray(ay, dtype=float)
+    if ay.size < 2:
+        return 0.0
+    n = min(max(round(window_s / dt), 1), ay.size - 1)
+    return float(np.max(np.abs(ay[n:] - ay[:-n])) / (n * dt))
+
+
+def episode_metrics(traj: Trajectory, seed: int, dy_limit_m: float,
+                    requirements: Requirements | None = None) -> EpisodeMetrics:  # fmt: skip
+    """The metrics of the module docstring for one trajectory (comfort limits from
+    ``requirements``, default :data:`~lanekeep_env.requirements.REQUIREMENTS`)."""
+    req = requirements or REQUIREMENTS
     s, dt = traj.signals, traj.dt
     dy, ay, delta = s["dy_S"], s["ay_S"], s["delta"]
     peak_dy = float(np.max(np.abs(dy)))
+    peak_ay = float(np.max(np.abs(ay)))
     jerk = np.diff(ay) / dt
+    jerk_w = window_jerk(ay, dt, req.comfort_jerk_window_s)
     rate = np.diff(delta) / dt
     return EpisodeMetrics(
         seed=int(seed),
@@ -249,10 +285,13 @@ def episode_metrics(traj: Trajectory, seed: int, dy_limit_m: float) -> EpisodeMe
         rms_dy_m=float(np.sqrt(np.mean(dy**2))),
         peak_dy_cg_m=float(np.max(np.abs(s["dy_CG"]))),
         rms_ay=float(np.sqrt(np.mean(ay**2))),
-        peak_ay=float(np.max(np.abs(ay))),
+        peak_ay=peak_ay,
         peak_jerk=float(np.max(np.abs(jerk))) if jerk.size else 0.0,
+        jerk_0p5s=jerk_w,
         rms_steer_rate=float(np.sqrt(np.mean(rate**2))) if rate.size else 0.0,
         ay_5_10hz=band_rms(ay, dt),
+        comfort_ay_passed=bool(peak_ay <= req.comfort_ay_max),
+        comfort_jerk_passed=bool(jerk_w <= req.comfort_jerk_max),
         failed=bool(traj.terminated),
         passed=bool(peak_dy <= dy_limit_m and not traj.terminated),
         steps=int(traj.command.size),
@@ -319,6 +358,8 @@ class ControllerSummary:
     cvar: dict[str, float]
     failure_rate: float
     pass_rate: float
+    comfort_ay_pass_rate: float
+    comfort_jerk_pass_rate: float
     saturation_fraction: float
     rate_limited_fraction: float
     worst_episode: int
@@ -419,6 +460,8 @@ def summarize(
         cvar=cv,
         failure_rate=float(np.mean([m.failed for m in ms])),
         pass_rate=float(np.mean([m.passed for m in ms])),
+        comfort_ay_pass_rate=float(np.mean([m.comfort_ay_passed for m in ms])),
+        comfort_jerk_pass_rate=float(np.mean([m.comfort_jerk_passed for m in ms])),
         saturation_fraction=sum(m.saturated_steps for m in ms) / steps,
         rate_limited_fraction=sum(m.rate_limited_steps for m in ms) / steps,
         worst_episode=int(np.argmax([m.peak_dy_m for m in ms])),

@@ -30,9 +30,13 @@ _COLUMNS = (
     ("RMS ay [m/s2]", lambda s: s.mean["rms_ay"], "{:.3f}"),
     ("peak ay [m/s2]", lambda s: s.mean["peak_ay"], "{:.3f}"),
     ("peak jerk [m/s3]", lambda s: s.mean["peak_jerk"], "{:.3g}"),
+    ("jerk 0.5s [m/s3]", lambda s: s.mean["jerk_0p5s"], "{:.3g}"),
+    ("ISO ay<=3", lambda s: s.comfort_ay_pass_rate, "{:.0%}"),
+    ("ISO jerk<=5", lambda s: s.comfort_jerk_pass_rate, "{:.0%}"),
     ("RMS rate [rad/s]", lambda s: s.mean["rms_steer_rate"], "{:.3g}"),
     ("ay 5-10Hz [m/s2]", lambda s: s.mean["ay_5_10hz"], "{:.3g}"),
     ("sat [%]", lambda s: 100 * s.saturation_fraction, "{:.2g}"),
+    ("rate-lim [%]", lambda s: 100 * s.rate_limited_fraction, "{:.2g}"),
 )
 
 

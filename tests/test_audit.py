@@ -16,6 +16,8 @@ from lanekeep_env.params import ActuatorParams, SensorGeometry
 from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.transfer import V_S, A_tf, H_tf
 from studies.audit import (
+    VERDICT_SETS,
+    VERDICTS,
     AuditSettings,
     G,
     H_bound,
@@ -250,11 +252,11 @@ def test_grid_json_keys_and_summary():
     assert d["controller"] == "p" and len(d["points"]) == 4
     for pt in d["points"]:
         assert REQUIRED_KEYS <= set(pt)
-        assert set(pt["verdicts"]) == {
-            "stable", "H_bound", "peak_dy", "bandwidth", "damping",
-            "noise_rolloff", "phase_margin", "gain_margin",
-        }  # fmt: skip
+        assert tuple(pt["verdicts"]) == VERDICTS
     s = d["summary"]
+    assert set(s) == {*VERDICTS, *VERDICT_SETS, "all"}
+    for name, keys in VERDICT_SETS.items():  # a set passes where each of its verdicts does
+        assert s[name]["passed"] == sum(all(pt["verdicts"][k] for k in keys) for pt in d["points"])
     n_stable = sum(pt["stable"] for pt in d["points"])
     assert s["stable"]["passed"] == n_stable and s["stable"]["total"] == 4
     assert [(pt["v"], pt["mu"]) for pt in d["points"]] == [(20, 0.5), (20, 1), (40, 0.5), (40, 1)]

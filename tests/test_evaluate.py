@@ -23,6 +23,7 @@ from studies.evaluate import (
     evaluate,
     make_env,
     rollout,
+    window_jerk,
 )
 from studies.resolve import controller_geometry
 
@@ -159,6 +160,43 @@ def test_metrics_against_independent_computation():
     failed = dataclasses.replace(traj, terminated=True)
     mf = episode_metrics(failed, 0, 0.25)
     assert mf.failed and not mf.passed
+
+
+def _trace(ay: np.ndarray, dt: float) -> Trajectory:
+    n = len(ay) - 1
+    z = np.zeros_like(ay)
+    sig = dict(t=np.arange(n + 1) * dt, dy_S=z, dy_T=z, dy_CG=z, ay_S=ay, delta=z,
+               delta_cmd=z, delta_f=z, mu=z + 1, rho_ref=z, v=z + 20)  # fmt: skip
+    return Trajectory(sig, np.zeros(n), np.zeros((n + 1, 5)), None, False, dt, 0.15,
+                      SensorGeometry())  # fmt: skip
+
+
+def test_iso_comfort_metrics_of_a_ramp_and_a_sine():
+    """ISO 11270's jerk, averaged over 0.5 s, against hand computation. A ramp of slope
+    4 m/s^3 (rising to 2 m/s^2, then held): every full window averages 4. A sine
+    ``A sin(w t)``: the window average is ``(2A/T) cos(w (t - T/2)) sin(w T/2)``, whose peak
+    ``(2A/T) sin(w T/2)`` a sample reaches (t = T/2 + k pi/w on the 0.01 s grid). Both to
+    float64 rounding of a difference of O(1) values over 0.5 s (1e-12)."""
+    dt = 0.01
+    t = np.arange(301) * dt
+    ramp = np.minimum(4.0 * t, 2.0)
+    m = episode_metrics(_trace(ramp, dt), 0, 0.15)
+    assert m.jerk_0p5s == pytest.approx(4.0, rel=1e-12)
+    assert m.peak_jerk == pytest.approx(4.0, rel=1e-9)
+    assert m.comfort_jerk_passed and m.comfort_ay_passed
+    A, w, T = 3.5, 2 * np.pi * 1.0, 0.5
+    sine = A * np.sin(w * t)
+    m = episode_metrics(_trace(sine, dt), 0, 0.15)
+    expected = 2 * A / T * np.sin(w * T / 2)  # 14 m/s^3
+    assert window_jerk(sine, dt, T) == pytest.approx(expected, rel=1e-12)
+    assert m.jerk_0p5s == pytest.approx(expected, rel=1e-12)
+    assert m.peak_ay == pytest.approx(A, rel=1e-12)  # sin reaches 1 at t = 0.25 s
+    assert not m.comfort_jerk_passed and not m.comfort_ay_passed  # 14 > 5, 3.5 > 3
+    # the one-sample jerk of the same sine: w A, larger than the windowed one
+    assert m.peak_jerk == pytest.approx(w * A, rel=1e-3)
+    # a window longer than the trace: over the whole trace; one sample: no jerk
+    assert window_jerk(np.array([0.0, 1.0, 2.0]), 0.1, 0.5) == pytest.approx(10.0)
+    assert window_jerk(np.array([1.0]), 0.1, 0.5) == 0.0
 
 
 def test_band_rms_rejects_bands_above_nyquist_and_tones_outside():

@@ -12,8 +12,10 @@ DESCRIPTION = (
     "its own declared sensor geometry; road, speed, adhesion, actuator and noise identical). "
     "Prints a table: pass rate (peak |dy_S| <= 0.15 m nominal/train, 0.3 m extreme, and no "
     "lane departure), failure rate, mean and CVaR of peak |dy_S|, RMS dy_S, peak |dy_CG|, "
-    "RMS/peak lateral acceleration ay_S, peak jerk, RMS steering rate, 5-10 Hz content of "
-    "ay_S, saturation. --out DIR writes report.md, evaluation.json and worst-episode plots. "
+    "RMS/peak lateral acceleration ay_S, peak jerk, the ISO 11270 comfort metrics (peak "
+    "ay_S <= 3 m/s^2, jerk averaged over 0.5 s <= 5 m/s^3, with pass rates), RMS steering "
+    "rate, 5-10 Hz content of ay_S, saturation and rate-limited steps. --out DIR writes "
+    "report.md, evaluation.json and worst-episode plots. "
     "Definitions: studies/evaluate.py."
 )
 
