@@ -83,6 +83,7 @@ __all__ = [
     "actor_forward",
     "default_requirements",
     "default_targets",
+    "eig_metrics",
     "loop_metrics",
     "loop_penalty",
     "policy_gain",
@@ -313,9 +314,13 @@ class LoopModel:
         The run's sensor positions (``d_s``, ``d_t``).
     spec : LoopSpec
     vehicle : VehicleParams, optional
+    omega : ndarray, optional
+        Frequency grid [rad/s], below pi/dt (default ``spec.n_omega`` log-spaced points
+        from 1e-3 to just below pi/dt).
     """
 
-    def __init__(self, builder, geometry: SensorGeometry, spec: LoopSpec, vehicle=None) -> None:
+    def __init__(self, builder, geometry: SensorGeometry, spec: LoopSpec, vehicle=None, *,
+                 omega: np.ndarray | None = None) -> None:  # fmt: skip
         import torch
 
         self.spec, self.builder, self.dt = spec, builder, float(builder.dt)
@@ -323,7 +328,12 @@ class LoopModel:
         S = len(sig)
         dt = self.dt
         w_nyq = math.pi / dt * (1 - 1e-6)
-        self.omega = np.geomspace(1e-3, w_nyq, spec.n_omega)
+        if omega is None:
+            self.omega = np.geomspace(1e-3, w_nyq, spec.n_omega)
+        else:
+            self.omega = w = np.asarray(omega, dtype=float)
+            if not (w.ndim == 1 and np.all(w > 0) and w[-1] < math.pi / dt):
+                raise ValueError("omega: a 1-D grid of positive frequencies below pi/dt")
         M = builder.linear_map()
         if np.any(M.D[:, S] != 0.0):
             raise ValueError("observation depends on the current command: algebraic loop")
@@ -361,6 +371,10 @@ class LoopModel:
                 "Pd": torch.as_tensor(Pd, dtype=c128), "Pr": torch.as_tensor(Pr, dtype=c128),
                 "dyS_d": torch.as_tensor(Pf[:, out["dy_S"], 0], dtype=c128),
                 "dyS_r": torch.as_tensor(Pf[:, out["dy_S"], 1], dtype=c128),
+                "ayS_d": torch.as_tensor(Pf[:, out["ay_S"], 0], dtype=c128),
+                "ayS_r": torch.as_tensor(Pf[:, out["ay_S"], 1], dtype=c128),
+                "C_dyS": torch.as_tensor(P.C[[out["dy_S"]]], dtype=f64),
+                "D_dyS_r": float(P.D[out["dy_S"], 1]),
                 "Ap": torch.as_tensor(P.A, dtype=f64), "Bd": torch.as_tensor(P.B[:, :1], dtype=f64),
                 "Cs": torch.as_tensor(Cs, dtype=f64),
                 "Br": torch.as_tensor(P.B[:, 1:2], dtype=f64), "Dr": torch.as_tensor(Dr, dtype=f64),
@@ -387,11 +401,20 @@ def _f(x) -> float:
 
 def _eig_metrics(A, dt: float, band: float):
     """Spectral radius and least damping (poles with ``|s| <= band``) of the discrete state
-    matrix ``A`` (torch, float64). The eigenvalues are found by scipy; the two selected ones
-    are written as ``lam0 + u^H (A - A0) w / (u^H w)`` (first-order perturbation with left
-    and right eigenvectors ``u``, ``w``): the value is exact and the gradient is that of the
+    matrix ``A`` (torch, float64): :func:`eig_metrics` without the damping of all poles."""
+    rho, zeta_band, _ = eig_metrics(A, dt, band)
+    return rho, zeta_band
+
+
+def eig_metrics(A, dt: float, band: float):
+    """Spectral radius, least damping of the poles with ``|s| <= band`` and least damping
+    of all poles (``s = ln(z)/dt``; poles with ``|z| <= 1e-9``, the shift registers', have
+    damping 1 and are left out) of the discrete state matrix ``A`` (torch, float64). The
+    eigenvalues are found by scipy; the selected ones are written as
+    ``lam0 + u^H (A - A0) w / (u^H w)`` (first-order perturbation with left and right
+    eigenvectors ``u``, ``w``): the value is exact and the gradient is that of the
     eigenvalue, without the full decomposition's backward, which fails on the repeated
-    zero eigenvalues of the shift registers."""
+    zero eigenvalues of the shift registers. NaN where no pole qualifies."""
     import scipy.linalg
     import torch
 
@@ -413,12 +436,15 @@ def _eig_metrics(A, dt: float, band: float):
         return complex(lam[i]) + (ut @ dA @ wt) / complex(u.conj() @ w)
 
     rho = torch.abs(eig(int(np.argmax(mag))))
-    in_band = np.flatnonzero(nz & (wn <= band))
-    if len(in_band) == 0:
-        return rho, torch.tensor(math.nan, dtype=torch.float64)
-    j = int(in_band[np.argmin(zeta[in_band])])
-    sj = torch.log(eig(j)) / dt
-    return rho, -sj.real / torch.abs(sj)
+
+    def least(sel: np.ndarray):
+        idx = np.flatnonzero(sel)
+        if len(idx) == 0:
+            return torch.tensor(math.nan, dtype=torch.float64)
+        sj = torch.log(eig(int(idx[np.argmin(zeta[idx])]))) / dt
+        return -sj.real / torch.abs(sj)
+
+    return rho, least(nz & (wn <= band)), least(nz)
 
 
 def _step_action_peaks(model: LoopModel, KC, KD, A_cl: list, a_star: float):

@@ -213,7 +213,8 @@ class LTIController(Controller):
         sys = ct.ss(self._lti_fn(float(v)))
         return ct.ss(
             sys.A, sys.B, sys.C, sys.D, sys.dt,
-            inputs=list(self.lti_inputs), outputs=["delta"], name=self.name,
+            inputs=list(self.lti_inputs), outputs=["delta"],
+            name=self.name.replace(".", "_"),  # python-control refuses '.' in a name (a path)
         )  # fmt: skip
 
     def reset(self, *, v: float, dt: float) -> None:

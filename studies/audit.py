@@ -71,7 +71,8 @@ Steering
     ``step_delta_peak_rad`` and ``step_rate_peak_rad_s``: peak steering angle and rate for
     the nominal curvature step (:func:`lanekeep_env.loop_checks.step_steering`), against the
     angle and rate limits of the env's scenario (``AuditSettings.scenario``;
-    ``delta_max``, ``delta_rate_max``). ``noise_delta_rms_rad`` and
+    ``delta_max``, ``delta_rate_max``), the angle limit lowered to the controller's own
+    ``output_limit`` if it has a smaller one (a policy's steering clip). ``noise_delta_rms_rad`` and
     ``noise_rate_rms_rad_s``: the stationary RMS steering angle and rate that the scenario's
     white sensor noise causes through the sampled closed loop
     (:func:`lanekeep_env.loop_checks.noise_steering`, a discrete Lyapunov equation; NaN for
@@ -93,7 +94,7 @@ import functools
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import control as ct
 import numpy as np
@@ -422,6 +423,9 @@ def audit_point(
     ]
     rolloff = rolloff_ratios(cl, w_band, wc)
     limits = st.limits()
+    own = getattr(controller, "output_limit", None)  # a policy's own steering clip
+    if own is not None and own < limits.delta_max:
+        limits = replace(limits, delta_max=float(own))
     if cl.K_disp is not None:
         w_noise = omega[
             (omega >= 2 * math.pi * st.noise_band_lo_hz)

@@ -33,6 +33,8 @@ COMMANDS: dict[str, str] = {
     "margins": "margins",
     "crosscheck": "crosscheck",
     "sweep": "sweep",
+    "design": "design",
+    "frontier": "frontier",
 }
 
 

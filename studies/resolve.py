@@ -25,9 +25,10 @@ def resolve_controller(spec: str) -> Controller:
     Parameters
     ----------
     spec : str
-        A name in the classical registry (``classical.registry.list_controllers()``), or
-        a training run directory (containing ``config.yml``): its learned policy,
-        :class:`agents.policy.LearnedController`.
+        A name in the classical registry (``classical.registry.list_controllers()``), a
+        training run directory (containing ``config.yml``): its learned policy,
+        :class:`agents.policy.LearnedController`, or an LTI file (``*.json``,
+        :mod:`classical.lti_file`, e.g. a direct design).
 
     Raises
     ------
@@ -48,7 +49,11 @@ def resolve_controller(spec: str) -> Controller:
         from agents.policy import LearnedController
 
         return LearnedController(spec)
+    from classical.lti_file import is_lti_file, load_lti_controller
     from classical.registry import get_controller, list_controllers
+
+    if is_lti_file(spec):
+        return load_lti_controller(spec)
 
     if spec not in list_controllers() and (os.sep in spec or os.path.exists(spec)):
         what = "not a run directory" if os.path.exists(spec) else "no such run directory"
