@@ -310,6 +310,26 @@ def _lqg() -> LTIController:
     )
 
 
+def _hinf() -> LTIController:
+    from .hinf import HinfWeights, hinf_design
+
+    w = HinfWeights()
+    return LTIController(
+        "hinf",
+        ("dy_S", "r", "v"),
+        lambda v: hinf_design(v, w).K,
+        description=_description("hinf"),
+        required_geometry=LOOKDOWN,
+        parameters={**w.__dict__},
+        sources={
+            "synthesis": "classical.hinf: gamma_opt by control.hinfsyn, the central "
+                         "controller at gamma_factor x gamma_opt by slycot sb10fd",
+            "weights": "classical.hinf.HinfWeights defaults (bound 17, command roll-off, "
+                       "closed loop above 5 Hz, 10 x the env's noise)",
+        },
+    )  # fmt: skip
+
+
 class Design(NamedTuple):
     """One row of :data:`DESIGNS`."""
 
@@ -340,6 +360,8 @@ DESIGNS: Mapping[str, Design] = MappingProxyType({
         _zeromod, "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)"),
     "lqg": Design(
         _lqg, "LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward"),
+    "hinf": Design(
+        _hinf, "H-infinity: weighted synthesis on bound 17, command roll-off, gain above 5 Hz"),
 })  # fmt: skip
 DESIGN_NAMES = tuple(DESIGNS)
 

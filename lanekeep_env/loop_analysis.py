@@ -48,7 +48,8 @@ Phase margin, gain crossover
     Likewise from ``ct.stability_margins``: the worst (least) phase margin over all gain
     crossovers, each in [-180, 180) deg, and its gain crossover frequency; inf if there is
     no gain crossover. A loop whose gain comes back to 1 at a high frequency with the
-    wrong phase has that crossover's margin, not the benign one's.
+    wrong phase has that crossover's margin, not the benign one's. The convention is
+    conservative for a crossover with ``L`` near +1 (far from -1): its margin is -180 deg.
 Delay margin
     ``min_i (PM_i mod 2 pi) / omega_ci`` over all gain crossovers [s]; for a discrete loop
     the continuous-time delay equivalent (not rounded to whole periods).

@@ -92,7 +92,7 @@ def test_noise_steering_equals_a_long_noise_only_env_run(name):
         assert abs(ms - rms**2) <= 4 * _batch_se(x**2), (name, ms, rms**2)
 
 
-@pytest.mark.parametrize("name", ["lqg", "vla2"])
+@pytest.mark.parametrize("name", ["lqg", "case2"])
 def test_step_steering_equals_the_env_on_a_noise_free_curvature_step(name):
     """Peak steering angle and rate for the nominal step against the env with the noise
     off, the limits off and one curvature step (the env is the same exact ZOH recursion:
