@@ -29,10 +29,11 @@ Metrics (per point, all torch scalars; the audit's definitions)
     shift register); ``min_damping``: least ``-Re(s)/|s|`` of its poles ``s = ln(z)/dt`` with
     ``|s| <= damping_band_fraction * 2 pi actuator_hz`` (poles at z = 0 excluded);
     ``disk_alpha = 1 / max |S - 1/2|`` (balanced disk margin, skew 0); ``phase_margin_deg``:
-    the phase margin of smallest magnitude, ``angle(-L)`` at the gain crossovers
-    (log-linear interpolation between grid points); ``gain_margin_up`` / ``_down``: the
-    smallest factor > 1 / largest < 1 of ``1/|L|`` at the phase crossovers (``Im L``
-    changes sign with ``Re L < 0``; none: inf / 0); ``H_ratio = max |H| / bound (17)``.
+    the worst (least) phase margin over the gain crossovers, ``angle(-L)`` there
+    (log-linear interpolation between grid points), as the audit takes it;
+    ``gain_margin_up`` / ``_down``: the smallest factor > 1 / largest < 1 of ``1/|L|`` at
+    the phase crossovers (``Im L`` changes sign with ``Re L < 0``; none: inf / 0);
+    ``H_ratio = max |H| / bound (17)``.
 Penalties (:func:`loop_penalty`)
     Squared hinges of the relative deficits, each weighted (:class:`LoopSpec` ``weights``):
     ``stability``: ``(spectral_radius - rho_max) / (1 - rho_max)`` above 0;
@@ -528,7 +529,7 @@ def loop_metrics(
             if abs(float(d.detach())) > math.pi:  # the phase wraps between the two points
                 continue
             pms.append(torch.rad2deg(ph[ii] + tt * d))
-        pm = min(pms, key=lambda x: abs(_f(x))) if pms else torch.tensor(math.inf)
+        pm = min(pms, key=_f) if pms else torch.tensor(math.inf)  # the worst, as the audit
         j, u = _interp_crossings(L.imag)
         gms = []
         for jj, uu in zip(j.tolist(), u, strict=True):
