@@ -173,11 +173,9 @@ def test_real_signal_then_resume(tmp_path: Path, how: str) -> None:
 def _chromium():
     path = shutil.which("chromium")
     driver = shutil.which("chromedriver")
-    if path is None or driver is None:
-        if os.environ.get("LANEKEEP_REQUIRE_BROWSER"):
-            pytest.fail("chromium/chromedriver are required here (LANEKEEP_REQUIRE_BROWSER)")
-        pytest.skip("chromium and chromedriver are not installed (apt-get install chromium "
-                    "chromium-driver)")  # fmt: skip
+    if path is None or driver is None:  # the browser tests are selected with -m browser
+        pytest.fail("chromium and chromedriver are required by the tests marked browser "
+                    "(apt-get install chromium chromium-driver)")  # fmt: skip
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -210,6 +208,7 @@ def _check_page(driver, page: Path, shot: Path) -> None:
     assert (pixels.reshape(-1, 3) < 0.5).all(axis=1).mean() > 0.005  # some dark text/lines
 
 
+@pytest.mark.browser
 @pytest.mark.xdist_group("small_sweep")  # one worker builds the module fixture
 def test_html_reports_render_in_headless_chromium(small_sweep, tmp_path: Path) -> None:
     from studies.cli import main
