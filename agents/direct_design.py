@@ -230,25 +230,13 @@ def _controller(model_loop, Kc):
     return Ky / (1.0 - Kd)[:, None]
 
 
-def _closed_loop_A(lp, p: dict, KC, KD):
-    """The closed loop's state matrix at plant ``p`` (plant states, then the observation's),
-    as :func:`agents.loop_loss.loop_metrics` builds it."""
-    import torch
-
-    KDC = KD @ p["Cs"]
-    return torch.cat([
-        torch.cat([p["Ap"] + p["Bd"] @ KDC, p["Bd"] @ KC], dim=1),
-        torch.cat([lp.B_oy @ p["Cs"] + lp.B_od @ KDC, lp.A_o + lp.B_od @ KC], dim=1),
-    ], dim=0)  # fmt: skip
-
-
 def verdict_ratios(model: DesignModel, K) -> tuple[Any, Any]:
     """``(ratios, rho)``: the ratios of the module docstring, a (points, len(RATIO_NAMES))
     float64 tensor, and the spectral radius of each point's closed loop (points,), both
     differentiable in ``K`` (torch (dim,) float64, rad per observation unit)."""
     import torch
 
-    from agents.loop_loss import eig_metrics
+    from agents.loop_loss import closed_loop_matrix, eig_metrics
 
     req, lim = model.req, model.limits
     K = K.reshape(1, -1).to(torch.float64)
@@ -321,7 +309,7 @@ def verdict_ratios(model: DesignModel, K) -> tuple[Any, Any]:
             r_roll = r_noise_roll = torch.tensor(0.0, dtype=torch.float64)
         # poles
         KDC = KD @ p["Cs"]
-        A = _closed_loop_A(lp, p, KC, KD)
+        A = closed_loop_matrix(lp, p, KC, KD)
         rho, zeta_band, zeta_all = eig_metrics(A, dt, p["band"])
         rhos.append(rho)
         r_damp = zeta_band / model.D_p[i] if torch.isfinite(zeta_band) else torch.tensor(1e3)
@@ -460,12 +448,12 @@ def spectral_radii(model: DesignModel, K):
     """The closed loop's spectral radius at every point (torch, differentiable in ``K``)."""
     import torch
 
-    from agents.loop_loss import eig_metrics
+    from agents.loop_loss import closed_loop_matrix, eig_metrics
 
     lp = model.loop
     K = K.reshape(1, -1).to(torch.float64)
     KC, KD = K @ lp.C_o, K @ lp.D_oy
-    return torch.stack([eig_metrics(_closed_loop_A(lp, p, KC, KD), model.dt, p["band"])[0]
+    return torch.stack([eig_metrics(closed_loop_matrix(lp, p, KC, KD), model.dt, p["band"])[0]
                         for p in lp.plants])  # fmt: skip
 
 

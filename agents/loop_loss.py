@@ -82,6 +82,7 @@ __all__ = [
     "LoopModel",
     "LoopSpec",
     "actor_forward",
+    "closed_loop_matrix",
     "default_requirements",
     "default_targets",
     "eig_metrics",
@@ -473,6 +474,19 @@ def _step_action_peaks(model: LoopModel, KC, KD, A_cl: list, a_star: float):
     return peak
 
 
+def closed_loop_matrix(model: LoopModel, p: Mapping[str, Any], KC, KD):
+    """The closed loop's state matrix at the plant ``p`` of ``model`` (torch): plant states
+    ``x_p``, then the observation's ``xi``; ``KC = K C_o``, ``KD = K D_oy``."""
+    import torch
+
+    KDC = KD @ p["Cs"]
+    return torch.cat([
+        torch.cat([p["Ap"] + p["Bd"] @ KDC, p["Bd"] @ KC], dim=1),
+        torch.cat([model.B_oy @ p["Cs"] + model.B_od @ KDC, model.A_o + model.B_od @ KC],
+                  dim=1),
+    ], dim=0)  # fmt: skip
+
+
 def loop_metrics(
     model: LoopModel, K, a_star: float = 0.0, *, step_action: bool = True
 ) -> list[dict[str, Any]]:
@@ -510,13 +524,7 @@ def loop_metrics(
         H = p["dyS_r"] + p["dyS_d"] * u_r
         alpha = 1.0 / torch.max(torch.abs(Sens - 0.5))
         H_ratio = torch.max(torch.abs(H)) / p["bound"]
-        # closed-loop state matrix: plant x_p, observation state xi
-        KDC = KD @ p["Cs"]
-        A = torch.cat([
-            torch.cat([p["Ap"] + p["Bd"] @ KDC, p["Bd"] @ KC], dim=1),
-            torch.cat([model.B_oy @ p["Cs"] + model.B_od @ KDC, model.A_o + model.B_od @ KC],
-                      dim=1),
-        ], dim=0)  # fmt: skip
+        A = closed_loop_matrix(model, p, KC, KD)
         A_cl.append(A)
         rho, min_damping = _eig_metrics(A, dt, p["band"])
         # margins from the frequency response (log-linear interpolation)

@@ -102,10 +102,9 @@ def _parse(data: Any, where: str) -> tuple[ct.StateSpace, SensorGeometry]:
     if isinstance(dt, bool) or not isinstance(dt, int | float) or not (0 <= dt <= 0.1):
         raise ValueError(f"{where}: dt must be 0 (continuous) or a period in (0, 0.1] s, "
                          f"got {dt!r}")  # fmt: skip
-    A = np.array(data["A"], dtype=float) if data["A"] else np.zeros((0, 0))
-    n = A.shape[0] if A.ndim == 2 else -1
-    if A.ndim != 2 or A.shape[1] != n:
-        raise ValueError(f"{where}: A must be a square matrix")
+    if not isinstance(data["A"], list):
+        raise ValueError(f"{where}: A must be a square matrix (a list of rows)")
+    n = len(data["A"])
     m = len(inputs)
     A = _matrix(data, "A", (n, n), where)
     B = _matrix(data, "B", (n, m), where)

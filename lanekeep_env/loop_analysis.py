@@ -210,8 +210,13 @@ class ClosedLoop:
         return self.T.A
 
     def poles(self) -> np.ndarray:
-        """Closed-loop eigenvalues (s-plane, or z-plane if discrete)."""
-        return np.linalg.eigvals(self.A_cl) if self.A_cl.size else np.zeros(0, complex)
+        """Closed-loop eigenvalues (s-plane, or z-plane if discrete), computed once."""
+        p = self.__dict__.get("_poles")
+        if p is None:
+            p = np.linalg.eigvals(self.A_cl) if self.A_cl.size else np.zeros(0, complex)
+            p.setflags(write=False)
+            self.__dict__["_poles"] = p  # a cache on the frozen instance
+        return p
 
     @property
     def stable(self) -> bool:

@@ -53,6 +53,7 @@ __all__ = [
     "band_peak",
     "noise_steering",
     "rolloff_ratios",
+    "step_horizon",
     "step_steering",
 ]
 
@@ -137,7 +138,7 @@ def rolloff_ratios(cl: ClosedLoop, omega_band: np.ndarray, omega_c: float) -> di
     return out
 
 
-def _horizon(poles: np.ndarray, dt: float, factor: float, t_min: float, t_max: float) -> float:
+def step_horizon(poles: np.ndarray, dt: float, factor: float, t_min: float, t_max: float) -> float:
     """Simulated time: ``factor`` over the slowest decay rate, within [t_min, t_max] [s]."""
     if dt:
         pp = poles[np.abs(poles) > 1e-300].astype(complex)
@@ -157,7 +158,7 @@ def step_steering(cl: ClosedLoop, amplitude: float, *, factor: float = 10.0, t_m
     poles = cl.poles()
     if not cl.stable:
         return math.nan, math.nan
-    t_end = _horizon(poles, cl.dt, factor, t_min, t_max)
+    t_end = step_horizon(poles, cl.dt, factor, t_min, t_max)
     j = list(T.output_labels).index("delta")
     sys = ct.ss(T.A, T.B[:, [0]], T.C[[j]], T.D[[j], :][:, [0]], T.dt)
     if cl.dt:

@@ -124,6 +124,7 @@ from lanekeep_env.loop_checks import (
     band_peak,
     noise_steering,
     rolloff_ratios,
+    step_horizon,
     step_steering,
 )
 from lanekeep_env.params import (
@@ -335,13 +336,8 @@ def _step_peak(sys: ct.StateSpace, poles: np.ndarray, amplitude: float, s: Audit
     largest local maxima re-simulated finely (``s.step_dt_s / 10``) from the state one
     coarse sample before it. Discrete loops: every sample.
     """
-    if sys.dt:
-        pp = poles[np.abs(poles) > 1e-300].astype(complex)
-        rates = -np.log(pp).real / sys.dt
-    else:
-        rates = -poles.real
-    sigma = float(np.min(rates)) if len(rates) else 1.0
-    t_end = min(max(s.step_settle_factor / max(sigma, 1e-12), s.step_t_min_s), s.step_t_max_s)
+    t_end = step_horizon(poles, float(sys.dt or 0.0), s.step_settle_factor, s.step_t_min_s,
+                         s.step_t_max_s)  # fmt: skip
     siso = sys[0, 0]
     if sys.dt:
         T = np.arange(0.0, t_end + sys.dt / 2, float(sys.dt))
@@ -406,7 +402,7 @@ def audit_point(
     dt = cl.dt
     omega = st.omega(dt)
 
-    poles = np.linalg.eigvals(cl.A_cl)
+    poles = cl.poles()
     stable = is_stable(poles, dt)
     wn, zeta = poles_damping(poles, dt)
     band = wn <= th.damping_band_fraction * 2 * math.pi * actuator_hz
