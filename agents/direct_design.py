@@ -35,9 +35,11 @@ a ratio ``r`` that is at least 1 exactly when the verdict passes (:func:`verdict
 5 Hz), crossovers interpolated log-linearly between grid points; the step responses are a
 recursion of the sampled closed loop over ``step_horizon_s``; the noise-driven steering
 rate is ``sigma^2 = sum_i sigma_i^2 (1/pi) int_0^pi |(1 - e^{-j theta}) C_i / (dt (1 + L))|^2
-d theta`` by the midpoint rule on ``n_uniform`` points (spectrally accurate for a stable
-loop: the integrand is periodic and analytic). These are the audit's definitions
-evaluated on a grid; the design's result is audited by :func:`studies.audit.audit_grid`.
+d theta`` by the midpoint rule on ``n_uniform`` points N (the integrand is periodic and
+analytic out to the closed loop's spectral radius rho, so the relative error is about
+``rho^(2N)``: 3e-5 at rho = 0.99, N = 512, the slow mode of an integral action). These
+are the audit's definitions evaluated on a grid; the design's result is audited by
+:func:`studies.audit.audit_grid`.
 
 The design (:func:`design`) maximizes the least of the scores (:func:`scores`): ``log r``
 over the points and the verdicts of one set (:data:`studies.audit.VERDICT_SETS`), and
@@ -57,6 +59,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from agents.integral_observation import IntegralObservation
 from lanekeep_env.analysis import pole_pair
 from lanekeep_env.loop_analysis import AnalysisSettings
 from lanekeep_env.loop_checks import SteeringLimits
@@ -73,6 +76,7 @@ __all__ = [
     "controller_lti",
     "design",
     "minimax_slp",
+    "multistart",
     "scores",
     "spectral_radii",
     "verdict_ratios",
@@ -106,6 +110,9 @@ class Structure:
     d_s, d_t : float
         Sensor positions [m].
     description : str
+    integrate : tuple of str
+        Observed signals whose running integrals the law also reads
+        (:class:`agents.integral_observation.IntegralObservation`); none by default.
     """
 
     name: str
@@ -117,10 +124,12 @@ class Structure:
     d_s: float = 1.96
     d_t: float = 2.84
     description: str = ""
+    integrate: tuple[str, ...] = ()
 
-    def builder(self) -> ObservationBuilder:
-        return ObservationBuilder(self.observe, self.history, self.command_history,
-                                  self.delta_max, self.dt)  # fmt: skip
+    def builder(self) -> ObservationBuilder | IntegralObservation:
+        b = ObservationBuilder(self.observe, self.history, self.command_history,
+                               self.delta_max, self.dt)  # fmt: skip
+        return IntegralObservation(b, self.integrate) if self.integrate else b
 
     @property
     def geometry(self) -> SensorGeometry:
@@ -142,6 +151,11 @@ STRUCTURES: dict[str, Structure] = {
         "linear_actor_long", ("dy_S", "dy_T", "r", "rho_ref"), 9, 6,
         description="the linear actor with 10 samples of each signal and 6 past commands "
                     "(46 gains)",
+    ),
+    "linear_actor_integral": Structure(
+        "linear_actor_integral", ("dy_S", "dy_T", "r", "rho_ref"), 9, 6,
+        description="linear_actor_long plus the integral of the displacement dy_S (47 gains)",
+        integrate=("dy_S",),
     ),
 }  # fmt: skip
 
@@ -612,22 +626,55 @@ def _worst(model: DesignModel, K: np.ndarray, cols: Sequence[int]) -> float:
     return float(ratios[:, cols].min())
 
 
+def multistart(fun, inits: Sequence[np.ndarray], *, iterations: int, constraints=None,
+               screen: int | None = None, keep: int = 4,
+               on_run: Callable[[int, dict[str, Any]], None] | None = None,
+               ) -> list[dict[str, Any]]:  # fmt: skip
+    """:func:`minimax_slp` of ``fun`` (subject to ``constraints``) from every law of
+    ``inits``. With ``screen``, every start first runs ``screen`` steps, and only the
+    ``keep`` best go on for the rest of the ``iterations``: with many starts, most of the
+    time goes to the promising ones. Returns per start ``{"K", "value", "iterations",
+    "continued"}`` (``value`` the least score, ``-inf`` if the constraints are not met);
+    ``on_run(i, result)`` after each run of start ``i``."""
+    first = iterations if screen is None else min(screen, iterations)
+    out = []
+    for i, K0 in enumerate(inits):
+        K, val, used = minimax_slp(fun, K0, iterations=first, constraints=constraints)
+        out.append({"K": K, "value": val, "iterations": used, "continued": False})
+        if on_run is not None:
+            on_run(i, out[-1])
+    if screen is not None and first < iterations:
+        for i in sorted(range(len(out)), key=lambda i: -out[i]["value"])[:keep]:
+            K, val, used = minimax_slp(fun, out[i]["K"], iterations=iterations - first,
+                                       constraints=constraints)  # fmt: skip
+            out[i] = {"K": K, "value": val, "iterations": out[i]["iterations"] + used,
+                      "continued": True}  # fmt: skip
+            if on_run is not None:
+                on_run(i, out[i])
+    return out
+
+
 def design(structure: Structure | str = "linear_actor", set_name: str = "paper", *,
            starts: int = 8, iterations: int = 150, seed: int = 0, rho_max: float = 0.999,
            model: DesignModel | None = None, without: Sequence[str] = (),
+           screen: int | None = None, keep: int = 4,
            progress: Callable[[int, int, float], None] | None = None) -> DesignResult:  # fmt: skip
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
     ``starts`` random starts (:func:`_start`, drawn from ``numpy.random.default_rng(seed)``,
     stabilized by :func:`_stable_start`), :func:`minimax_slp` of the worst ratio over the
     points and the set's verdicts (``log r``) and of each point's stability margin
-    ``rho <= rho_max``, at most ``iterations`` steps; ``progress(start, starts, best)``
-    after each start. ``without``: verdicts of the set left out (to find which ones bind)."""
+    ``rho <= rho_max``, at most ``iterations`` steps; with ``screen``, each start runs that
+    many steps first and the ``keep`` best go on (:func:`multistart`);
+    ``progress(run, runs, best)`` after each run of a start. ``without``: verdicts of the set
+    left out (to find which ones bind)."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
     if set_name not in VERDICT_SETS:
         raise ValueError(f"set_name must be one of {list(VERDICT_SETS)}, got {set_name!r}")
-    for name, x, lo in (("starts", starts, 1), ("iterations", iterations, 1), ("seed", seed, 0)):
+    checks = [("starts", starts, 1), ("iterations", iterations, 1), ("seed", seed, 0),
+              ("keep", keep, 1)] + ([("screen", screen, 1)] if screen is not None else [])
+    for name, x, lo in checks:
         if isinstance(x, bool) or not isinstance(x, int) or x < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {x!r}")
     bad = [n for n in without if n not in VERDICT_SETS[set_name]]
@@ -640,18 +687,29 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     t0 = time.perf_counter()
     best = None
     log = []
-    for i in range(starts):
-        K0 = _stable_start(model, rng)
-        w0 = _worst(model, K0, cols)
-        K, _, used = minimax_slp(lambda K: scores(model, K, cols, rho_max), K0,
-                                 iterations=iterations)  # fmt: skip
-        w = _worst(model, K, cols)
-        log.append({"start": i, "initial_worst_ratio": w0, "final_worst_ratio": w,
-                    "iterations": used})  # fmt: skip
-        if best is None or w > best[1]:
-            best = (K, w)
+    inits, initial = [], []
+    for _ in range(starts):
+        inits.append(_stable_start(model, rng))
+        initial.append(_worst(model, inits[-1], cols))
+    worst = [-math.inf] * starts
+    runs = [0]
+
+    def on_run(i: int, res: dict[str, Any]) -> None:
+        worst[i] = _worst(model, res["K"], cols)
+        runs[0] += 1
         if progress is not None:
-            progress(i + 1, starts, best[1])
+            progress(runs[0], starts + (min(keep, starts) if screen else 0), max(worst))
+
+    results = multistart(
+        lambda K: scores(model, K, cols, rho_max), inits, iterations=iterations, screen=screen,
+        keep=keep, on_run=on_run,
+    )
+    for i, (res, w0) in enumerate(zip(results, initial, strict=True)):
+        w = worst[i]
+        log.append({"start": i, "initial_worst_ratio": w0, "final_worst_ratio": w,
+                    "iterations": res["iterations"], "continued": res["continued"]})  # fmt: skip
+        if best is None or w > best[1]:
+            best = (res["K"], w)
     import torch
 
     ratios, _ = verdict_ratios(model, torch.as_tensor(best[0]))

@@ -53,6 +53,14 @@ TOL = {"damping": 1e-6, "damping_all": 1e-6, "steering_peak": 1e-6, "steering_no
        "peak_dy": 1e-6}  # fmt: skip
 
 
+def _tol(name: str, rho: float, model: DesignModel) -> float:
+    """TOL, and for the noise integral the midpoint rule's error on N points over half the
+    period of an integrand analytic out to the closed loop's spectral radius rho:
+    at most about rho^(2N) relative (an integrator pole makes rho close to 1)."""
+    extra = rho ** (2 * len(model.theta)) if name == "steering_noise" else 0.0
+    return TOL.get(name, 0.02) + extra
+
+
 def test_ratios_equal_the_audit_of_the_exported_law(model, law):
     r, rho = verdict_ratios(model, torch.as_tensor(law))
     assert float(rho.max()) < 1
@@ -61,9 +69,9 @@ def test_ratios_equal_the_audit_of_the_exported_law(model, law):
         p = audit_point(c, v, mu, hz, geometry=ST.geometry)
         ref = audit_ratios(p)
         for j, name in enumerate(RATIO_NAMES):
-            got = float(r[i, j])
-            assert got == pytest.approx(ref[name], rel=TOL.get(name, 0.02)), (name, v, mu, hz)
-            assert (got >= 1) == p.verdicts[name] or abs(got - 1) < TOL.get(name, 0.02), name
+            got, tol = float(r[i, j]), _tol(name, float(rho[i]), model)
+            assert got == pytest.approx(ref[name], rel=tol), (name, v, mu, hz)
+            assert (got >= 1) == p.verdicts[name] or abs(got - 1) < tol, name
 
 
 def test_score_jacobian_against_central_differences(model, law):
@@ -93,13 +101,60 @@ def test_score_jacobian_against_central_differences(model, law):
     assert not bad.any(), list(zip(np.flatnonzero(bad), jd[bad], fd[bad], tol[bad], strict=True))
 
 
-def _write(K: np.ndarray, name: str) -> str:
+def _write(K: np.ndarray, name: str, st=ST) -> str:
     import tempfile
 
     d = tempfile.mkdtemp()
     path = f"{d}/{name}.json"
-    write_lti_controller(path, lti_json(name, controller_lti(ST, K), geometry=ST.geometry))
+    write_lti_controller(path, lti_json(name, controller_lti(st, K), geometry=st.geometry))
     return path
+
+
+def test_integral_structure_is_a_pid_law_and_its_ratios_equal_the_audit():
+    """linear_actor_integral: the exported controller has a pole at z = 1, its integral
+    entry sums dy_S * dt (exact recursion: to 1e-12), and its ratios agree with the audit
+    of the exported law as the plain structure's do (TOL)."""
+    st = STRUCTURES["linear_actor_integral"]
+    b = st.builder()
+    assert b.names[-1] == "int_dy_S[k]" and b.dim == STRUCTURES["linear_actor_long"].n_params + 1
+    K = np.zeros(b.dim)
+    K[-1] = 1.0
+    C = controller_lti(st, K)
+    assert np.min(np.abs(np.linalg.eigvals(C.A) - 1.0)) < 1e-12
+    u = np.zeros((len(b.signals), 30))
+    u[0] = 0.2  # a constant 0.2 m on dy_S
+    y = np.ravel(ct.forced_response(C, U=u).outputs)
+    assert y == pytest.approx(0.2 * st.dt * np.arange(1, 31) / b.scales[-1], rel=1e-12)
+    m = DesignModel(st, (V,), (0.5,), HZS)
+    law = _stable_start(m, np.random.default_rng(1))
+    r, rho = verdict_ratios(m, torch.as_tensor(law))
+    assert float(rho.max()) < 1
+    c = load_lti_controller(_write(law, "pid", st))
+    for i, (v, mu, hz) in enumerate(m.points):
+        ref = audit_ratios(audit_point(c, v, mu, hz, geometry=st.geometry))
+        for j, name in enumerate(RATIO_NAMES):
+            tol = _tol(name, float(rho[i]), m)
+            assert float(r[i, j]) == pytest.approx(ref[name], rel=tol), name
+
+
+def test_screening_continues_only_the_best_starts():
+    """multistart with screen: every start runs `screen` steps, the `keep` best by their
+    least score go on to `iterations`, the rest keep their screened result."""
+    from agents.direct_design import multistart
+
+    def fun(K):  # max min(-(K0 - 1)^2, -(K1 - 2)^2): optimum (1, 2), value 0
+        return torch.stack([-((K[0] - 1) ** 2), -((K[1] - 2) ** 2)])
+
+    inits = [np.array([x, x]) for x in (-3.0, 0.5, 5.0, 1.5)]
+    screened = multistart(fun, inits, iterations=2)
+    res = multistart(fun, inits, iterations=200, screen=2, keep=2)
+    order = np.argsort([-r["value"] for r in screened])
+    for i, r in enumerate(res):
+        if i in order[:2]:
+            assert r["continued"] and r["iterations"] > 2 and r["value"] > -1e-6
+        else:
+            assert not r["continued"] and r["iterations"] == screened[i]["iterations"]
+            assert r["value"] == screened[i]["value"]
 
 
 def test_exported_law_rebuilt_with_python_control_alone(law):

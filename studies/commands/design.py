@@ -11,14 +11,14 @@ import time
 HELP = "optimize a fixed-structure linear law directly against a verdict set (no RL)"
 DESCRIPTION = (
     "Optimize the gains of a linear law delta = K o on a fixed observation (the robust "
-    "presets' linear actor, or a longer history) to maximize the worst, over the grid "
-    "(default v = 40 m/s x mu 0.5-1 x actuator 5, 10 Hz) and over the verdicts of a set "
-    "(paper or project), of each verdict's ratio to its limit (>= 1 passes). Sequential "
-    "linear programming with autograd gradients through the sampled loop, from --starts "
-    "random stabilized starts. Writes the best law as an LTI file (OUT, a new *.json) that "
-    "audit, evaluate, margins and report accept, with its structure, set, starts, seed and "
-    "versions in its provenance, then audits it over the grid. Definitions: "
-    "agents/direct_design.py."
+    "presets' linear actor, a longer history, or with integral action) to maximize the "
+    "worst, over the grid (default v = 40 m/s x mu 0.5-1 x actuator 5, 10 Hz) and over the "
+    "verdicts of a set (paper or project), of each verdict's ratio to its limit (>= 1 "
+    "passes). Sequential linear programming with autograd gradients through the sampled "
+    "loop, from --starts random stabilized starts. Writes the best law as an LTI file (OUT, "
+    "a new *.json) that audit, evaluate, margins and report accept, with its structure, "
+    "set, starts, seed and versions in its provenance, then audits it over the grid. "
+    "Definitions: agents/direct_design.py."
 )
 
 
@@ -34,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=int, default=150,
                    help="most optimizer steps per start, >= 1 (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, >= 0 (default 0)")
+    p.add_argument("--screen", type=int, default=None,
+                   help="run every start this many steps first, then only the --keep best "
+                        "to --iterations (default: every start to --iterations)")
+    p.add_argument("--keep", type=int, default=4,
+                   help="starts continued after --screen, >= 1 (default 4)")
     p.add_argument("--without", default="",
                    help="verdicts of the set to leave out, comma-separated (to find the "
                         "binding ones)")
@@ -59,11 +64,12 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(i: int, n: int, best: float) -> None:
         if not args.no_progress:
-            print(f"design: start {i}/{n}, best worst ratio {best:.4f} "
+            print(f"design: run {i}/{n}, best worst ratio {best:.4f} "
                   f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
 
     res = design(st, args.set_name, starts=args.starts, iterations=args.iterations,
-                 seed=args.seed, without=without, progress=progress)  # fmt: skip
+                 seed=args.seed, without=without, screen=args.screen, keep=args.keep,
+                 progress=progress)  # fmt: skip
     K = controller_lti(st, res.K)
     provenance = {
         "method": "lanekeep design: sequential linear programming on the worst verdict ratio",
