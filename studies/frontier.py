@@ -121,11 +121,14 @@ class Front:
 def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
                 levels: Sequence[float] = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2),
                 starts: int = 2, seed: int = 0, iterations: int = 80, model=None,
-                init: Sequence[np.ndarray] = (),
+                init: Sequence[np.ndarray] = (), every_level: bool = False,
+                screen: int | None = None, keep: int = 4,
                 progress: Callable[[str], None] | None = None) -> Front:  # fmt: skip
     """Trace the front of ``structure`` (module docstring). ``levels``: ratios of ``x``,
     each > 0 (sorted ascending here); ``init``: laws (gains) that the first level also
-    starts from, e.g. a direct design's."""
+    starts from, e.g. a direct design's; ``every_level``: ``starts`` new random starts at
+    every level, not only the first; ``screen``, ``keep``: as in
+    :func:`agents.direct_design.multistart`."""
     import torch
 
     from agents.direct_design import (
@@ -133,7 +136,7 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
         STRUCTURES,
         DesignModel,
         _stable_start,
-        minimax_slp,
+        multistart,
         scores,
         verdict_ratios,
     )
@@ -142,8 +145,11 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
     lv = sorted(float(v) for v in levels)
     if not lv or any(not (math.isfinite(v) and v > 0) for v in lv):
         raise ValueError(f"levels must be positive numbers, got {list(levels)!r}")
-    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
-        raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
+    counts = [("starts", starts), ("keep", keep)]
+    counts += [("screen", screen)] if screen is not None else []
+    for name, n in counts:
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {n!r}")
     st = STRUCTURES[structure]
     model = model or DesignModel(st)
     cols = [RATIO_NAMES.index(n) for n in names]
@@ -165,16 +171,16 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
     t0 = time.perf_counter()
     K_prev = None
     for level in lv:
-        if K_prev is None:
-            inits = [np.asarray(k, dtype=float) for k in init]
+        inits = [np.asarray(k, dtype=float) for k in init]
+        if K_prev is not None:  # continuation (and the given laws: a front is not always
+            inits.insert(0, K_prev)  # connected)
+        if K_prev is None or every_level:
             inits += [_stable_start(model, rng) for _ in range(starts)]
-        else:  # continuation, and the given laws again (a front is not always connected)
-            inits = [K_prev, *(np.asarray(k, dtype=float) for k in init)]
         best = None
-        for K0 in inits:
-            K, val, _ = minimax_slp(fun, K0, iterations=iterations, constraints=constraint(level))
-            if math.isfinite(val) and (best is None or val > best[1]):
-                best = (K, val)
+        for r in multistart(fun, inits, iterations=iterations, constraints=constraint(level),
+                            screen=screen, keep=keep):  # fmt: skip
+            if math.isfinite(r["value"]) and (best is None or r["value"] > best[1]):
+                best = (r["K"], r["value"])
         if best is None:
             front.unreachable.append(level)
             if progress:

@@ -33,6 +33,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--levels", type=float_list, default=[0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
                    help="levels of the worst X ratio, comma-separated, each > 0")
     p.add_argument("--starts", type=int, default=2, help="random starts at the first level")
+    p.add_argument("--every-level", action="store_true",
+                   help="--starts new random starts at every level, not only the first")
+    p.add_argument("--screen", type=int, default=None,
+                   help="run every start of a level this many steps first, then only the "
+                        "--keep best to --iterations")
+    p.add_argument("--keep", type=int, default=4, help="starts continued after --screen")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, >= 0")
     p.add_argument("--iterations", type=int, default=80, help="most steps per level")
     p.add_argument("--place", default="case1,case2,vla1,vla2,vla3,zeromod,lqg",
@@ -72,12 +78,15 @@ def run(args: argparse.Namespace) -> int:
         inits.setdefault(d["structure"]["name"], []).append(d["K"])
     fronts = [trace_front(s, args.set_name, args.x, args.y, levels=args.levels,
                           starts=args.starts, seed=args.seed, iterations=args.iterations,
-                          init=inits.get(s, ()), progress=say) for s in structures]  # fmt: skip
+                          init=inits.get(s, ()), every_level=args.every_level,
+                          screen=args.screen, keep=args.keep, progress=say)
+              for s in structures]  # fmt: skip
     controllers = [c.strip() for c in args.place.split(",") if c.strip()]
     say(f"placing {len(controllers)} controllers")
     placed = place(controllers, args.set_name, args.x, args.y)
     prov = {"command": "lanekeep " + " ".join(sys.argv[1:]), "seed": args.seed,
-            "starts": args.starts, "runtime_s": time.perf_counter() - t0,
+            "starts": args.starts, "every_level": args.every_level, "screen": args.screen,
+            "keep": args.keep, "runtime_s": time.perf_counter() - t0,
             "versions": versions()}  # fmt: skip
     out = write_frontier(args.out, fronts, placed, prov)
     for f in fronts:
