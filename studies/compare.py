@@ -69,6 +69,8 @@ class Comparison:
     focus: tuple[float, float, float] = (40.0, 0.5, 5.0)
     margins: list[MarginPoint] = field(default_factory=list)
     crosscheck: Any = None  # studies.crosscheck.CrosscheckResult (``--crosscheck``)
+    #: ``--frontier``: the source directory, its fronts and these controllers placed on them
+    frontier: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -80,6 +82,7 @@ class Comparison:
             "learned": self.learned,
             "margins": {"points": [p.to_json() for p in self.margins]},
             "crosscheck": None if self.crosscheck is None else self.crosscheck.to_json(),
+            "frontier": self.frontier,
         }
 
 
@@ -98,18 +101,26 @@ def compare(
     margins: bool = True,
     excitations: Sequence[float] = EXCITATIONS,
     crosscheck: bool = False,
+    frontier: str | Path | None = None,
 ) -> Comparison:
     """Audit, evaluate and (for learned policies) linearize every controller in ``specs``;
     with ``margins``, also measure every controller's margins in the env at the focus point
     at each of ``excitations`` (:mod:`studies.measured_margins`); with ``crosscheck``, also
     run them on highway-env's nonlinear vehicle and the linearity sweep
-    (:mod:`studies.crosscheck`)."""
+    (:mod:`studies.crosscheck`); with ``frontier`` (an output directory of ``lanekeep
+    frontier``), also place every controller on its fronts (:func:`studies.frontier.place`,
+    over the fronts' own grid)."""
     from studies.resolve import resolve_controller
 
     check_grid(v, mu, actuator_hz)
     check_grid([focus[0]], [focus[1]], [focus[2]])
     if not specs:
         raise ValueError("CONTROLLER: give at least one controller or run directory")
+    front = None
+    if frontier is not None:  # a bad directory is refused before anything runs
+        from studies.frontier import load_frontier
+
+        front = load_frontier(frontier)
     ctrls = [resolve_controller(s) if isinstance(s, str) else s for s in specs]
     if crosscheck:  # refuse an unsupported scenario before anything runs
         from studies.crosscheck import check_crosscheck
@@ -146,7 +157,16 @@ def compare(
                             **(eval_overrides or {}))  # fmt: skip
         say(f"linearity sweep of the vehicle, driven by {ctrls[0].name}'s steering")
         cc.sweep = linearity_sweep(ctrls[0], progress=progress)
-    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured, cc)
+    placed = None
+    if front is not None:
+        from studies.frontier import place
+
+        f0 = front["fronts"][0]
+        say(f"place {len(ctrls)} controllers on the frontier {f0['x']} against {f0['y']}")
+        placed = {"source": str(frontier), "fronts": front["fronts"],
+                  "placed": place(ctrls, f0["set_name"], f0["x"], f0["y"])}  # fmt: skip
+    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured, cc,
+                      placed)  # fmt: skip
 
 
 def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
@@ -264,6 +284,18 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
         from studies.crosscheck import crosscheck_markdown
 
         L += crosscheck_markdown(cmp.crosscheck)
+    if cmp.frontier is not None:
+        from studies.frontier import front_markdown
+
+        f0 = cmp.frontier["fronts"][0]
+        L += ["## Design frontier", "",
+              f"The front of `{cmp.frontier['source']}` ({f0['set_name']} set: the worst "
+              f"`{f0['x']}` ratio over its grid against the worst ratio of "
+              f"{'every other verdict' if f0['y'] == 'rest' else '`' + f0['y'] + '`'}; "
+              ">= 1 passes), with this report's controllers placed on it from their audits "
+              "over the same grid. The front comes from a local optimizer, so it is a lower "
+              "bound on what each structure can reach.", "",
+              *front_markdown(cmp.frontier["fronts"], cmp.frontier["placed"]), ""]  # fmt: skip
     L += ["## Figures", ""]
     for caption, fname in figures.items():
         L += [f"### {caption}", "", f"![{caption}]({fname})", ""]
@@ -341,6 +373,13 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
             from studies.crosscheck import crosscheck_figures
 
             figs.update(crosscheck_figures(cmp.crosscheck))
+        if cmp.frontier is not None:
+            from studies.frontier import front_figure
+
+            figs["Design frontier, with these controllers placed"] = (
+                "frontier.png",
+                front_figure(cmp.frontier["fronts"], cmp.frontier["placed"]),
+            )
         captions = {}
         for caption, (name, (fig, _ax)) in figs.items():
             fig.savefig(tmp / name, dpi=100)

@@ -28,7 +28,8 @@ import numpy as np
 
 from lanekeep_env.requirements import REQUIREMENTS, Requirements
 
-__all__ = ["Front", "FrontPoint", "audit_ratios", "place", "trace_front", "write_frontier"]
+__all__ = ["Front", "FrontPoint", "audit_ratios", "front_figure", "front_markdown",
+           "load_frontier", "place", "trace_front", "write_frontier"]
 
 
 def audit_ratios(p, req: Requirements = REQUIREMENTS) -> dict[str, float]:
@@ -201,73 +202,111 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
 _GRID = ((40.0,), (0.5, 0.6, 0.7, 0.8, 0.9, 1.0), (5.0, 10.0))
 
 
-def place(controllers: Sequence[str], set_name: str, x: str, y: str,
+def place(controllers: Sequence, set_name: str, x: str, y: str,
           grid=_GRID) -> dict[str, dict]:  # fmt: skip
     """Each controller's ``(worst_x, worst_y)`` and every verdict's worst ratio over
-    ``grid`` from its audit."""
+    ``grid`` from its audit; ``controllers``: specs (registered names, run directories,
+    LTI files) or :class:`~classical.base.Controller` objects, keyed by spec or name."""
     from studies.audit import audit_grid
     from studies.resolve import resolve_controller
 
     names = _y_names(set_name, x, y)
     out = {}
     for spec in controllers:
-        g = audit_grid(resolve_controller(spec), *grid)
+        c = resolve_controller(spec) if isinstance(spec, str) else spec
+        g = audit_grid(c, *grid)
         rs = [audit_ratios(p) for p in g.points]
         per = {n: min(r[n] for r in rs) for n in _names()}
-        out[spec] = {"x": per[x], "y": min(per[n] for n in names), "per_verdict": per}
+        out[spec if isinstance(spec, str) else c.name] = {
+            "x": per[x], "y": min(per[n] for n in names), "per_verdict": per}
     return out
 
 
-def write_frontier(out_dir: str | Path, fronts: Sequence[Front], placed: dict[str, dict],
-                   provenance: dict[str, Any]) -> Path:  # fmt: skip
-    """``frontier.json``, ``frontier.png`` and ``report.md`` in the new directory
-    ``out_dir`` (all or nothing)."""
+def load_frontier(path: str | Path) -> dict[str, Any]:
+    """The ``frontier.json`` of a ``lanekeep frontier`` output directory ``path``."""
+    f = Path(path) / "frontier.json"
+    try:
+        data = json.loads(f.read_text())
+        fronts = data["fronts"]
+        f0 = fronts[0]
+        _ = (f0["set_name"], f0["x"], f0["y"], f0["points"], data["placed"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as exc:
+        raise ValueError(f"frontier {path}: not an output directory of `lanekeep frontier` "
+                         f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+    return data
+
+
+def front_figure(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]):
+    """The fronts (``Front.to_json`` dicts, one curve each) with the ``placed``
+    controllers marked (triangles: run directories or files; squares: registered names);
+    ratios above 3 are drawn at 3. Returns ``(fig, ax)``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    f0 = fronts[0]
+    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    for f in fronts:
+        xs, ys = [p["x"] for p in f["points"]], [p["y"] for p in f["points"]]
+        ax.plot(xs, ys, "o-", label=f"{f['structure']} (front)")
+    for name, d in placed.items():
+        xv, yv = min(d["x"], 3.0), min(d["y"], 3.0)
+        ax.plot(xv, yv, "k^" if "/" in name else "ks", ms=6)
+        ax.annotate(Path(name).name, (xv, yv), textcoords="offset points", xytext=(4, 4),
+                    fontsize=8)  # fmt: skip
+    ax.axhline(1.0, color="g", lw=0.8, ls="--")
+    ax.axvline(1.0, color="g", lw=0.8, ls="--")
+    ax.set_xlabel(f"worst {f0['x']} ratio over the grid (>= 1 passes)")
+    ax.set_ylabel(f"worst {'other verdict' if f0['y'] == 'rest' else f0['y']} ratio "
+                  "(>= 1 passes)")  # fmt: skip
+    ax.set_title(f"{f0['set_name']} set: {f0['x']} against {f0['y']}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig, ax
+
+
+def front_markdown(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]) -> list[str]:
+    """The fronts' table (level, worst x, worst y, the three worst of y) and the placed
+    controllers' table, as Markdown lines."""
+    L = ["| structure | level | worst x | worst y | binding (the three worst of y) |",
+         "|---|---|---|---|---|"]  # fmt: skip
+    for f in fronts:
+        names = _y_names(f["set_name"], f["x"], f["y"])
+        for p in f["points"]:
+            rest = {k: v for k, v in p["per_verdict"].items() if k in names}
+            worst = sorted(rest.items(), key=lambda kv: kv[1])[:3]
+            L.append(f"| {f['structure']} | {p['level']:g} | {p['x']:.3f} | {p['y']:.3f} | "
+                     + ", ".join(f"{k} {v:.2f}" for k, v in worst) + " |")  # fmt: skip
+        for lvl in f["unreachable"]:
+            L.append(f"| {f['structure']} | {lvl:g} | not reached | | |")
+    L += ["", "| controller | worst x | worst y |", "|---|---|---|"]
+    L += [f"| {n} | {d['x']:.3f} | {d['y']:.3f} |" for n, d in placed.items()]
+    return L
+
+
+def write_frontier(out_dir: str | Path, fronts: Sequence[Front], placed: dict[str, dict],
+                   provenance: dict[str, Any]) -> Path:  # fmt: skip
+    """``frontier.json``, ``frontier.png``, ``report.md`` and ``report.html`` (the same page,
+    the figure embedded) in the new directory ``out_dir`` (all or nothing)."""
+    import matplotlib.pyplot as plt
+
+    from studies.html import write_html
     from studies.output import new_output_dir
 
     f0 = fronts[0]
+    js = [f.to_json() for f in fronts]
     with new_output_dir(out_dir) as tmp:
-        fig, ax = plt.subplots(figsize=(7.5, 5.5))
-        for f in fronts:
-            xs, ys = [p.x for p in f.points], [p.y for p in f.points]
-            ax.plot(xs, ys, "o-", label=f"{f.structure} (front)")
-        for name, d in placed.items():
-            xv, yv = min(d["x"], 3.0), min(d["y"], 3.0)
-            ax.plot(xv, yv, "k^" if "/" in name else "ks", ms=6)
-            ax.annotate(Path(name).name, (xv, yv), textcoords="offset points", xytext=(4, 4),
-                        fontsize=8)  # fmt: skip
-        ax.axhline(1.0, color="g", lw=0.8, ls="--")
-        ax.axvline(1.0, color="g", lw=0.8, ls="--")
-        ax.set_xlabel(f"worst {f0.x} ratio over the grid (>= 1 passes)")
-        ax.set_ylabel(f"worst {'other verdict' if f0.y == 'rest' else f0.y} ratio (>= 1 passes)")
-        ax.set_title(f"{f0.set_name} set: {f0.x} against {f0.y}")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
+        fig, _ax = front_figure(js, placed)
         fig.savefig(tmp / "frontier.png", dpi=110)
         plt.close(fig)
-        data = {"fronts": [f.to_json() for f in fronts], "placed": placed,
-                "provenance": provenance}  # fmt: skip
+        data = {"fronts": js, "placed": placed, "provenance": provenance}
         (tmp / "frontier.json").write_text(json.dumps(data, indent=1, allow_nan=False,
                                                       default=float) + "\n")  # fmt: skip
         L = [f"# Design frontier: `{f0.x}` against `{f0.y}` ({f0.set_name} set)", "",
              f"Command: `{provenance.get('command', '')}`", "", "![frontier](frontier.png)", "",
-             "| structure | level | worst x | worst y | binding (the three worst of y) |",
-             "|---|---|---|---|---|"]  # fmt: skip
-        for f in fronts:
-            for p in f.points:
-                rest = {k: v for k, v in p.per_verdict.items()
-                        if k in _y_names(f.set_name, f.x, f.y)}  # fmt: skip
-                worst = sorted(rest.items(), key=lambda kv: kv[1])[:3]
-                L.append(f"| {f.structure} | {p.level:g} | {p.x:.3f} | {p.y:.3f} | "
-                         + ", ".join(f"{k} {v:.2f}" for k, v in worst) + " |")  # fmt: skip
-            for lvl in f.unreachable:
-                L.append(f"| {f.structure} | {lvl:g} | not reached | | |")
-        L += ["", "| controller | worst x | worst y |", "|---|---|---|"]
-        L += [f"| {n} | {d['x']:.3f} | {d['y']:.3f} |" for n, d in placed.items()]
+             *front_markdown(js, placed)]  # fmt: skip
         (tmp / "report.md").write_text("\n".join(L) + "\n")
+        write_html(tmp / "report.md")
     return Path(out_dir)

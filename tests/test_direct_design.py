@@ -27,7 +27,7 @@ from lanekeep_env.params import ActuatorParams
 from lanekeep_env.plant import lateral_plant_ss
 from studies.audit import VERDICT_SETS, audit_point
 from studies.cli import main
-from studies.frontier import audit_ratios
+from studies.frontier import audit_ratios, place
 
 V, MUS, HZS = 40.0, (0.5, 1.0), (5.0, 10.0)
 ST = STRUCTURES["linear_actor"]
@@ -281,6 +281,21 @@ def test_frontier_command_writes_the_front_and_places_controllers(tmp_path, caps
         assert p["y"] == pytest.approx(min(rest))
     assert set(data["placed"]) == {"case2"}
     assert (out / "frontier.png").stat().st_size > 10_000 and (out / "report.md").is_file()
+    assert "data:image/png;base64" in (out / "report.html").read_text()
+    # the comparison report's section: its controllers placed as `place` places them
+    rep = tmp_path / "report"
+    assert main(["report", "lqg", "--out", str(rep), "--frontier", str(out), "--episodes", "1",
+                 "--eval-v", "40", "--v", "40", "--mu", "0.5", "--actuator-hz", "5",
+                 "--focus", "40,0.5,5", "--no-margins", "--quiet"]) == 0  # fmt: skip
+    got = json.loads((rep / "report.json").read_text())["frontier"]
+    assert got["fronts"] == data["fronts"]
+    assert got["placed"]["lqg"] == place(["lqg"], "paper", "H_bound", "rest")["lqg"]  # JSON: exact
+    md = (rep / "report.md").read_text()
+    assert "## Design frontier" in md and "| lqg |" in md and "frontier.png" in md
+    assert main(["report", "lqg", "--out", str(tmp_path / "r2"), "--frontier",
+                 str(tmp_path)]) == 2  # not a frontier directory: refused, nothing written
+    assert not (tmp_path / "r2").exists()
+    assert "not an output directory of `lanekeep frontier`" in capsys.readouterr().err
     assert main(["frontier", str(out)]) == 2  # exists: refused
     assert main(["frontier", str(tmp_path / "f2"), "--x", "nope"]) == 2
     assert not (tmp_path / "f2").exists()

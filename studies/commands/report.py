@@ -12,7 +12,8 @@ DESCRIPTION = (
     "Audit every controller (learned policies through their linearization at the lane centre) "
     "over v x mu x actuator, evaluate all on the same seeded episodes, and write report.md "
     "(with heat maps of phase margin and damping, overlaid loop Bode and pole maps, the "
-    "worst episode and a generated summary), report.json and the PNG figures into --out."
+    "worst episode and a generated summary; with --frontier, the design frontier with "
+    "every controller placed on it), report.json and the PNG figures into --out."
 )
 
 
@@ -57,6 +58,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--crosscheck", action="store_true",
         help="add the cross-check on highway-env's nonlinear vehicle (lanekeep crosscheck)",
     )  # fmt: skip
+    p.add_argument(
+        "--frontier", default=None, metavar="DIR",
+        help="an output directory of `lanekeep frontier`: add its fronts, with these "
+             "controllers placed on them (section 'Design frontier')",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress output")  # fmt: skip
 
 
@@ -81,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         v=args.v or DEFAULT_V, mu=args.mu or DEFAULT_MU,
         actuator_hz=args.actuator_hz or DEFAULT_ACTUATOR_HZ, focus=tuple(args.focus),
         eval_overrides=overrides, progress=not args.quiet, margins=args.margins,
-        crosscheck=args.crosscheck,
+        crosscheck=args.crosscheck, frontier=args.frontier,
     )  # fmt: skip
     out = write_comparison(cmp, args.out)
     for line in summary_lines(cmp):
