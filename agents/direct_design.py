@@ -73,6 +73,7 @@ __all__ = [
     "DesignModel",
     "DesignResult",
     "Structure",
+    "cma_search",
     "controller_lti",
     "design",
     "minimax_slp",
@@ -654,10 +655,40 @@ def multistart(fun, inits: Sequence[np.ndarray], *, iterations: int, constraints
     return out
 
 
+def cma_search(fun, K0: np.ndarray, *, seed: int, popsize: int = 16, fevals: int = 8000,
+               sigma: float = 1.0) -> tuple[np.ndarray, float, int]:  # fmt: skip
+    """Maximize ``min_i s_i(K)`` (``fun``, torch scores as for :func:`minimax_slp`) by
+    CMA-ES (``cma``, pycma) from ``K0``, each gain's initial spread
+    ``sigma * max(|K0_j|, 0.01) / 2``, ``popsize`` laws per generation, at most ``fevals``
+    evaluations; the least score is a nonsmooth function of ``K`` (a minimum over points,
+    verdicts, crossovers and grid frequencies), where a search that needs no gradient goes
+    on after the trust region of :func:`minimax_slp` has collapsed at a kink. Returns
+    ``(K, min s, evaluations)``."""
+    import cma
+    import torch
+
+    def loss(x) -> float:
+        with torch.no_grad():
+            v = float(fun(torch.as_tensor(np.asarray(x, dtype=float))).min())
+        return -v if math.isfinite(v) else 1e6
+
+    K0 = np.asarray(K0, dtype=float)
+    es = cma.CMAEvolutionStrategy(K0, sigma, {
+        "CMA_stds": np.maximum(np.abs(K0), 0.01) * 0.5, "popsize": popsize, "seed": seed,
+        "maxfevals": fevals, "verbose": -9, "tolfun": 1e-7,
+    })  # fmt: skip
+    while not es.stop():
+        X = es.ask()
+        es.tell(X, [loss(x) for x in X])
+    K = np.asarray(es.result.xbest, dtype=float)
+    return K, -float(es.result.fbest), int(es.result.evaluations)
+
+
 def design(structure: Structure | str = "linear_actor", set_name: str = "paper", *,
            starts: int = 8, iterations: int = 150, seed: int = 0, rho_max: float = 0.999,
            model: DesignModel | None = None, without: Sequence[str] = (),
-           screen: int | None = None, keep: int = 4,
+           screen: int | None = None, keep: int = 4, method: str = "slp",
+           popsize: int = 16, fevals: int = 8000,
            progress: Callable[[int, int, float], None] | None = None) -> DesignResult:  # fmt: skip
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
     ``starts`` random starts (:func:`_start`, drawn from ``numpy.random.default_rng(seed)``,
@@ -666,14 +697,19 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     ``rho <= rho_max``, at most ``iterations`` steps; with ``screen``, each start runs that
     many steps first and the ``keep`` best go on (:func:`multistart`);
     ``progress(run, runs, best)`` after each run of a start. ``without``: verdicts of the set
-    left out (to find which ones bind)."""
+    left out (to find which ones bind). ``method="cma"``: each start is first searched by
+    :func:`cma_search` (``popsize``, ``fevals``, its seed drawn from the same generator),
+    then refined by :func:`minimax_slp`."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
     if set_name not in VERDICT_SETS:
         raise ValueError(f"set_name must be one of {list(VERDICT_SETS)}, got {set_name!r}")
+    if method not in ("slp", "cma"):
+        raise ValueError(f"method must be 'slp' or 'cma', got {method!r}")
     checks = [("starts", starts, 1), ("iterations", iterations, 1), ("seed", seed, 0),
-              ("keep", keep, 1)] + ([("screen", screen, 1)] if screen is not None else [])
+              ("keep", keep, 1), ("popsize", popsize, 2), ("fevals", fevals, 1)]
+    checks += [("screen", screen, 1)] if screen is not None else []
     for name, x, lo in checks:
         if isinstance(x, bool) or not isinstance(x, int) or x < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {x!r}")
@@ -687,10 +723,20 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     t0 = time.perf_counter()
     best = None
     log = []
-    inits, initial = [], []
+    inits, initial, searched = [], [], []
     for _ in range(starts):
         inits.append(_stable_start(model, rng))
         initial.append(_worst(model, inits[-1], cols))
+    if method == "cma":  # the global search first; the SLP runs below refine its results
+        seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
+        for i, K0 in enumerate(inits):
+            K, val, n_ev = cma_search(lambda K: scores(model, K, cols, rho_max), K0,
+                                      seed=seeds[i], popsize=popsize, fevals=fevals)  # fmt: skip
+            inits[i] = K
+            searched.append({"cma_seed": seeds[i], "cma_evaluations": n_ev, "cma_score": val,
+                             "cma_worst_ratio": _worst(model, K, cols)})  # fmt: skip
+            if progress is not None:
+                progress(i + 1, starts, max(x["cma_worst_ratio"] for x in searched))
     worst = [-math.inf] * starts
     runs = [0]
 
@@ -707,7 +753,8 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     for i, (res, w0) in enumerate(zip(results, initial, strict=True)):
         w = worst[i]
         log.append({"start": i, "initial_worst_ratio": w0, "final_worst_ratio": w,
-                    "iterations": res["iterations"], "continued": res["continued"]})  # fmt: skip
+                    "iterations": res["iterations"], "continued": res["continued"],
+                    "final_score": res["value"], **(searched[i] if searched else {})})  # fmt: skip
         if best is None or w > best[1]:
             best = (res["K"], w)
     import torch

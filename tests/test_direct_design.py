@@ -300,3 +300,19 @@ def test_frontier_command_writes_the_front_and_places_controllers(tmp_path, caps
     assert main(["frontier", str(tmp_path / "f2"), "--x", "nope"]) == 2
     assert not (tmp_path / "f2").exists()
     assert "x must be a verdict" in capsys.readouterr().err
+
+
+def test_cma_method_is_reproducible_and_the_refinement_only_improves(model):
+    """method='cma': the CMA-ES result of each start is refined by SLP, which takes only
+    steps that raise the least score, so the final least score is at least CMA's; the same
+    seed gives the same law (pycma seeded from the design's generator)."""
+    from agents.direct_design import design
+
+    kw = dict(starts=1, iterations=3, seed=4, model=model, method="cma", popsize=6, fevals=60)
+    a, b = design(ST, "paper", **kw), design(ST, "paper", **kw)
+    np.testing.assert_array_equal(a.K, b.K)
+    (log,) = a.starts
+    assert log["cma_evaluations"] >= 60 and log["cma_seed"] >= 0
+    assert log["final_score"] >= log["cma_score"]
+    with pytest.raises(ValueError, match="method must be"):
+        design(ST, "paper", starts=1, model=model, method="ga")

@@ -39,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "to --iterations (default: every start to --iterations)")
     p.add_argument("--keep", type=int, default=4,
                    help="starts continued after --screen, >= 1 (default 4)")
+    p.add_argument("--method", default="slp", choices=("slp", "cma"),
+                   help="slp: sequential linear programming from each start; cma: CMA-ES "
+                        "from each start first (--popsize, --fevals), then slp")
+    p.add_argument("--popsize", type=int, default=16, help="CMA-ES laws per generation")
+    p.add_argument("--fevals", type=int, default=8000,
+                   help="CMA-ES evaluations per start (default 8000)")
     p.add_argument("--without", default="",
                    help="verdicts of the set to leave out, comma-separated (to find the "
                         "binding ones)")
@@ -69,10 +75,12 @@ def run(args: argparse.Namespace) -> int:
 
     res = design(st, args.set_name, starts=args.starts, iterations=args.iterations,
                  seed=args.seed, without=without, screen=args.screen, keep=args.keep,
+                 method=args.method, popsize=args.popsize, fevals=args.fevals,
                  progress=progress)  # fmt: skip
     K = controller_lti(st, res.K)
     provenance = {
-        "method": "lanekeep design: sequential linear programming on the worst verdict ratio",
+        "method": "lanekeep design: " + ("CMA-ES, then " if args.method == "cma" else "")
+                  + "sequential linear programming on the worst verdict ratio",
         "command": "lanekeep " + " ".join(sys.argv[1:]) if sys.argv else "",
         "design": res.to_json(), "without": list(without), "versions": versions(),
     }  # fmt: skip
