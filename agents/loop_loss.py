@@ -416,12 +416,17 @@ def eig_metrics(A, dt: float, band: float):
     ``lam0 + u^H (A - A0) w / (u^H w)`` (first-order perturbation with left and right
     eigenvectors ``u``, ``w``): the value is exact and the gradient is that of the
     eigenvalue, without the full decomposition's backward, which fails on the repeated
-    zero eigenvalues of the shift registers. NaN where no pole qualifies."""
+    zero eigenvalues of the shift registers. NaN where no pole qualifies. Without a
+    gradient to carry (``A`` needs none, or autograd is off), the eigenvalues alone."""
     import scipy.linalg
     import torch
 
     A0 = A.detach().numpy()
-    lam, vl, vr = scipy.linalg.eig(A0, left=True, right=True)
+    grad = A.requires_grad and torch.is_grad_enabled()
+    if grad:
+        lam, vl, vr = scipy.linalg.eig(A0, left=True, right=True)
+    else:
+        lam = scipy.linalg.eigvals(A0)
     mag = np.abs(lam)
     nz = mag > 1e-9
     s = np.full(lam.shape, -np.inf + 0j)
@@ -429,9 +434,11 @@ def eig_metrics(A, dt: float, band: float):
     wn = np.abs(s)
     with np.errstate(invalid="ignore"):
         zeta = np.where(nz, -s.real / np.where(nz, wn, 1.0), 1.0)
-    dA = (A - torch.as_tensor(A0)).to(torch.complex128)
+    dA = (A - torch.as_tensor(A0)).to(torch.complex128) if grad else None
 
     def eig(i: int):
+        if not grad:
+            return torch.tensor(complex(lam[i]), dtype=torch.complex128)
         u, w = vl[:, i], vr[:, i]
         ut = torch.as_tensor(u.conj(), dtype=torch.complex128)
         wt = torch.as_tensor(w, dtype=torch.complex128)
