@@ -72,6 +72,7 @@ __all__ = [
     "STRUCTURES",
     "DesignModel",
     "DesignResult",
+    "LeastScores",
     "Structure",
     "cma_search",
     "controller_lti",
@@ -655,22 +656,71 @@ def multistart(fun, inits: Sequence[np.ndarray], *, iterations: int, constraints
     return out
 
 
-def cma_search(fun, K0: np.ndarray, *, seed: int, popsize: int = 16, fevals: int = 8000,
-               sigma: float = 1.0) -> tuple[np.ndarray, float, int]:  # fmt: skip
-    """Maximize ``min_i s_i(K)`` (``fun``, torch scores as for :func:`minimax_slp`) by
-    CMA-ES (``cma``, pycma) from ``K0``, each gain's initial spread
-    ``sigma * max(|K0_j|, 0.01) / 2``, ``popsize`` laws per generation, at most ``fevals``
-    evaluations; the least score is a nonsmooth function of ``K`` (a minimum over points,
-    verdicts, crossovers and grid frequencies), where a search that needs no gradient goes
-    on after the trust region of :func:`minimax_slp` has collapsed at a kink. Returns
-    ``(K, min s, evaluations)``."""
-    import cma
+class LeastScores:
+    """The least score (:func:`scores`) of many laws at once, in this process or in a pool
+    of ``workers`` processes (each with its own copy of the model, one torch thread); the
+    order of the results is that of the laws, so a search is the same for any number of
+    workers. Use as a context manager (the pool is shut down on exit)."""
+
+    def __init__(self, model: DesignModel, cols: Sequence[int], rho_max: float,
+                 workers: int = 1) -> None:  # fmt: skip
+        self.args = (model, list(cols), rho_max)
+        self.pool = None
+        if workers > 1:  # spawned, not forked: the parent's torch and BLAS threads stay out
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
+                                            initializer=_pool_init, initargs=self.args)
+
+    def __call__(self, X: Sequence[np.ndarray]) -> list[float]:
+        if self.pool is None:
+            return [_least_score(*self.args, x) for x in X]
+        return list(self.pool.map(_pool_least_score, X))
+
+    def __enter__(self) -> LeastScores:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+
+
+def _least_score(model: DesignModel, cols: Sequence[int], rho_max: float, x) -> float:
     import torch
 
-    def loss(x) -> float:
-        with torch.no_grad():
-            v = float(fun(torch.as_tensor(np.asarray(x, dtype=float))).min())
-        return -v if math.isfinite(v) else 1e6
+    with torch.no_grad():
+        v = float(scores(model, torch.as_tensor(np.asarray(x, dtype=float)), cols,
+                         rho_max).min())  # fmt: skip
+    return v if math.isfinite(v) else -1e6
+
+
+#: A pool worker's model, columns and rho_max (set once by :func:`_pool_init`).
+_POOL_STATE: dict[str, Any] = {}
+
+
+def _pool_init(model: DesignModel, cols: list[int], rho_max: float) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _POOL_STATE["args"] = (model, cols, rho_max)
+
+
+def _pool_least_score(x) -> float:
+    return _least_score(*_POOL_STATE["args"], x)
+
+
+def cma_search(least: Callable[[list[np.ndarray]], list[float]], K0: np.ndarray, *,
+               seed: int, popsize: int = 16, fevals: int = 8000,
+               sigma: float = 1.0) -> tuple[np.ndarray, float, int]:  # fmt: skip
+    """Maximize the least score of a law (``least``: a batch of laws -> their least
+    scores, e.g. :class:`LeastScores`) by CMA-ES (``cma``, pycma) from ``K0``, each gain's
+    initial spread ``sigma * max(|K0_j|, 0.01) / 2``, ``popsize`` laws per generation, at
+    most ``fevals`` evaluations; the least score is a nonsmooth function of ``K`` (a
+    minimum over points, verdicts, crossovers and grid frequencies), where a search that
+    needs no gradient goes on after the trust region of :func:`minimax_slp` has collapsed
+    at a kink. Returns ``(K, least score, evaluations)``."""
+    import cma
 
     K0 = np.asarray(K0, dtype=float)
     es = cma.CMAEvolutionStrategy(K0, sigma, {
@@ -679,7 +729,7 @@ def cma_search(fun, K0: np.ndarray, *, seed: int, popsize: int = 16, fevals: int
     })  # fmt: skip
     while not es.stop():
         X = es.ask()
-        es.tell(X, [loss(x) for x in X])
+        es.tell(X, [-v for v in least(X)])
     K = np.asarray(es.result.xbest, dtype=float)
     return K, -float(es.result.fbest), int(es.result.evaluations)
 
@@ -688,7 +738,7 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
            starts: int = 8, iterations: int = 150, seed: int = 0, rho_max: float = 0.999,
            model: DesignModel | None = None, without: Sequence[str] = (),
            screen: int | None = None, keep: int = 4, method: str = "slp",
-           popsize: int = 16, fevals: int = 8000,
+           popsize: int = 16, fevals: int = 8000, workers: int = 1,
            progress: Callable[[int, int, float], None] | None = None) -> DesignResult:  # fmt: skip
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
     ``starts`` random starts (:func:`_start`, drawn from ``numpy.random.default_rng(seed)``,
@@ -698,8 +748,9 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     many steps first and the ``keep`` best go on (:func:`multistart`);
     ``progress(run, runs, best)`` after each run of a start. ``without``: verdicts of the set
     left out (to find which ones bind). ``method="cma"``: each start is first searched by
-    :func:`cma_search` (``popsize``, ``fevals``, its seed drawn from the same generator),
-    then refined by :func:`minimax_slp`."""
+    :func:`cma_search` (``popsize``, ``fevals``, its seed drawn from the same generator;
+    each generation's laws scored on ``workers`` processes), then refined by
+    :func:`minimax_slp`."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
@@ -708,7 +759,8 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
     if method not in ("slp", "cma"):
         raise ValueError(f"method must be 'slp' or 'cma', got {method!r}")
     checks = [("starts", starts, 1), ("iterations", iterations, 1), ("seed", seed, 0),
-              ("keep", keep, 1), ("popsize", popsize, 2), ("fevals", fevals, 1)]
+              ("keep", keep, 1), ("popsize", popsize, 2), ("fevals", fevals, 1),
+              ("workers", workers, 1)]
     checks += [("screen", screen, 1)] if screen is not None else []
     for name, x, lo in checks:
         if isinstance(x, bool) or not isinstance(x, int) or x < lo:
@@ -729,14 +781,15 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
         initial.append(_worst(model, inits[-1], cols))
     if method == "cma":  # the global search first; the SLP runs below refine its results
         seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
-        for i, K0 in enumerate(inits):
-            K, val, n_ev = cma_search(lambda K: scores(model, K, cols, rho_max), K0,
-                                      seed=seeds[i], popsize=popsize, fevals=fevals)  # fmt: skip
-            inits[i] = K
-            searched.append({"cma_seed": seeds[i], "cma_evaluations": n_ev, "cma_score": val,
-                             "cma_worst_ratio": _worst(model, K, cols)})  # fmt: skip
-            if progress is not None:
-                progress(i + 1, starts, max(x["cma_worst_ratio"] for x in searched))
+        with LeastScores(model, cols, rho_max, workers) as least:
+            for i, K0 in enumerate(inits):
+                K, val, n_ev = cma_search(least, K0, seed=seeds[i], popsize=popsize,
+                                          fevals=fevals)  # fmt: skip
+                inits[i] = K
+                searched.append({"cma_seed": seeds[i], "cma_evaluations": n_ev,
+                                 "cma_score": val, "cma_worst_ratio": _worst(model, K, cols)})
+                if progress is not None:
+                    progress(i + 1, starts, max(x["cma_worst_ratio"] for x in searched))
     worst = [-math.inf] * starts
     runs = [0]
 

@@ -316,3 +316,14 @@ def test_cma_method_is_reproducible_and_the_refinement_only_improves(model):
     assert log["final_score"] >= log["cma_score"]
     with pytest.raises(ValueError, match="method must be"):
         design(ST, "paper", starts=1, model=model, method="ga")
+
+
+@pytest.mark.slow
+def test_cma_on_two_worker_processes_gives_the_same_law(model):
+    """The pool scores each generation in the laws' order: the same search on one process
+    or on two (spawned workers: about 8 s of start-up, hence slow)."""
+    from agents.direct_design import design
+
+    kw = dict(starts=1, iterations=3, seed=4, model=model, method="cma", popsize=6, fevals=60)
+    np.testing.assert_array_equal(design(ST, "paper", **kw).K,
+                                  design(ST, "paper", workers=2, **kw).K)  # fmt: skip

@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--popsize", type=int, default=16, help="CMA-ES laws per generation")
     p.add_argument("--fevals", type=int, default=8000,
                    help="CMA-ES evaluations per start (default 8000)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes scoring each CMA-ES generation (default 1; the result "
+                        "does not depend on it)")
     p.add_argument("--without", default="",
                    help="verdicts of the set to leave out, comma-separated (to find the "
                         "binding ones)")
@@ -76,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     res = design(st, args.set_name, starts=args.starts, iterations=args.iterations,
                  seed=args.seed, without=without, screen=args.screen, keep=args.keep,
                  method=args.method, popsize=args.popsize, fevals=args.fevals,
+                 workers=args.workers,
                  progress=progress)  # fmt: skip
     K = controller_lti(st, res.K)
     provenance = {
