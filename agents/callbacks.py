@@ -57,9 +57,13 @@ class ProgressCallback(BaseCallback):
         from tqdm.auto import tqdm
 
         self._bar = tqdm(
-            total=self.total_steps, initial=int(self.model.num_timesteps), unit="step",
-            desc="train", dynamic_ncols=True, mininterval=0.5,
-        )  # fmt: skip
+            total=self.total_steps,
+            initial=int(self.model.num_timesteps),
+            unit="step",
+            desc="train",
+            dynamic_ncols=True,
+            mininterval=0.5,
+        )
 
     def _on_step(self) -> bool:
         done = _finished(self.locals["dones"], self.locals["infos"])
@@ -204,10 +208,18 @@ class FixedSeedEvalCallback(BaseCallback):
 
     FIELDS = ("steps", "mean_reward", "mean_peak_dy_S_m", "max_peak_dy_S_m", "failures")
     AUDIT_FIELDS = (
-        "meets_requirement", "meets_loop_requirements", "stable_points", "points",
-        "worst_disk_alpha", "worst_phase_margin_deg", "worst_gain_margin_up_db",
-        "worst_gain_margin_down_db", "least_damping", "worst_H_ratio", "worst_step_action",
-    )  # fmt: skip
+        "meets_requirement",
+        "meets_loop_requirements",
+        "stable_points",
+        "points",
+        "worst_disk_alpha",
+        "worst_phase_margin_deg",
+        "worst_gain_margin_up_db",
+        "worst_gain_margin_down_db",
+        "least_damping",
+        "worst_H_ratio",
+        "worst_step_action",
+    )
 
     def __init__(
         self,
@@ -253,8 +265,7 @@ class FixedSeedEvalCallback(BaseCallback):
         env = float(row["meets_requirement"])
         if not env:
             return (0.0, 0.0, float(row["mean_reward"]))
-        return (env, float(row.get("meets_loop_requirements", 0.0)),
-                float(row["worst_disk_alpha"]))  # fmt: skip
+        return (env, float(row.get("meets_loop_requirements", 0.0)), float(row["worst_disk_alpha"]))
 
     def _on_training_start(self) -> None:
         self._next = (int(self.model.num_timesteps) // self.eval_freq + 1) * self.eval_freq

@@ -121,8 +121,13 @@ def sb3_hyperparams(
     if isinstance(pk, dict) and isinstance(pk.get("activation_fn"), str):
         import torch.nn as nn
 
-        classes = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU,
-                   "leaky_relu": nn.LeakyReLU, "silu": nn.SiLU}  # fmt: skip
+        classes = {
+            "tanh": nn.Tanh,
+            "relu": nn.ReLU,
+            "elu": nn.ELU,
+            "leaky_relu": nn.LeakyReLU,
+            "silu": nn.SiLU,
+        }
         out["policy_kwargs"] = {**pk, "activation_fn": classes[pk["activation_fn"]]}
     return out
 
@@ -172,8 +177,9 @@ def _check_hyperparam_values(hyperparams: dict[str, Any], where: str = "") -> No
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue  # names, schedules: SB3 checks them
         if not math.isfinite(value):
-            raise ValueError(f"hyperparameter {name} (--params or preset) must be finite, "
-                             f"got {value!r}")  # fmt: skip
+            raise ValueError(
+                f"hyperparameter {name} (--params or preset) must be finite, got {value!r}"
+            )
         if where or key not in HYPERPARAM_RANGES:
             continue
         lo, hi, lo_in, integer = HYPERPARAM_RANGES[key]
@@ -183,8 +189,9 @@ def _check_hyperparam_values(hyperparams: dict[str, Any], where: str = "") -> No
         if not ok:
             kind = "an integer" if integer else "a number"
             rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi < math.inf else ')'}"
-            raise ValueError(f"hyperparameter {name} (--params or preset) must be {kind} in "
-                             f"{rng}, got {value!r}")  # fmt: skip
+            raise ValueError(
+                f"hyperparameter {name} (--params or preset) must be {kind} in {rng}, got {value!r}"
+            )
 
 
 def _check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
@@ -300,8 +307,17 @@ def resolve_config(
     base = load_preset(algo, scenario, preset)
     unknown = sorted(
         set(base)
-        - {"n_envs", "vec_env", "steps", "hyperparams", "env", "eval", "eval_freq", "loop",
-           "keep_checkpoints"}
+        - {
+            "n_envs",
+            "vec_env",
+            "steps",
+            "hyperparams",
+            "env",
+            "eval",
+            "eval_freq",
+            "loop",
+            "keep_checkpoints",
+        }
     )
     if unknown:
         raise ValueError(f"preset {algo}/{preset}: unknown key(s) {unknown}")
@@ -334,8 +350,9 @@ def resolve_config(
         raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
     keep = base.get("keep_checkpoints", 3)
     if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
-        raise ValueError(f"preset {algo}/{preset}: keep_checkpoints must be an integer >= 1, "
-                         f"got {keep!r}")  # fmt: skip
+        raise ValueError(
+            f"preset {algo}/{preset}: keep_checkpoints must be an integer >= 1, got {keep!r}"
+        )
     loop = dict(base.get("loop") or {})
     if loop:
         from .loop_loss import LoopSpec
@@ -344,8 +361,19 @@ def resolve_config(
             raise ValueError(f"preset {algo}/{preset}: the loop loss supports ppo and sac")
         loop = LoopSpec.from_dict(loop).to_dict()  # validated, defaults filled in
     return TrainConfig(
-        algo=algo, scenario=scenario, preset=preset, steps=steps, seed=seed, n_envs=n_envs,
-        hyperparams=hyper, env=env, eval_episodes=eval_episodes, eval_freq=int(eval_freq),
-        eval_scenario=eval_scenario, eval_env=eval_env, loop=loop, vec_env=vec_env,
+        algo=algo,
+        scenario=scenario,
+        preset=preset,
+        steps=steps,
+        seed=seed,
+        n_envs=n_envs,
+        hyperparams=hyper,
+        env=env,
+        eval_episodes=eval_episodes,
+        eval_freq=int(eval_freq),
+        eval_scenario=eval_scenario,
+        eval_env=eval_env,
+        loop=loop,
+        vec_env=vec_env,
         keep_checkpoints=keep,
-    )  # fmt: skip
+    )

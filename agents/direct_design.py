@@ -87,10 +87,21 @@ __all__ = [
 #: The verdicts scored (every verdict of the audit but ``stable``, which the penalty
 #: enforces), in :data:`studies.audit.VERDICTS` order.
 RATIO_NAMES = (
-    "H_bound", "peak_dy", "bandwidth", "hf_gain", "damping", "damping_all", "noise_rolloff",
-    "rolloff_inputs", "phase_margin", "phase_margin_paper", "gain_margin", "disk_margin",
-    "steering_peak", "steering_noise",
-)  # fmt: skip
+    "H_bound",
+    "peak_dy",
+    "bandwidth",
+    "hf_gain",
+    "damping",
+    "damping_all",
+    "noise_rolloff",
+    "rolloff_inputs",
+    "phase_margin",
+    "phase_margin_paper",
+    "gain_margin",
+    "disk_margin",
+    "steering_peak",
+    "steering_noise",
+)
 
 
 @dataclass(frozen=True)
@@ -129,8 +140,9 @@ class Structure:
     integrate: tuple[str, ...] = ()
 
     def builder(self) -> ObservationBuilder | IntegralObservation:
-        b = ObservationBuilder(self.observe, self.history, self.command_history,
-                               self.delta_max, self.dt)  # fmt: skip
+        b = ObservationBuilder(
+            self.observe, self.history, self.command_history, self.delta_max, self.dt
+        )
         return IntegralObservation(b, self.integrate) if self.integrate else b
 
     @property
@@ -145,21 +157,30 @@ class Structure:
 #: The structures ``lanekeep design`` knows.
 STRUCTURES: dict[str, Structure] = {
     "linear_actor": Structure(
-        "linear_actor", ("dy_S", "dy_T", "r", "rho_ref"), 4, 4,
+        "linear_actor",
+        ("dy_S", "dy_T", "r", "rho_ref"),
+        4,
+        4,
         description="the robust presets' linear actor: 5 samples of dy_S, dy_T, r, rho_ref "
-                    "and 4 past commands (24 gains)",
+        "and 4 past commands (24 gains)",
     ),
     "linear_actor_long": Structure(
-        "linear_actor_long", ("dy_S", "dy_T", "r", "rho_ref"), 9, 6,
+        "linear_actor_long",
+        ("dy_S", "dy_T", "r", "rho_ref"),
+        9,
+        6,
         description="the linear actor with 10 samples of each signal and 6 past commands "
-                    "(46 gains)",
+        "(46 gains)",
     ),
     "linear_actor_integral": Structure(
-        "linear_actor_integral", ("dy_S", "dy_T", "r", "rho_ref"), 9, 6,
+        "linear_actor_integral",
+        ("dy_S", "dy_T", "r", "rho_ref"),
+        9,
+        6,
         description="linear_actor_long plus the integral of the displacement dy_S (47 gains)",
         integrate=("dy_S",),
     ),
-}  # fmt: skip
+}
 
 
 def _audit_grid(dt: float) -> np.ndarray:
@@ -186,12 +207,18 @@ class DesignModel:
         Length of the simulated nominal step [s].
     """
 
-    def __init__(self, structure: Structure, v: Sequence[float] = (40.0,),
-                 mu: Sequence[float] = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0),
-                 actuator_hz: Sequence[float] = (5.0, 10.0), *,
-                 requirements: Requirements = REQUIREMENTS,
-                 limits: SteeringLimits | None = None, n_uniform: int = 512,
-                 step_horizon_s: float = 6.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        structure: Structure,
+        v: Sequence[float] = (40.0,),
+        mu: Sequence[float] = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0),
+        actuator_hz: Sequence[float] = (5.0, 10.0),
+        *,
+        requirements: Requirements = REQUIREMENTS,
+        limits: SteeringLimits | None = None,
+        n_uniform: int = 512,
+        step_horizon_s: float = 6.0,
+    ) -> None:
         import torch
 
         from agents.loop_loss import LoopModel, LoopSpec
@@ -212,8 +239,9 @@ class DesignModel:
         band = (omega >= 2 * math.pi * 5.0) & (omega <= 2 * math.pi * 50.0)
         self.band = torch.as_tensor(band)
         self.log_omega = torch.as_tensor(np.log(omega), dtype=torch.float64)
-        self.sigma = torch.as_tensor([float(lim.noise.get(s, 0.0)) for s in b.signals],
-                                     dtype=torch.float64)  # fmt: skip
+        self.sigma = torch.as_tensor(
+            [float(lim.noise.get(s, 0.0)) for s in b.signals], dtype=torch.float64
+        )
         self.disp = torch.as_tensor([s in ("dy_S", "dy_T") for s in b.signals])
         self.D_p = [pole_pair(pv, pmu)[1] for pv, pmu, _ in spec.points]
         self.points = spec.points
@@ -303,24 +331,34 @@ def verdict_ratios(model: DesignModel, K) -> tuple[Any, Any]:
             pm = torch.tensor(-180.0, dtype=torch.float64)
             ic, tc = None, None
         jj, uu, _ = _crossings(L.imag, model.log_omega)
-        gms = [-(g[a] + u * (g[a + 1] - g[a])) * 20 / math.log(10)
-               for a, u in zip(jj.tolist(), uu, strict=True)
-               if float(L.real[a].detach()) < 0 and float(L.real[a + 1].detach()) < 0]  # fmt: skip
-        gm_r = [x / req.gain_margin_min_db if float(x.detach()) > 0 else -x / req.gain_margin_min_db
-                for x in gms]  # fmt: skip
+        gms = [
+            -(g[a] + u * (g[a + 1] - g[a])) * 20 / math.log(10)
+            for a, u in zip(jj.tolist(), uu, strict=True)
+            if float(L.real[a].detach()) < 0 and float(L.real[a + 1].detach()) < 0
+        ]
+        gm_r = [
+            x / req.gain_margin_min_db if float(x.detach()) > 0 else -x / req.gain_margin_min_db
+            for x in gms
+        ]
         r_gm = torch.min(torch.stack(gm_r)) if gm_r else torch.tensor(1e3, dtype=torch.float64)
         # roll-off against the first crossover
         mag = torch.abs(Cy)  # (nw, S)
         if ic is not None:
             at_c = torch.exp(_interp(torch.log(mag + 1e-300), ic, tc))  # (S,)
             hfm = mag[model.band]
-            ratio_i = torch.where(at_c > 0, 0.5 * at_c / hfm.max(dim=0).values.clamp_min(1e-300),
-                                  torch.zeros_like(at_c))  # fmt: skip
+            ratio_i = torch.where(
+                at_c > 0,
+                0.5 * at_c / hfm.max(dim=0).values.clamp_min(1e-300),
+                torch.zeros_like(at_c),
+            )
             r_roll = torch.min(ratio_i)
             dsum = (mag[:, model.disp]).sum(dim=1)
             dsum_c = at_c[model.disp].sum()
-            r_noise_roll = (0.5 * dsum_c / dsum[model.band].max()) if bool(model.disp.any()) else \
-                torch.tensor(1e3, dtype=torch.float64)  # fmt: skip
+            r_noise_roll = (
+                (0.5 * dsum_c / dsum[model.band].max())
+                if bool(model.disp.any())
+                else torch.tensor(1e3, dtype=torch.float64)
+            )
         else:
             r_roll = r_noise_roll = torch.tensor(0.0, dtype=torch.float64)
         # poles
@@ -340,16 +378,32 @@ def verdict_ratios(model: DesignModel, K) -> tuple[Any, Any]:
         KDr = KD @ p["Dr"]
         rho_n = p["rho_nominal"]
         A_all.append(A)
-        B_all.append(rho_n * torch.cat([p["Br"] + p["Bd"] @ KDr, lp.B_oy @ p["Dr"] + lp.B_od @ KDr],
-                                       dim=0))  # fmt: skip
+        B_all.append(
+            rho_n * torch.cat([p["Br"] + p["Bd"] @ KDr, lp.B_oy @ p["Dr"] + lp.B_od @ KDr], dim=0)
+        )
         Cd_all.append(torch.cat([KDC, KC], dim=1))
         Dd_all.append(rho_n * KDr)
         n_k = KC.shape[1]
         Cdy_all.append(torch.cat([p["C_dyS"], torch.zeros((1, n_k), dtype=torch.float64)], dim=1))
         Ddy_all.append(rho_n * p["D_dyS_r"])
-        rows.append([r_H, None, r_bw, r_hf, r_damp, r_damp_all, r_noise_roll, r_roll,
-                     pm / req.phase_margin_min_deg, pm / req.phase_margin_paper_deg, r_gm,
-                     alpha / req.disk_alpha_min, None, r_noise])  # fmt: skip
+        rows.append(
+            [
+                r_H,
+                None,
+                r_bw,
+                r_hf,
+                r_damp,
+                r_damp_all,
+                r_noise_roll,
+                r_roll,
+                pm / req.phase_margin_min_deg,
+                pm / req.phase_margin_paper_deg,
+                r_gm,
+                alpha / req.disk_alpha_min,
+                None,
+                r_noise,
+            ]
+        )
     # the nominal step, all points at once
     A, B = torch.stack(A_all), torch.stack(B_all)
     Cd, Dd, Cdy = torch.stack(Cd_all), torch.stack(Dd_all), torch.stack(Cdy_all)
@@ -383,8 +437,16 @@ def controller_lti(structure: Structure, K: np.ndarray) -> ct.StateSpace:
     K = np.asarray(K, dtype=float).reshape(1, -1)
     A_o, B_oy, B_od = M.A, M.B[:, :S], M.B[:, S:]
     C_o, D_oy = M.C, M.D[:, :S]
-    return ct.ss(A_o + B_od @ K @ C_o, B_oy + B_od @ K @ D_oy, K @ C_o, K @ D_oy, b.dt,
-                 inputs=list(b.signals), outputs=["delta"], name=structure.name)  # fmt: skip
+    return ct.ss(
+        A_o + B_od @ K @ C_o,
+        B_oy + B_od @ K @ D_oy,
+        K @ C_o,
+        K @ D_oy,
+        b.dt,
+        inputs=list(b.signals),
+        outputs=["delta"],
+        name=structure.name,
+    )
 
 
 def _start(structure: Structure, rng: np.random.Generator) -> np.ndarray:
@@ -452,12 +514,18 @@ class DesignResult:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "structure": asdict(self.structure), "set": self.set_name, "K": self.K.tolist(),
-            "worst_ratio": self.worst_ratio, "per_verdict": self.per_verdict(),
-            "points": [list(p) for p in self.points], "starts": self.starts, "seed": self.seed,
-            "n_starts": self.n_starts, "iterations": self.iterations,
+            "structure": asdict(self.structure),
+            "set": self.set_name,
+            "K": self.K.tolist(),
+            "worst_ratio": self.worst_ratio,
+            "per_verdict": self.per_verdict(),
+            "points": [list(p) for p in self.points],
+            "starts": self.starts,
+            "seed": self.seed,
+            "n_starts": self.n_starts,
+            "iterations": self.iterations,
             "runtime_s": self.runtime_s,
-        }  # fmt: skip
+        }
 
 
 def spectral_radii(model: DesignModel, K):
@@ -469,8 +537,9 @@ def spectral_radii(model: DesignModel, K):
     lp = model.loop
     K = K.reshape(1, -1).to(torch.float64)
     KC, KD = K @ lp.C_o, K @ lp.D_oy
-    return torch.stack([eig_metrics(closed_loop_matrix(lp, p, KC, KD), model.dt, p["band"])[0]
-                        for p in lp.plants])  # fmt: skip
+    return torch.stack(
+        [eig_metrics(closed_loop_matrix(lp, p, KC, KD), model.dt, p["band"])[0] for p in lp.plants]
+    )
 
 
 def scores(model: DesignModel, K, cols: Sequence[int], rho_max: float = 0.999):
@@ -512,9 +581,19 @@ def _values_and_jacobian(fun, K: np.ndarray, grad: bool, band: float, max_rows: 
     return sv, rows, J.numpy()
 
 
-def minimax_slp(fun, K0: np.ndarray, *, iterations: int = 60, radius: float = 0.1,
-                stop: float | None = None, min_radius: float = 1e-5, band: float = 0.3,
-                max_rows: int = 40, constraints=None, feas_tol: float = 1e-6):  # fmt: skip
+def minimax_slp(
+    fun,
+    K0: np.ndarray,
+    *,
+    iterations: int = 60,
+    radius: float = 0.1,
+    stop: float | None = None,
+    min_radius: float = 1e-5,
+    band: float = 0.3,
+    max_rows: int = 40,
+    constraints=None,
+    feas_tol: float = 1e-6,
+):
     """Maximize ``min_i s_i(K)`` by sequential linear programming with a trust region,
     optionally subject to ``c_j(K) >= 0`` (``constraints``, a function like ``fun``).
 
@@ -573,9 +652,13 @@ def minimax_slp(fun, K0: np.ndarray, *, iterations: int = 60, radius: float = 0.
             res = None
             if keep_scores:
                 keep = np.hstack([-J, np.zeros((len(rows), 1))])
-                res = linprog(cost, A_ub=np.vstack([A1, keep]),
-                              b_ub=np.concatenate([c, s[rows] - s.min()]), bounds=bounds,
-                              method="highs")  # fmt: skip
+                res = linprog(
+                    cost,
+                    A_ub=np.vstack([A1, keep]),
+                    b_ub=np.concatenate([c, s[rows] - s.min()]),
+                    bounds=bounds,
+                    method="highs",
+                )
             if res is None or res.status != 0:
                 res = linprog(cost, A_ub=A1, b_ub=c, bounds=bounds, method="highs")
         if res.status != 0:
@@ -603,19 +686,25 @@ def minimax_slp(fun, K0: np.ndarray, *, iterations: int = 60, radius: float = 0.
     return K, best, used
 
 
-def _stable_start(model: DesignModel, rng: np.random.Generator, rho_max: float = 0.99,
-                  tries: int = 5) -> np.ndarray:  # fmt: skip
+def _stable_start(
+    model: DesignModel, rng: np.random.Generator, rho_max: float = 0.99, tries: int = 5
+) -> np.ndarray:
     """A random law (:func:`_start`) made stable at every point: the spectral radii pushed
     below ``rho_max`` by :func:`minimax_slp` (phase one, as in the simplex method); up to
     ``tries`` draws."""
     for _ in range(tries):
         K0 = _start(model.structure, rng)
-        K, best, _ = minimax_slp(lambda K: _stability_score(spectral_radii(model, K), rho_max),
-                                 K0, iterations=80, stop=0.0)  # fmt: skip
+        K, best, _ = minimax_slp(
+            lambda K: _stability_score(spectral_radii(model, K), rho_max),
+            K0,
+            iterations=80,
+            stop=0.0,
+        )
         if best >= 0.0:
             return K
-    raise RuntimeError(f"no start of the structure {model.structure.name} could be "
-                       f"stabilized in {tries} draws")  # fmt: skip
+    raise RuntimeError(
+        f"no start of the structure {model.structure.name} could be stabilized in {tries} draws"
+    )
 
 
 def _worst(model: DesignModel, K: np.ndarray, cols: Sequence[int]) -> float:
@@ -628,10 +717,16 @@ def _worst(model: DesignModel, K: np.ndarray, cols: Sequence[int]) -> float:
     return float(ratios[:, cols].min())
 
 
-def multistart(fun, inits: Sequence[np.ndarray], *, iterations: int, constraints=None,
-               screen: int | None = None, keep: int = 4,
-               on_run: Callable[[int, dict[str, Any]], None] | None = None,
-               ) -> list[dict[str, Any]]:  # fmt: skip
+def multistart(
+    fun,
+    inits: Sequence[np.ndarray],
+    *,
+    iterations: int,
+    constraints=None,
+    screen: int | None = None,
+    keep: int = 4,
+    on_run: Callable[[int, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
     """:func:`minimax_slp` of ``fun`` (subject to ``constraints``) from every law of
     ``inits``. With ``screen``, every start first runs ``screen`` steps, and only the
     ``keep`` best go on for the rest of the ``iterations``: with many starts, most of the
@@ -647,10 +742,15 @@ def multistart(fun, inits: Sequence[np.ndarray], *, iterations: int, constraints
             on_run(i, out[-1])
     if screen is not None and first < iterations:
         for i in sorted(range(len(out)), key=lambda i: -out[i]["value"])[:keep]:
-            K, val, used = minimax_slp(fun, out[i]["K"], iterations=iterations - first,
-                                       constraints=constraints)  # fmt: skip
-            out[i] = {"K": K, "value": val, "iterations": out[i]["iterations"] + used,
-                      "continued": True}  # fmt: skip
+            K, val, used = minimax_slp(
+                fun, out[i]["K"], iterations=iterations - first, constraints=constraints
+            )
+            out[i] = {
+                "K": K,
+                "value": val,
+                "iterations": out[i]["iterations"] + used,
+                "continued": True,
+            }
             if on_run is not None:
                 on_run(i, out[i])
     return out
@@ -662,16 +762,21 @@ class LeastScores:
     order of the results is that of the laws, so a search is the same for any number of
     workers. Use as a context manager (the pool is shut down on exit)."""
 
-    def __init__(self, model: DesignModel, cols: Sequence[int], rho_max: float,
-                 workers: int = 1) -> None:  # fmt: skip
+    def __init__(
+        self, model: DesignModel, cols: Sequence[int], rho_max: float, workers: int = 1
+    ) -> None:
         self.args = (model, list(cols), rho_max)
         self.pool = None
         if workers > 1:  # spawned, not forked: the parent's torch and BLAS threads stay out
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            self.pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
-                                            initializer=_pool_init, initargs=self.args)
+            self.pool = ProcessPoolExecutor(
+                workers,
+                multiprocessing.get_context("spawn"),
+                initializer=_pool_init,
+                initargs=self.args,
+            )
 
     def __call__(self, X: Sequence[np.ndarray]) -> list[float]:
         if self.pool is None:
@@ -690,8 +795,7 @@ def _least_score(model: DesignModel, cols: Sequence[int], rho_max: float, x) -> 
     import torch
 
     with torch.no_grad():
-        v = float(scores(model, torch.as_tensor(np.asarray(x, dtype=float)), cols,
-                         rho_max).min())  # fmt: skip
+        v = float(scores(model, torch.as_tensor(np.asarray(x, dtype=float)), cols, rho_max).min())
     return v if math.isfinite(v) else -1e6
 
 
@@ -710,9 +814,15 @@ def _pool_least_score(x) -> float:
     return _least_score(*_POOL_STATE["args"], x)
 
 
-def cma_search(least: Callable[[list[np.ndarray]], list[float]], K0: np.ndarray, *,
-               seed: int, popsize: int = 16, fevals: int = 8000,
-               sigma: float = 1.0) -> tuple[np.ndarray, float, int]:  # fmt: skip
+def cma_search(
+    least: Callable[[list[np.ndarray]], list[float]],
+    K0: np.ndarray,
+    *,
+    seed: int,
+    popsize: int = 16,
+    fevals: int = 8000,
+    sigma: float = 1.0,
+) -> tuple[np.ndarray, float, int]:
     """Maximize the least score of a law (``least``: a batch of laws -> their least
     scores, e.g. :class:`LeastScores`) by CMA-ES (``cma``, pycma) from ``K0``, each gain's
     initial spread ``sigma * max(|K0_j|, 0.01) / 2``, ``popsize`` laws per generation, at
@@ -723,10 +833,18 @@ def cma_search(least: Callable[[list[np.ndarray]], list[float]], K0: np.ndarray,
     import cma
 
     K0 = np.asarray(K0, dtype=float)
-    es = cma.CMAEvolutionStrategy(K0, sigma, {
-        "CMA_stds": np.maximum(np.abs(K0), 0.01) * 0.5, "popsize": popsize, "seed": seed,
-        "maxfevals": fevals, "verbose": -9, "tolfun": 1e-7,
-    })  # fmt: skip
+    es = cma.CMAEvolutionStrategy(
+        K0,
+        sigma,
+        {
+            "CMA_stds": np.maximum(np.abs(K0), 0.01) * 0.5,
+            "popsize": popsize,
+            "seed": seed,
+            "maxfevals": fevals,
+            "verbose": -9,
+            "tolfun": 1e-7,
+        },
+    )
     while not es.stop():
         X = es.ask()
         es.tell(X, [-v for v in least(X)])
@@ -734,12 +852,24 @@ def cma_search(least: Callable[[list[np.ndarray]], list[float]], K0: np.ndarray,
     return K, -float(es.result.fbest), int(es.result.evaluations)
 
 
-def design(structure: Structure | str = "linear_actor", set_name: str = "paper", *,
-           starts: int = 8, iterations: int = 150, seed: int = 0, rho_max: float = 0.999,
-           model: DesignModel | None = None, without: Sequence[str] = (),
-           screen: int | None = None, keep: int = 4, method: str = "slp",
-           popsize: int = 16, fevals: int = 8000, workers: int = 1,
-           progress: Callable[[int, int, float], None] | None = None) -> DesignResult:  # fmt: skip
+def design(
+    structure: Structure | str = "linear_actor",
+    set_name: str = "paper",
+    *,
+    starts: int = 8,
+    iterations: int = 150,
+    seed: int = 0,
+    rho_max: float = 0.999,
+    model: DesignModel | None = None,
+    without: Sequence[str] = (),
+    screen: int | None = None,
+    keep: int = 4,
+    method: str = "slp",
+    popsize: int = 16,
+    fevals: int = 8000,
+    workers: int = 1,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> DesignResult:
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
     ``starts`` random starts (:func:`_start`, drawn from ``numpy.random.default_rng(seed)``,
     stabilized by :func:`_stable_start`), :func:`minimax_slp` of the worst ratio over the
@@ -758,9 +888,15 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
         raise ValueError(f"set_name must be one of {list(VERDICT_SETS)}, got {set_name!r}")
     if method not in ("slp", "cma"):
         raise ValueError(f"method must be 'slp' or 'cma', got {method!r}")
-    checks = [("starts", starts, 1), ("iterations", iterations, 1), ("seed", seed, 0),
-              ("keep", keep, 1), ("popsize", popsize, 2), ("fevals", fevals, 1),
-              ("workers", workers, 1)]
+    checks = [
+        ("starts", starts, 1),
+        ("iterations", iterations, 1),
+        ("seed", seed, 0),
+        ("keep", keep, 1),
+        ("popsize", popsize, 2),
+        ("fevals", fevals, 1),
+        ("workers", workers, 1),
+    ]
     checks += [("screen", screen, 1)] if screen is not None else []
     for name, x, lo in checks:
         if isinstance(x, bool) or not isinstance(x, int) or x < lo:
@@ -783,11 +919,16 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
         seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
         with LeastScores(model, cols, rho_max, workers) as least:
             for i, K0 in enumerate(inits):
-                K, val, n_ev = cma_search(least, K0, seed=seeds[i], popsize=popsize,
-                                          fevals=fevals)  # fmt: skip
+                K, val, n_ev = cma_search(least, K0, seed=seeds[i], popsize=popsize, fevals=fevals)
                 inits[i] = K
-                searched.append({"cma_seed": seeds[i], "cma_evaluations": n_ev,
-                                 "cma_score": val, "cma_worst_ratio": _worst(model, K, cols)})
+                searched.append(
+                    {
+                        "cma_seed": seeds[i],
+                        "cma_evaluations": n_ev,
+                        "cma_score": val,
+                        "cma_worst_ratio": _worst(model, K, cols),
+                    }
+                )
                 if progress is not None:
                     progress(i + 1, starts, max(x["cma_worst_ratio"] for x in searched))
     worst = [-math.inf] * starts
@@ -800,19 +941,41 @@ def design(structure: Structure | str = "linear_actor", set_name: str = "paper",
             progress(runs[0], starts + (min(keep, starts) if screen else 0), max(worst))
 
     results = multistart(
-        lambda K: scores(model, K, cols, rho_max), inits, iterations=iterations, screen=screen,
-        keep=keep, on_run=on_run,
+        lambda K: scores(model, K, cols, rho_max),
+        inits,
+        iterations=iterations,
+        screen=screen,
+        keep=keep,
+        on_run=on_run,
     )
     for i, (res, w0) in enumerate(zip(results, initial, strict=True)):
         w = worst[i]
-        log.append({"start": i, "initial_worst_ratio": w0, "final_worst_ratio": w,
-                    "iterations": res["iterations"], "continued": res["continued"],
-                    "final_score": res["value"], **(searched[i] if searched else {})})  # fmt: skip
+        log.append(
+            {
+                "start": i,
+                "initial_worst_ratio": w0,
+                "final_worst_ratio": w,
+                "iterations": res["iterations"],
+                "continued": res["continued"],
+                "final_score": res["value"],
+                **(searched[i] if searched else {}),
+            }
+        )
         if best is None or w > best[1]:
             best = (res["K"], w)
     import torch
 
     ratios, _ = verdict_ratios(model, torch.as_tensor(best[0]))
-    return DesignResult(st, set_name, best[0], best[1], ratios.detach().numpy(),
-                        list(model.points), log, seed, starts, iterations,
-                        time.perf_counter() - t0)  # fmt: skip
+    return DesignResult(
+        st,
+        set_name,
+        best[0],
+        best[1],
+        ratios.detach().numpy(),
+        list(model.points),
+        log,
+        seed,
+        starts,
+        iterations,
+        time.perf_counter() - t0,
+    )

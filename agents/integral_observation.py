@@ -50,8 +50,10 @@ class IntegralObservation:
     def __init__(self, base: ObservationBuilder, integrate: Sequence[str]) -> None:
         bad = [s for s in integrate if s not in base.signals]
         if bad or not integrate or len(set(integrate)) != len(integrate):
-            raise ValueError(f"integrate: distinct signals of the observation {base.signals} "
-                             f"required, got {list(integrate)}")  # fmt: skip
+            raise ValueError(
+                f"integrate: distinct signals of the observation {base.signals} "
+                f"required, got {list(integrate)}"
+            )
         self.base = base
         self.integrate = tuple(integrate)
         self.signals = base.signals
@@ -79,7 +81,14 @@ class IntegralObservation:
         inv = 1.0 / self._int_scale
         C = np.block([[M.C, np.zeros((M.noutputs, q))], [np.zeros((q, n)), np.diag(inv)]])
         D = np.vstack([M.D, inv[:, None] * Bi])
-        return ct.ss(A, B, C, D, self.dt, inputs=list(M.input_labels),
-                     outputs=list(self.names),
-                     states=[*M.state_labels, *(f"int_{s}" for s in self.integrate)],
-                     name="observation")  # fmt: skip
+        return ct.ss(
+            A,
+            B,
+            C,
+            D,
+            self.dt,
+            inputs=list(M.input_labels),
+            outputs=list(self.names),
+            states=[*M.state_labels, *(f"int_{s}" for s in self.integrate)],
+            name="observation",
+        )

@@ -463,10 +463,16 @@ class Linearization:
         B = np.hstack([K.B, self.trim_state.reshape(-1, 1)])
         D = np.hstack([K.D, [[self.affine_trim]]])
         return ct.ss(
-            K.A, B, K.C, D, K.dt,
-            inputs=[*K.input_labels, "trim"], outputs=["delta"], states=K.state_labels,
+            K.A,
+            B,
+            K.C,
+            D,
+            K.dt,
+            inputs=[*K.input_labels, "trim"],
+            outputs=["delta"],
+            states=K.state_labels,
             name="affine_controller",
-        )  # fmt: skip
+        )
 
     # ------------------------------------------------------------------ JSON
     def to_json(self) -> dict[str, Any]:
@@ -554,9 +560,11 @@ class Linearization:
                 np.array(data["C"], dtype=float).reshape(1, -1),
                 np.array(data["D"], dtype=float).reshape(1, -1),
                 float(data["dt"]),
-                inputs=data["inputs"], outputs=data["outputs"], states=data["states"],
+                inputs=data["inputs"],
+                outputs=data["outputs"],
+                states=data["states"],
                 name="linearized_policy",
-            )  # fmt: skip
+            )
             op, tr, jac, env = data["operating_point"], data["trim"], data["jacobian"], data["env"]
             chk = jac["check"]
             return cls(
@@ -666,8 +674,16 @@ def closed_loop(controller: ct.StateSpace, plant: ct.StateSpace) -> ct.StateSpac
         [m] and ``delta`` [rad]; states: the plant's, then the controller's.
     """
     T = build_closed_loop(ct.ss(controller), plant).T
-    return ct.ss(T.A, T.B, T.C[[0, 2]], T.D[[0, 2]], T.dt, inputs=list(T.input_labels),
-                 outputs=["dy_S", "delta"], name="closed_loop")  # fmt: skip
+    return ct.ss(
+        T.A,
+        T.B,
+        T.C[[0, 2]],
+        T.D[[0, 2]],
+        T.dt,
+        inputs=list(T.input_labels),
+        outputs=["dy_S", "delta"],
+        name="closed_loop",
+    )
 
 
 def quiet_env(policy, n_steps: int, *, rate_limit: bool = False):
@@ -688,9 +704,11 @@ def quiet_env(policy, n_steps: int, *, rate_limit: bool = False):
     sc = run_scenario(policy)
     noise = {k: 0.0 for k in ("noise_dy_S", "noise_dy_T", "noise_r", "noise_v", "noise_rho_ref")}
     sc = sc.replace(
-        **noise, lane_margin=5.0, episode_steps=max(int(n_steps) + 1, sc.episode_steps),
+        **noise,
+        lane_margin=5.0,
+        episode_steps=max(int(n_steps) + 1, sc.episode_steps),
         **({} if rate_limit else {"delta_rate_max": math.inf}),
-    )  # fmt: skip
+    )
     return LaneKeepEnv(scenario=sc)
 
 
@@ -769,9 +787,14 @@ def settle(
     need = max(1, round(window / policy.dt))
     env = quiet_env(policy, n)
     opts = dict(
-        v0=v, mu0=mu, bandwidth_hz=bandwidth_hz, dy0=0.0, accel=0.0, rho_events=(),
+        v0=v,
+        mu0=mu,
+        bandwidth_hz=bandwidth_hz,
+        dy0=0.0,
+        accel=0.0,
+        rho_events=(),
         mu_events=(),
-    )  # fmt: skip
+    )
     obs, info = env.reset(seed=0, options=opts)
     prev = np.asarray(obs, dtype=np.float64)
     calm, worst = 0, 0.0
@@ -793,10 +816,13 @@ def settle(
             prev = o
             if calm >= need:
                 return Equilibrium(
-                    obs=o, dy_CG=float(info["dy_CG"]), dy_S=float(info["dy_S"]),
-                    delta=float(info["delta_cmd"]), time_s=(k + 1) * policy.dt,
+                    obs=o,
+                    dy_CG=float(info["dy_CG"]),
+                    dy_S=float(info["dy_S"]),
+                    delta=float(info["delta_cmd"]),
+                    time_s=(k + 1) * policy.dt,
                     max_step_change=worst,
-                )  # fmt: skip
+                )
     finally:
         env.close()
     raise ValueError(
@@ -1028,9 +1054,16 @@ def linearize(
     keep = [j for j, s in enumerate(b.signals) if s != "v"]
     inputs = [b.signals[j] for j in keep]
     ctrl = ct.ss(
-        A, B[:, keep], C, D[:, keep], policy.dt,
-        inputs=inputs, outputs=["delta"], states=list(M.state_labels), name="linearized_policy",
-    )  # fmt: skip
+        A,
+        B[:, keep],
+        C,
+        D[:, keep],
+        policy.dt,
+        inputs=inputs,
+        outputs=["delta"],
+        states=list(M.state_labels),
+        name="linearized_policy",
+    )
 
     gains = {nm: float(policy.delta_max * J[i] / b.scales[i]) for i, nm in enumerate(b.names)}
     sched = sum(g for nm, g in gains.items() if nm.startswith("v["))
@@ -1043,8 +1076,9 @@ def linearize(
         J_zero, dy_eq = J, dy_root
         J_eq = (
             jacobian(policy, equilibrium_observation(policy, v, dy_root))[1][0]
-            if math.isfinite(dy_root) else None
-        )  # fmt: skip
+            if math.isfinite(dy_root)
+            else None
+        )
     jdiff = math.nan if J_eq is None else jacobian_difference(policy, J_eq, J_zero)
     lin = Linearization(
         controller=ctrl,

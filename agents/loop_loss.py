@@ -91,16 +91,34 @@ __all__ = [
     "policy_gain",
 ]
 
-_TARGET_KEYS = ("rho_max", "alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db",
-                "step_action_max")  # fmt: skip
+_TARGET_KEYS = (
+    "rho_max",
+    "alpha_min",
+    "zeta_min",
+    "H_ratio_max",
+    "pm_min_deg",
+    "gm_min_db",
+    "step_action_max",
+)
 _WEIGHT_KEYS = ("stability", "disk", "damping", "H", "phase", "gain", "step_action")
 #: Requirement keys of the checkpoint choice; ``step_action_max`` is optional (no default).
-_REQUIREMENT_KEYS = ("alpha_min", "zeta_min", "H_ratio_max", "pm_min_deg", "gm_min_db",
-                     "step_action_max")  # fmt: skip
+_REQUIREMENT_KEYS = (
+    "alpha_min",
+    "zeta_min",
+    "H_ratio_max",
+    "pm_min_deg",
+    "gm_min_db",
+    "step_action_max",
+)
 #: Headroom of the default training targets over the requirements (the loss aims a little
 #: beyond what the checkpoint choice demands): [deg], [dB], [-], [-], [-].
-TARGET_HEADROOM = {"pm_min_deg": 3.0, "gm_min_db": 0.5, "alpha_min": 0.05, "zeta_min": 0.02,
-                   "H_ratio_max": -0.05}  # fmt: skip
+TARGET_HEADROOM = {
+    "pm_min_deg": 3.0,
+    "gm_min_db": 0.5,
+    "alpha_min": 0.05,
+    "zeta_min": 0.02,
+    "H_ratio_max": -0.05,
+}
 
 
 def default_requirements() -> dict[str, float]:
@@ -121,8 +139,11 @@ def default_targets() -> dict[str, float]:
     :data:`TARGET_HEADROOM`, the spectral-radius bound ``rho_max`` 0.995 and the nominal
     step's peak action ``step_action_max`` 1 (the clip; its weight is 0 by default)."""
     req = default_requirements()
-    return {"rho_max": 0.995, "step_action_max": 1.0,
-            **{k: req[k] + TARGET_HEADROOM[k] for k in req}}  # fmt: skip
+    return {
+        "rho_max": 0.995,
+        "step_action_max": 1.0,
+        **{k: req[k] + TARGET_HEADROOM[k] for k in req},
+    }
 
 
 @dataclass(frozen=True)
@@ -200,10 +221,17 @@ class LoopSpec:
     mu: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
     actuator_hz: tuple[float, ...] = (5.0, 10.0)
     targets: Mapping[str, float] = field(default_factory=default_targets)
-    weights: Mapping[str, float] = field(default_factory=lambda: {
-        "stability": 10.0, "disk": 1.0, "damping": 1.0, "H": 1.0, "phase": 1.0, "gain": 1.0,
-        "step_action": 0.0,
-    })  # fmt: skip
+    weights: Mapping[str, float] = field(
+        default_factory=lambda: {
+            "stability": 10.0,
+            "disk": 1.0,
+            "damping": 1.0,
+            "H": 1.0,
+            "phase": 1.0,
+            "gain": 1.0,
+            "step_action": 0.0,
+        }
+    )
     requirements: Mapping[str, float] = field(default_factory=default_requirements)
     mode: str = "augment"
     coef: float = 1.0
@@ -222,12 +250,17 @@ class LoopSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "v", tuple(check_v(x) for x in self.v))
         object.__setattr__(self, "mu", tuple(check_mu(x) for x in self.mu))
-        object.__setattr__(self, "actuator_hz", tuple(
-            check_actuator_hz(x, "loop.actuator_hz") for x in self.actuator_hz))  # fmt: skip
+        object.__setattr__(
+            self,
+            "actuator_hz",
+            tuple(check_actuator_hz(x, "loop.actuator_hz") for x in self.actuator_hz),
+        )
         if not (self.v and self.mu and self.actuator_hz):
             raise ValueError("loop: v, mu and actuator_hz must each hold at least one value")
-        for name, keys, table in (("targets", _TARGET_KEYS, self.targets),
-                                  ("weights", _WEIGHT_KEYS, self.weights)):  # fmt: skip
+        for name, keys, table in (
+            ("targets", _TARGET_KEYS, self.targets),
+            ("weights", _WEIGHT_KEYS, self.weights),
+        ):
             unknown = sorted(set(table) - set(keys))
             if unknown:
                 raise ValueError(f"loop.{name}: unknown key(s) {unknown}; allowed: {list(keys)}")
@@ -237,8 +270,9 @@ class LoopSpec:
         req_keys = _REQUIREMENT_KEYS
         unknown = sorted(set(self.requirements) - set(req_keys))
         if unknown:
-            raise ValueError(f"loop.requirements: unknown key(s) {unknown}; allowed: "
-                             f"{list(req_keys)}")  # fmt: skip
+            raise ValueError(
+                f"loop.requirements: unknown key(s) {unknown}; allowed: {list(req_keys)}"
+            )
         req = {**default_requirements(), **self.requirements}
         for k, x in req.items():
             if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
@@ -321,8 +355,15 @@ class LoopModel:
         from 1e-3 to just below pi/dt).
     """
 
-    def __init__(self, builder, geometry: SensorGeometry, spec: LoopSpec, vehicle=None, *,
-                 omega: np.ndarray | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        builder,
+        geometry: SensorGeometry,
+        spec: LoopSpec,
+        vehicle=None,
+        *,
+        omega: np.ndarray | None = None,
+    ) -> None:
         import torch
 
         self.spec, self.builder, self.dt = spec, builder, float(builder.dt)
@@ -368,22 +409,27 @@ class LoopModel:
                     Cs[j], Dr[j, 0] = P.C[out[s]], P.D[out[s], 1]
                 elif s == "rho_ref":
                     Pr[:, j], Dr[j, 0] = 1.0, 1.0
-            self.plants.append({
-                "point": (v, mu, hz),
-                "Pd": torch.as_tensor(Pd, dtype=c128), "Pr": torch.as_tensor(Pr, dtype=c128),
-                "dyS_d": torch.as_tensor(Pf[:, out["dy_S"], 0], dtype=c128),
-                "dyS_r": torch.as_tensor(Pf[:, out["dy_S"], 1], dtype=c128),
-                "ayS_d": torch.as_tensor(Pf[:, out["ay_S"], 0], dtype=c128),
-                "ayS_r": torch.as_tensor(Pf[:, out["ay_S"], 1], dtype=c128),
-                "C_dyS": torch.as_tensor(P.C[[out["dy_S"]]], dtype=f64),
-                "D_dyS_r": float(P.D[out["dy_S"], 1]),
-                "Ap": torch.as_tensor(P.A, dtype=f64), "Bd": torch.as_tensor(P.B[:, :1], dtype=f64),
-                "Cs": torch.as_tensor(Cs, dtype=f64),
-                "Br": torch.as_tensor(P.B[:, 1:2], dtype=f64), "Dr": torch.as_tensor(Dr, dtype=f64),
-                "rho_nominal": REQUIREMENTS.rho_ref_max(v),
-                "bound": REQUIREMENTS.bound17(v),
-                "band": spec.damping_band_fraction * 2 * math.pi * hz,
-            })  # fmt: skip
+            self.plants.append(
+                {
+                    "point": (v, mu, hz),
+                    "Pd": torch.as_tensor(Pd, dtype=c128),
+                    "Pr": torch.as_tensor(Pr, dtype=c128),
+                    "dyS_d": torch.as_tensor(Pf[:, out["dy_S"], 0], dtype=c128),
+                    "dyS_r": torch.as_tensor(Pf[:, out["dy_S"], 1], dtype=c128),
+                    "ayS_d": torch.as_tensor(Pf[:, out["ay_S"], 0], dtype=c128),
+                    "ayS_r": torch.as_tensor(Pf[:, out["ay_S"], 1], dtype=c128),
+                    "C_dyS": torch.as_tensor(P.C[[out["dy_S"]]], dtype=f64),
+                    "D_dyS_r": float(P.D[out["dy_S"], 1]),
+                    "Ap": torch.as_tensor(P.A, dtype=f64),
+                    "Bd": torch.as_tensor(P.B[:, :1], dtype=f64),
+                    "Cs": torch.as_tensor(Cs, dtype=f64),
+                    "Br": torch.as_tensor(P.B[:, 1:2], dtype=f64),
+                    "Dr": torch.as_tensor(Dr, dtype=f64),
+                    "rho_nominal": REQUIREMENTS.rho_ref_max(v),
+                    "bound": REQUIREMENTS.bound17(v),
+                    "band": spec.damping_band_fraction * 2 * math.pi * hz,
+                }
+            )
         self.step_samples = max(1, round(spec.step_horizon_s / dt))
 
 
@@ -466,10 +512,12 @@ def _step_action_peaks(model: LoopModel, KC, KD, A_cl: list, a_star: float):
     B, C, D = [], [], []
     for p in model.plants:
         KDr = KD @ p["Dr"]  # (1, 1)
-        B.append(p["rho_nominal"] * torch.cat(
-            [p["Br"] + p["Bd"] @ KDr, model.B_oy @ p["Dr"] + model.B_od @ KDr], dim=0))  # fmt: skip
+        B.append(
+            p["rho_nominal"]
+            * torch.cat([p["Br"] + p["Bd"] @ KDr, model.B_oy @ p["Dr"] + model.B_od @ KDr], dim=0)
+        )
         C.append(torch.cat([KD @ p["Cs"], KC], dim=1))
-        D.append(p["rho_nominal"] * KDr)  # fmt: skip
+        D.append(p["rho_nominal"] * KDr)
     B, C, D = torch.stack(B), torch.stack(C), torch.stack(D)
     x = torch.zeros_like(B)
     peak = torch.zeros((len(A_cl),), dtype=torch.float64)
@@ -487,11 +535,15 @@ def closed_loop_matrix(model: LoopModel, p: Mapping[str, Any], KC, KD):
     import torch
 
     KDC = KD @ p["Cs"]
-    return torch.cat([
-        torch.cat([p["Ap"] + p["Bd"] @ KDC, p["Bd"] @ KC], dim=1),
-        torch.cat([model.B_oy @ p["Cs"] + model.B_od @ KDC, model.A_o + model.B_od @ KC],
-                  dim=1),
-    ], dim=0)  # fmt: skip
+    return torch.cat(
+        [
+            torch.cat([p["Ap"] + p["Bd"] @ KDC, p["Bd"] @ KC], dim=1),
+            torch.cat(
+                [model.B_oy @ p["Cs"] + model.B_od @ KDC, model.A_o + model.B_od @ KC], dim=1
+            ),
+        ],
+        dim=0,
+    )
 
 
 def loop_metrics(
@@ -554,11 +606,19 @@ def loop_metrics(
         downs = [x for x in gms if _f(x) < 1.0]
         gm_up = min(ups, key=_f) if ups else torch.tensor(math.inf)
         gm_down = max(downs, key=_f) if downs else torch.tensor(0.0)
-        out.append({
-            "point": p["point"], "spectral_radius": rho, "stable": bool(rho < 1.0),
-            "disk_alpha": alpha, "H_ratio": H_ratio, "min_damping": min_damping,
-            "phase_margin_deg": pm, "gain_margin_up": gm_up, "gain_margin_down": gm_down,
-        })  # fmt: skip
+        out.append(
+            {
+                "point": p["point"],
+                "spectral_radius": rho,
+                "stable": bool(rho < 1.0),
+                "disk_alpha": alpha,
+                "H_ratio": H_ratio,
+                "min_damping": min_damping,
+                "phase_margin_deg": pm,
+                "gain_margin_up": gm_up,
+                "gain_margin_down": gm_down,
+            }
+        )
     if step_action:
         peaks = _step_action_peaks(model, KC, KD, A_cl, float(a_star))
         for m, peak in zip(out, peaks, strict=True):
@@ -575,17 +635,23 @@ def loop_penalty(metrics: Sequence[Mapping[str, Any]], spec: LoopSpec):
     relu = torch.relu
     terms = {k: torch.zeros((), dtype=torch.float64) for k in _WEIGHT_KEYS}
     for m in metrics:
-        terms["stability"] = terms["stability"] + relu(
-            (m["spectral_radius"] - t["rho_max"]) / (1 - t["rho_max"])) ** 2  # fmt: skip
-        terms["disk"] = terms["disk"] + relu(
-            (t["alpha_min"] - m["disk_alpha"]) / t["alpha_min"]) ** 2  # fmt: skip
+        terms["stability"] = (
+            terms["stability"]
+            + relu((m["spectral_radius"] - t["rho_max"]) / (1 - t["rho_max"])) ** 2
+        )
+        terms["disk"] = (
+            terms["disk"] + relu((t["alpha_min"] - m["disk_alpha"]) / t["alpha_min"]) ** 2
+        )
         if torch.isfinite(m["min_damping"]):
-            terms["damping"] = terms["damping"] + relu(
-                (t["zeta_min"] - m["min_damping"]) / t["zeta_min"]) ** 2  # fmt: skip
+            terms["damping"] = (
+                terms["damping"] + relu((t["zeta_min"] - m["min_damping"]) / t["zeta_min"]) ** 2
+            )
         terms["H"] = terms["H"] + relu(m["H_ratio"] - t["H_ratio_max"]) ** 2
         if torch.isfinite(m["phase_margin_deg"]):
-            terms["phase"] = terms["phase"] + relu(
-                (t["pm_min_deg"] - m["phase_margin_deg"]) / t["pm_min_deg"]) ** 2  # fmt: skip
+            terms["phase"] = (
+                terms["phase"]
+                + relu((t["pm_min_deg"] - m["phase_margin_deg"]) / t["pm_min_deg"]) ** 2
+            )
         gmin = t["gm_min_db"]
         if torch.isfinite(m["gain_margin_up"]):
             up_db = 20 * torch.log10(m["gain_margin_up"])
@@ -595,8 +661,9 @@ def loop_penalty(metrics: Sequence[Mapping[str, Any]], spec: LoopSpec):
             terms["gain"] = terms["gain"] + relu((gmin - down_db) / gmin) ** 2
         if "step_action" in m and w["step_action"] > 0:
             amax = t["step_action_max"]
-            terms["step_action"] = terms["step_action"] + relu(
-                (m["step_action"] - amax) / amax) ** 2  # fmt: skip
+            terms["step_action"] = (
+                terms["step_action"] + relu((m["step_action"] - amax) / amax) ** 2
+            )
     total = sum(w[k] * terms[k] for k in _WEIGHT_KEYS)
     return total, {k: _f(v) for k, v in terms.items()}
 
@@ -610,8 +677,11 @@ def actor_forward(model, algo: str):
 
     pol = model.policy
     if algo == "ppo":
-        return (lambda n: pol.action_net(pol.mlp_extractor.forward_actor(
-            pol.pi_features_extractor(n)))[:, 0]), "clip"  # fmt: skip
+        return (
+            lambda n: pol.action_net(pol.mlp_extractor.forward_actor(pol.pi_features_extractor(n)))[
+                :, 0
+            ]
+        ), "clip"
     if algo == "sac":
         a = pol.actor
         return (lambda n: torch.tanh(a.mu(a.latent_pi(a.features_extractor(n))))[:, 0]), "squash"
@@ -622,10 +692,18 @@ def actor_forward(model, algo: str):
 
 
 def policy_gain(
-    fn, kind: str, o_star: np.ndarray, obs_mean: np.ndarray, obs_var: np.ndarray,
-    clip_obs: float, epsilon: float, delta_max: float, *, create_graph: bool = True,
+    fn,
+    kind: str,
+    o_star: np.ndarray,
+    obs_mean: np.ndarray,
+    obs_var: np.ndarray,
+    clip_obs: float,
+    epsilon: float,
+    delta_max: float,
+    *,
+    create_graph: bool = True,
     dtype=None,
-):  # fmt: skip
+):
     """``K = delta_max d a / d o`` at the raw observation ``o_star`` through VecNormalize
     and the actor ``fn`` (float32 forward, Jacobian cast to float64); graph kept for the
     weights' gradient if ``create_graph`` (``dtype``: the modules' float type, default

@@ -59,8 +59,17 @@ class LoopRegularizer:
         Take ``spec.pretrain_steps`` at the first update (False for a resumed run).
     """
 
-    def __init__(self, model, algo: str, spec: LoopSpec, builder, geometry: SensorGeometry,
-                 delta_max: float, *, pretrain: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model,
+        algo: str,
+        spec: LoopSpec,
+        builder,
+        geometry: SensorGeometry,
+        delta_max: float,
+        *,
+        pretrain: bool = True,
+    ) -> None:
         import torch
 
         self.model, self.algo, self.spec = model, algo, spec
@@ -72,9 +81,14 @@ class LoopRegularizer:
         self.models = []
         for v in spec.v:
             sub = LoopSpec(**{**spec.to_dict(), "v": (v,)})
-            o_star = np.array([(v - off) / sc if nm.startswith("v[") else -off / sc
-                               for nm, off, sc in zip(builder.names, builder.offsets,
-                                                      builder.scales, strict=True)])  # fmt: skip
+            o_star = np.array(
+                [
+                    (v - off) / sc if nm.startswith("v[") else -off / sc
+                    for nm, off, sc in zip(
+                        builder.names, builder.offsets, builder.scales, strict=True
+                    )
+                ]
+            )
             self.models.append((LoopModel(builder, geometry, sub), o_star))
         self._calls = 0
         self._samples_cache: np.ndarray | None = None
@@ -93,8 +107,17 @@ class LoopRegularizer:
         mean, var, clip, eps = self._stats()
         out = []
         for lm, o_star in self.models:
-            K, a_star = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
-                                    self.delta_max, create_graph=create_graph)  # fmt: skip
+            K, a_star = policy_gain(
+                self.fn,
+                self.kind,
+                o_star,
+                mean,
+                var,
+                clip,
+                eps,
+                self.delta_max,
+                create_graph=create_graph,
+            )
             out += loop_metrics(lm, K, a_star)
         return out
 
@@ -106,8 +129,9 @@ class LoopRegularizer:
         mean, var, clip, eps = self._stats()
         ms, Ks = [], []
         for lm, o_star in self.models:
-            K, a_star = policy_gain(self.fn, self.kind, o_star, mean, var, clip, eps,
-                                    self.delta_max, create_graph=True)  # fmt: skip
+            K, a_star = policy_gain(
+                self.fn, self.kind, o_star, mean, var, clip, eps, self.delta_max, create_graph=True
+            )
             ms += loop_metrics(lm, K, a_star, step_action=self.spec.weights["step_action"] > 0)
             Ks.append(K)
         loss, terms = loop_penalty(ms, self.spec)
@@ -163,8 +187,9 @@ class LoopRegularizer:
             return
         loss, terms = self.loss(self._samples_cache)
         grads = torch.autograd.grad(self.spec.coef * loss, self.params, allow_unused=True)
-        grads = [torch.zeros_like(p) if g is None else g for p, g in zip(self.params, grads,
-                                                                          strict=True)]
+        grads = [
+            torch.zeros_like(p) if g is None else g for p, g in zip(self.params, grads, strict=True)
+        ]
         norm = torch.sqrt(sum((g.float() ** 2).sum() for g in grads))
         scale = min(1.0, self.spec.grad_clip / (float(norm) + 1e-12))
         for p, g in zip(self.params, grads, strict=True):
@@ -237,15 +262,23 @@ def audit_summary(metrics) -> dict[str, float]:
         "worst_disk_alpha": min((f(m["disk_alpha"]) for m in stable), default=0.0),
         "worst_phase_margin_deg": min((f(m["phase_margin_deg"]) for m in stable), default=0.0),
         "worst_gain_margin_up_db": min(
-            (20 * math.log10(f(m["gain_margin_up"])) for m in stable), default=0.0),
+            (20 * math.log10(f(m["gain_margin_up"])) for m in stable), default=0.0
+        ),
         "worst_gain_margin_down_db": max(
-            (20 * math.log10(f(m["gain_margin_down"])) if f(m["gain_margin_down"]) > 0
-             else -math.inf for m in stable), default=0.0),
+            (
+                20 * math.log10(f(m["gain_margin_down"]))
+                if f(m["gain_margin_down"]) > 0
+                else -math.inf
+                for m in stable
+            ),
+            default=0.0,
+        ),
         "least_damping": min((f(m["min_damping"]) for m in stable), default=0.0),
         "worst_H_ratio": max((f(m["H_ratio"]) for m in stable), default=math.inf),
-        "worst_step_action": max((f(m["step_action"]) for m in stable if "step_action" in m),
-                                 default=math.inf),
-    }  # fmt: skip
+        "worst_step_action": max(
+            (f(m["step_action"]) for m in stable if "step_action" in m), default=math.inf
+        ),
+    }
     if len(stable) < len(metrics):
         worst["worst_disk_alpha"] = 0.0
     return worst

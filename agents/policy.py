@@ -137,8 +137,11 @@ def load_deployed(run_dir: Path, which: str = "best") -> DeployedPolicy:
             f"observations of size {builder.dim}, the model takes {shape} (observe, history or "
             "command_history changed: was config.yml edited?)"
         )
-    bad = [name for name, t in model.policy.state_dict().items()
-           if t.is_floating_point() and not bool(t.isfinite().all())]  # fmt: skip
+    bad = [
+        name
+        for name, t in model.policy.state_dict().items()
+        if t.is_floating_point() and not bool(t.isfinite().all())
+    ]
     if bad:
         raise ValueError(
             f"{model_path}: the policy's weights are not finite (NaN or inf in "

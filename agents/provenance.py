@@ -26,16 +26,29 @@ __all__ = ["PACKAGES", "hardware", "record_resume", "versions"]
 
 #: The packages whose versions a run records.
 PACKAGES = (
-    "lanekeep", "numpy", "scipy", "numba", "llvmlite", "control", "gymnasium",
-    "stable_baselines3", "torch", "threadpoolctl",
-)  # fmt: skip
+    "lanekeep",
+    "numpy",
+    "scipy",
+    "numba",
+    "llvmlite",
+    "control",
+    "gymnasium",
+    "stable_baselines3",
+    "torch",
+    "threadpoolctl",
+)
 
 
 #: ``/proc/cpuinfo`` keys (x86, then ARM) -> entries of :func:`_cpu`.
 _CPUINFO_KEYS = {
-    "model name": "model", "cpu family": "family", "model": "model_number", "stepping": "stepping",
-    "CPU implementer": "family", "CPU part": "model_number", "CPU variant": "stepping",
-}  # fmt: skip
+    "model name": "model",
+    "cpu family": "family",
+    "model": "model_number",
+    "stepping": "stepping",
+    "CPU implementer": "family",
+    "CPU part": "model_number",
+    "CPU variant": "stepping",
+}
 
 
 def _probe(fn: Callable[[], Any]) -> Any:
@@ -61,8 +74,9 @@ def _cpu() -> dict[str, Any]:
             if key in _CPUINFO_KEYS:
                 out[_CPUINFO_KEYS[key]] = value
     elif sys.platform == "darwin":
-        res = subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True,
-                             text=True, timeout=10)  # fmt: skip
+        res = subprocess.run(
+            ["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True, text=True, timeout=10
+        )
         out["model"] = res.stdout.strip() or None
     if not out["model"]:
         out["model"] = platform.processor() or None
@@ -135,9 +149,12 @@ def _git() -> dict[str, Any]:
             [*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
         ).stdout.strip()
         status = subprocess.run(
-            [*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, check=True, timeout=10,
-        ).stdout  # fmt: skip
+            [*git, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return {"git_commit": None, "git_dirty": None}
     return {"git_commit": commit, "git_dirty": bool(status.strip())}

@@ -112,9 +112,11 @@ def make_training_env(cfg: TrainConfig):
         from stable_baselines3.common.env_util import make_vec_env
 
         return make_vec_env(
-            lambda: make_env(cfg.scenario, cfg.env), n_envs=cfg.n_envs, seed=cfg.seed,
+            lambda: make_env(cfg.scenario, cfg.env),
+            n_envs=cfg.n_envs,
+            seed=cfg.seed,
             wrapper_class=PeakDySWrapper,
-        )  # fmt: skip
+        )
     raise ValueError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {cfg.vec_env!r}")
 
 

@@ -59,8 +59,9 @@ def locked(directory: str | Path, what: str = "--out") -> Iterator[None]:
         Another live process holds it (named by its pid); nothing has been changed.
     """
     path = lock_path(directory)
-    created = next((p for p in reversed([path.parent, *path.parent.parents]) if not p.exists()),
-                   None)  # fmt: skip
+    created = next(
+        (p for p in reversed([path.parent, *path.parent.parents]) if not p.exists()), None
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:

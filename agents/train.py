@@ -265,9 +265,14 @@ def _attach_loop(model, cfg: TrainConfig, *, pretrain: bool):
     env = make_env(cfg.scenario, cfg.env)
     u = env.unwrapped
     reg = LoopRegularizer(
-        model, cfg.algo, LoopSpec.from_dict(cfg.loop), u.observation_builder,
-        SensorGeometry(d_s=u.scenario.d_s, d_t=u.scenario.d_t), u.delta_max, pretrain=pretrain,
-    )  # fmt: skip
+        model,
+        cfg.algo,
+        LoopSpec.from_dict(cfg.loop),
+        u.observation_builder,
+        SensorGeometry(d_s=u.scenario.d_s, d_t=u.scenario.d_t),
+        u.delta_max,
+        pretrain=pretrain,
+    )
     env.close()
     model.loop_regularizer = reg
     reg.install()
@@ -300,8 +305,9 @@ def _load_checkpoint(cls, cfg: TrainConfig, out: Path, steps_done: int, path: Pa
     try:
         wall = float(state["wall_time_s"])
     except (KeyError, TypeError, ValueError):
-        raise ValueError(f"--resume: corrupt checkpoint file "
-                         f"{checkpoint_file(out, 'state', steps_done)}") from None  # fmt: skip
+        raise ValueError(
+            f"--resume: corrupt checkpoint file {checkpoint_file(out, 'state', steps_done)}"
+        ) from None
     if int(model.num_timesteps) != steps_done:
         raise ValueError(
             f"--resume: corrupt checkpoint {path}: it holds {model.num_timesteps} steps, "
@@ -361,9 +367,14 @@ def train(
         new = not resume and not out.exists()  # with the lock held: this call makes the run
         try:
             return _train(
-                cfg, out, resume=resume, progress=progress, args=args, command=command,
+                cfg,
+                out,
+                resume=resume,
+                progress=progress,
+                args=args,
+                command=command,
                 extra_callbacks=extra_callbacks,
-            )  # fmt: skip
+            )
         except Exception as exc:
             # a new run that failed before its first checkpoint or model: removed (the
             # parents made for it go with the lock, while they are empty)
@@ -402,13 +413,20 @@ def _divergence(exc: BaseException) -> str | None:
     distribution found NaN: its parameters or the normalized observations are not finite),
     or None for any other error."""
     text = str(exc)
-    if isinstance(exc, ValueError) and text.startswith("Expected parameter") and (
-            "invalid values" in text):  # fmt: skip
-        return ("training diverged: the policy's action distribution became NaN (try a lower "
-                "learning_rate or other --params)")  # fmt: skip
+    if (
+        isinstance(exc, ValueError)
+        and text.startswith("Expected parameter")
+        and ("invalid values" in text)
+    ):
+        return (
+            "training diverged: the policy's action distribution became NaN (try a lower "
+            "learning_rate or other --params)"
+        )
     if isinstance(exc, ValueError) and text.startswith("action must be finite"):  # TD3
-        return ("training diverged: the policy's actions became NaN or infinite (try a lower "
-                "learning_rate or other --params)")  # fmt: skip
+        return (
+            "training diverged: the policy's actions became NaN or infinite (try a lower "
+            "learning_rate or other --params)"
+        )
     return None
 
 
@@ -470,8 +488,11 @@ def _train(
         except (ValueError, KeyError, TypeError):
             raise ValueError(f"--resume: {out / 'summary.json'} is corrupt") from None
         if cfg.steps <= done:  # decided before anything is touched
-            print(f"--resume: {out} is already complete at {done} steps (--steps {cfg.steps}): "
-                  "nothing to do", file=sys.stderr)  # fmt: skip
+            print(
+                f"--resume: {out} is already complete at {done} steps (--steps {cfg.steps}): "
+                "nothing to do",
+                file=sys.stderr,
+            )
             return TrainResult(out, summary, trained=False)
     wall_before = 0.0
     venv_raw = make_training_env(cfg)
@@ -537,9 +558,14 @@ def _train(
 
     audit = _attach_loop(model, cfg, pretrain=ck is None) if cfg.loop else None
     evaluator = FixedSeedEvalCallback(
-        eval_env_factory(cfg), eval_seeds, cfg.eval_freq, out / "best", out / "eval.csv",
-        audit=audit, make_vec_env=eval_vec_env_factory(cfg),
-    )  # fmt: skip
+        eval_env_factory(cfg),
+        eval_seeds,
+        cfg.eval_freq,
+        out / "best",
+        out / "eval.csv",
+        audit=audit,
+        make_vec_env=eval_vec_env_factory(cfg),
+    )
     callbacks = [
         EpisodeLogCallback(out / "episodes.csv"),
         evaluator,
@@ -558,17 +584,22 @@ def _train(
     block, what = _steps_per_collection(model) or (0, "")
     if remaining > 0 and block and remaining % block:
         total = int(model.num_timesteps) + -(-remaining // block) * block
-        print(f"note: {cfg.algo} collects {block} env steps at a time ({what}): "
-              f"it trains to {total} steps, not --steps {cfg.steps}", file=sys.stderr)  # fmt: skip
+        print(
+            f"note: {cfg.algo} collects {block} env steps at a time ({what}): "
+            f"it trains to {total} steps, not --steps {cfg.steps}",
+            file=sys.stderr,
+        )
     if remaining <= 0:  # the newest checkpoint already reached --steps: only finish the run
         evaluator.init_callback(model)
     else:
         try:
             with _graceful_signals(stopper):
                 model.learn(
-                    total_timesteps=remaining, callback=CallbackList(callbacks),
-                    reset_num_timesteps=False, progress_bar=False,
-                )  # fmt: skip
+                    total_timesteps=remaining,
+                    callback=CallbackList(callbacks),
+                    reset_num_timesteps=False,
+                    progress_bar=False,
+                )
         except (KeyboardInterrupt, _StopRequested):
             if bar is not None:
                 bar.close()
@@ -599,13 +630,19 @@ def _train(
         limit = None
     _plot_curve(out, limit)
     summary = {
-        "algo": cfg.algo, "scenario": cfg.scenario, "preset": cfg.preset, "seed": cfg.seed,
-        "steps": int(model.num_timesteps), "n_envs": cfg.n_envs, "vec_env": cfg.vec_env,
+        "algo": cfg.algo,
+        "scenario": cfg.scenario,
+        "preset": cfg.preset,
+        "seed": cfg.seed,
+        "steps": int(model.num_timesteps),
+        "n_envs": cfg.n_envs,
+        "vec_env": cfg.vec_env,
         "wall_time_s": round(wall, 3),
-        "eval_scenario": cfg.eval_scenario or cfg.scenario, "eval_seeds": eval_seeds,
+        "eval_scenario": cfg.eval_scenario or cfg.scenario,
+        "eval_seeds": eval_seeds,
         "final_eval": final_eval,
         "best_eval": evaluator.best_row,
-    }  # fmt: skip
+    }
     tmp_summary = out / ".summary.json"
     tmp_summary.write_text(json.dumps(jsonify(summary), indent=2) + "\n")  # inf -> null
     tmp_summary.replace(out / "summary.json")

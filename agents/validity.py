@@ -208,9 +208,14 @@ def policy_step_response(
     env = quiet_env(policy, n, rate_limit=rate_limit)
     events = ((k0, float(amplitude)),) if amplitude != 0.0 else ()
     opts = dict(
-        v0=float(v), mu0=float(mu), bandwidth_hz=float(bandwidth_hz), dy0=float(dy0),
-        accel=0.0, rho_events=events, mu_events=(),
-    )  # fmt: skip
+        v0=float(v),
+        mu0=float(mu),
+        bandwidth_hz=float(bandwidth_hz),
+        dy0=float(dy0),
+        accel=0.0,
+        rho_events=events,
+        mu_events=(),
+    )
     obs, info = env.reset(seed=0, options=opts)
     dy = np.full(n, np.nan)
     de = np.full(n, np.nan)
@@ -447,9 +452,11 @@ def _peak(f, omega: np.ndarray) -> tuple[float, float]:
     lo, hi = np.log10(omega[max(i - 1, 0)]), np.log10(omega[min(i + 1, len(omega) - 1)])
     if hi > lo:
         r = minimize_scalar(
-            lambda x: -float(np.abs(f(np.array([10.0**x])))[0]), bounds=(lo, hi),
-            method="bounded", options={"xatol": 1e-8},
-        )  # fmt: skip
+            lambda x: -float(np.abs(f(np.array([10.0**x])))[0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-8},
+        )
         if -r.fun > best:
             best, w = float(-r.fun), float(10.0**r.x)
     return best, w
@@ -566,9 +573,19 @@ def loop_amplification(
     if not stable:
         inf = math.inf
         return LoopAmplification(
-            False, max_S, w_S, max_T, w_T, inf, inf, inf, inf, command_state is not None,
-            step_time, duration,
-        )  # fmt: skip
+            False,
+            max_S,
+            w_S,
+            max_T,
+            w_T,
+            inf,
+            inf,
+            inf,
+            inf,
+            command_state is not None,
+            step_time,
+            duration,
+        )
     H = _fresp(A, Bc, Cy, np.array([Dy]), dt, w)
     dH = _fresp(A, B_e, Cy, np.zeros(1), dt, w) * _fresp(A, Bc, Cd, np.array([Dd]), dt, w)
     H_change = float(np.max(np.abs(dH)) / np.max(np.abs(H)))
@@ -596,11 +613,19 @@ def loop_amplification(
     ch_dy = float(np.max(np.abs(y[2])) / np.max(np.abs(y[0])))
     ch_de = float(np.max(np.abs(y[3])) / np.max(np.abs(y[1])))
     return LoopAmplification(
-        stable=True, max_S=max_S, omega_S=w_S, max_T=max_T, omega_T=w_T,
-        step_change=max(ch_dy, ch_de), step_change_dy_S=ch_dy, step_change_delta=ch_de,
-        H_change=H_change, command_history=command_state is not None,
-        step_time_s=step_time, duration_s=duration,
-    )  # fmt: skip
+        stable=True,
+        max_S=max_S,
+        omega_S=w_S,
+        max_T=max_T,
+        omega_T=w_T,
+        step_change=max(ch_dy, ch_de),
+        step_change_dy_S=ch_dy,
+        step_change_delta=ch_de,
+        H_change=H_change,
+        command_history=command_state is not None,
+        step_time_s=step_time,
+        duration_s=duration,
+    )
 
 
 def amplification_sentence(amp: LoopAmplification) -> str:
@@ -877,9 +902,10 @@ class ValidityStudy:
         c = self.comparison(f)
         smallest = f <= min(q.fraction for q in self.comparisons)
         where = (
-            f"already at the smallest step tried, {f:.3g} x {nom}" if smallest
+            f"already at the smallest step tried, {f:.3g} x {nom}"
+            if smallest
             else f"from {f:.3g} x {nom} ({self.parting_amplitude:.3g} 1/m)"
-        )  # fmt: skip
+        )
         part = f"the policy and its linear closed loop part by more than {_pct(thr)} {where}"
         # a difference that does not vanish for small steps, with a trim at the zero point:
         # the amplitude-0 episode is the trim's transient, away from o*
@@ -1005,9 +1031,11 @@ def validity_study(
     cl = closed_loop(lin.controller, P)
     stable = bool(np.all(np.abs(np.linalg.eigvals(cl.A)) < 1.0))
     amp = loop_amplification(
-        linear_loop(lin, mu, bandwidth_hz), command_state=lin.command_state,
-        step_time=step_time, duration=duration,
-    )  # fmt: skip
+        linear_loop(lin, mu, bandwidth_hz),
+        command_state=lin.command_state,
+        step_time=step_time,
+        duration=duration,
+    )
     e_at = done[parting].open_loop_deviation if math.isfinite(parting) else math.nan
     case = classify_validity(
         parting, e_at, amp.step_change, linear_stable=stable, fidelity_threshold=threshold

@@ -71,12 +71,20 @@ FIGURES = {"reset_ms": False, "steps_per_s": True, "audit_point_ms": False}  # h
 
 
 def _run(limited: bool, scenario: str, episodes: int) -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}  # fmt: skip
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    }
     if limited:
         env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    res = subprocess.run([sys.executable, "-c", CHILD, scenario, str(episodes)], env=env,
-                         capture_output=True, text=True, check=True)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", CHILD, scenario, str(episodes)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -97,11 +105,15 @@ def main(argv: list[str] | None = None) -> int:
             ratios[key].append(ratio)
             line.append(f"{key} {plain[key]:.4g} vs {lim[key]:.4g} (x{ratio:.3f})")
         print(f"round {r + 1}: plain vs OPENBLAS_NUM_THREADS=1: " + "; ".join(line), flush=True)
-    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs; "
-          f"python {platform.python_version()}; BLAS outside lanekeep's calls, plain script: "
-          f"{plain['blas_outside_calls']}")  # fmt: skip
-    print("speed of the plain script / the limited one (median over rounds, target >= 0.9): "
-          + ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in ratios.items()))  # fmt: skip
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs; "
+        f"python {platform.python_version()}; BLAS outside lanekeep's calls, plain script: "
+        f"{plain['blas_outside_calls']}"
+    )
+    print(
+        "speed of the plain script / the limited one (median over rounds, target >= 0.9): "
+        + ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in ratios.items())
+    )
     return 0
 
 

@@ -106,26 +106,37 @@ def main(argv: list[str] | None = None) -> int:
         ra, rb = venvs["A"].step(acts[0]), venvs["B"].step(acts[0])
         same = all(np.array_equal(x, y) for x, y in zip(ra[:4], rb[:4], strict=True))
         t = _alternate({k: _stepper(v, acts, args.block) for k, v in venvs.items()}, args.seconds)
-        print(f"vector env N={n}: A {n / np.median(t['A']):,.0f} B {n / np.median(t['B']):,.0f} "
-              f"env steps/s; A/B {_ratio(t['B'], t['A'])}; same outputs: {same}",
-              flush=True)  # fmt: skip
+        print(
+            f"vector env N={n}: A {n / np.median(t['A']):,.0f} B {n / np.median(t['B']):,.0f} "
+            f"env steps/s; A/B {_ratio(t['B'], t['A'])}; same outputs: {same}",
+            flush=True,
+        )
         for v in venvs.values():
             v.close()
 
     acts1 = np.random.default_rng(0).uniform(-1, 1, (4096, 1)).astype(np.float32)
-    envs = {"A": OrderEnforcing(PassiveEnvChecker(env_a.LaneKeepEnv())),
-            "B": OrderEnforcing(PassiveEnvChecker(env_b.LaneKeepEnv())),
-            "CartPole": gym.make("CartPole-v1")}  # fmt: skip
+    envs = {
+        "A": OrderEnforcing(PassiveEnvChecker(env_a.LaneKeepEnv())),
+        "B": OrderEnforcing(PassiveEnvChecker(env_b.LaneKeepEnv())),
+        "CartPole": gym.make("CartPole-v1"),
+    }
     acts_cp = np.random.default_rng(0).integers(0, 2, 4096)
     for e in envs.values():
         e.reset(seed=0)
 
-    t = _alternate({k: _stepper(e, acts_cp if k == "CartPole" else acts1, 2000, single=True)
-                    for k, e in envs.items()}, args.seconds)  # fmt: skip
-    print(f"single env: A {1 / np.median(t['A']):,.0f} B {1 / np.median(t['B']):,.0f} CartPole "
-          f"{1 / np.median(t['CartPole']):,.0f} steps/s; A/B {_ratio(t['B'], t['A'])}; "
-          f"A/CartPole {_ratio(t['CartPole'], t['A'])}; "
-          f"B/CartPole {_ratio(t['CartPole'], t['B'])}")  # fmt: skip
+    t = _alternate(
+        {
+            k: _stepper(e, acts_cp if k == "CartPole" else acts1, 2000, single=True)
+            for k, e in envs.items()
+        },
+        args.seconds,
+    )
+    print(
+        f"single env: A {1 / np.median(t['A']):,.0f} B {1 / np.median(t['B']):,.0f} CartPole "
+        f"{1 / np.median(t['CartPole']):,.0f} steps/s; A/B {_ratio(t['B'], t['A'])}; "
+        f"A/CartPole {_ratio(t['CartPole'], t['A'])}; "
+        f"B/CartPole {_ratio(t['CartPole'], t['B'])}"
+    )
     return 0
 
 

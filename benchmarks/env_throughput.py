@@ -75,9 +75,12 @@ def _vector_rate(
 ) -> tuple[float, float]:
     """Median steps/s (env steps), steps per CPU-second and CPU share of the vector env."""
     venv = gym.make_vec(
-        "lanekeep/LaneKeep-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-        scenario=scenario, threads=threads,
-    )  # fmt: skip
+        "lanekeep/LaneKeep-v0",
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        scenario=scenario,
+        threads=threads,
+    )
     venv.reset(seed=0)
     rates = _batched_rate(venv, num_envs, seconds, repeats)
     venv.close()
@@ -115,8 +118,9 @@ def _training_rate(backend: str, num_envs: int, seconds: float, repeats: int):
     from agents.config import resolve_config
     from agents.run_dir import make_training_env
 
-    cfg = resolve_config(algo="ppo", scenario="train", preset="reference", n_envs=num_envs,
-                         vec_env=backend)  # fmt: skip
+    cfg = resolve_config(
+        algo="ppo", scenario="train", preset="reference", n_envs=num_envs, vec_env=backend
+    )
     venv = VecNormalize(make_training_env(cfg))
     venv.reset()
     rates = _batched_rate(venv, num_envs, seconds, repeats)
@@ -126,8 +130,7 @@ def _training_rate(backend: str, num_envs: int, seconds: float, repeats: int):
 
 def _report(label: str, rate: float, cpu_rate: float, cpu: float | None = None) -> None:
     extra = "" if cpu is None else f"  cpu {cpu:.2f}"
-    print(f"{label:<34s}{rate:>13,.0f} steps/s {cpu_rate:>13,.0f} steps/CPU-s{extra}",
-          flush=True)  # fmt: skip
+    print(f"{label:<34s}{rate:>13,.0f} steps/s {cpu_rate:>13,.0f} steps/CPU-s{extra}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,9 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-sizes", type=int, nargs="+", default=sizes, help="vector batch sizes")
     p.add_argument("--skip-highway", action="store_true", help="do not time highway-env")
     p.add_argument(
-        "--training-envs", type=int, nargs="*", default=[4, 64],
+        "--training-envs",
+        type=int,
+        nargs="*",
+        default=[4, 64],
         help="numbers of training envs timed as lanekeep train builds them (dummy, batched)",
-    )  # fmt: skip
+    )
     args = p.parse_args(argv)
     rng = np.random.default_rng(0)
     results: dict[str, tuple[float, float]] = {}  # label -> (steps/s, steps/CPU-s)
@@ -159,8 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     _report(label, *results[label])
 
     label = "CartPole-v1 (gymnasium.make)"
-    results[label] = _single_rate(cart := gym.make("CartPole-v1"), rng.integers(0, 2, 4096),
-                                  args.seconds, args.repeats)  # fmt: skip
+    results[label] = _single_rate(
+        cart := gym.make("CartPole-v1"), rng.integers(0, 2, 4096), args.seconds, args.repeats
+    )
     cart.close()
     _report(label, *results[label])
 
@@ -193,23 +200,32 @@ def main(argv: list[str] | None = None) -> int:
 
     single, cp = results["LaneKeep-v0 (gymnasium.make)"], results["CartPole-v1 (gymnasium.make)"]
     print("\nratios (wall / CPU-normalised)")
-    print(f"  LaneKeep-v0 / CartPole-v1                     {single[0] / cp[0]:8.2f} "
-          f"{single[1] / cp[1]:8.2f}")  # fmt: skip
-    print(f"  LaneKeepVectorEnv (best, N={best_n}) / CartPole-v1 {best / cp[0]:8.1f} "
-          f"{best_cpu / cp[1]:8.1f}")  # fmt: skip
-    print(f"  LaneKeepVectorEnv (best) / LaneKeep-v0        {best / single[0]:8.1f} "
-          f"{best_cpu / single[1]:8.1f}")  # fmt: skip
+    print(
+        f"  LaneKeep-v0 / CartPole-v1                     {single[0] / cp[0]:8.2f} "
+        f"{single[1] / cp[1]:8.2f}"
+    )
+    print(
+        f"  LaneKeepVectorEnv (best, N={best_n}) / CartPole-v1 {best / cp[0]:8.1f} "
+        f"{best_cpu / cp[1]:8.1f}"
+    )
+    print(
+        f"  LaneKeepVectorEnv (best) / LaneKeep-v0        {best / single[0]:8.1f} "
+        f"{best_cpu / single[1]:8.1f}"
+    )
     if "highway-env lane-keeping-v0" in results:
         hw_rate = results["highway-env lane-keeping-v0"]
-        print(f"  LaneKeep-v0 / highway-env lane-keeping-v0     {single[0] / hw_rate[0]:8.1f} "
-              f"{single[1] / hw_rate[1]:8.1f}")  # fmt: skip
+        print(
+            f"  LaneKeep-v0 / highway-env lane-keeping-v0     {single[0] / hw_rate[0]:8.1f} "
+            f"{single[1] / hw_rate[1]:8.1f}"
+        )
     # targets: single >= 1.2 x CartPole; batched >= 12 M steps per CPU-second (one thread)
     met_single = "met" if single[0] >= 1.2 * cp[0] else "NOT met"
-    best_one = max((results[f"LaneKeepVectorEnv N={n}"][1] for n in args.batch_sizes),
-                   default=0.0)  # fmt: skip
+    best_one = max((results[f"LaneKeepVectorEnv N={n}"][1] for n in args.batch_sizes), default=0.0)
     met_vec = "met" if best_one >= 12e6 else "NOT met"
-    print(f"\ntargets: single >= 1.2 x CartPole (wall): {met_single}; "
-          f"batched >= 12 M steps/CPU-s: {met_vec} ({best_one / 1e6:.1f} M)")  # fmt: skip
+    print(
+        f"\ntargets: single >= 1.2 x CartPole (wall): {met_single}; "
+        f"batched >= 12 M steps/CPU-s: {met_vec} ({best_one / 1e6:.1f} M)"
+    )
     return 0
 
 

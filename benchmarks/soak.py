@@ -38,9 +38,17 @@ def soak(scenario: str, steps: int, n_envs: int, seed: int) -> dict:
     env = LaneKeepVectorEnv(n_envs, scenario=scenario)
     rng = np.random.default_rng(seed)
     hi = 2.0 * float(env.single_action_space.high[0])
-    result = {"scenario": scenario, "n_envs": n_envs, "steps": 0, "episodes": 0,
-              "nonfinite_obs": 0, "nonfinite_reward": 0, "nonfinite_info": 0,
-              "exceptions": 0, "first_exception": None}  # fmt: skip
+    result = {
+        "scenario": scenario,
+        "n_envs": n_envs,
+        "steps": 0,
+        "episodes": 0,
+        "nonfinite_obs": 0,
+        "nonfinite_reward": 0,
+        "nonfinite_info": 0,
+        "exceptions": 0,
+        "first_exception": None,
+    }
     t0 = time.perf_counter()
     try:
         obs, _ = env.reset(seed=seed)
@@ -78,16 +86,22 @@ def main() -> int:
     for k, sc in enumerate(SCENARIOS):
         r = soak(sc, args.steps, args.n_envs, args.seed + k)
         rows.append(r)
-        print(f"{sc:8} {r['steps']:>11,} steps {r['episodes']:>8,} episodes  non-finite: obs "
-              f"{r['nonfinite_obs']} reward {r['nonfinite_reward']} info {r['nonfinite_info']}"
-              f"  exceptions {r['exceptions']}  {r['steps_per_s']:,} steps/s"
-              + (f"  ({r['first_exception']})" if r["first_exception"] else ""),
-              flush=True)  # fmt: skip
+        print(
+            f"{sc:8} {r['steps']:>11,} steps {r['episodes']:>8,} episodes  non-finite: obs "
+            f"{r['nonfinite_obs']} reward {r['nonfinite_reward']} info {r['nonfinite_info']}"
+            f"  exceptions {r['exceptions']}  {r['steps_per_s']:,} steps/s"
+            + (f"  ({r['first_exception']})" if r["first_exception"] else ""),
+            flush=True,
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"args": vars(args) | {"out": str(args.out)},
-                                    "scenarios": rows}, indent=2) + "\n")  # fmt: skip
-    bad = sum(r["nonfinite_obs"] + r["nonfinite_reward"] + r["nonfinite_info"] + r["exceptions"]
-              for r in rows)  # fmt: skip
+    args.out.write_text(
+        json.dumps({"args": vars(args) | {"out": str(args.out)}, "scenarios": rows}, indent=2)
+        + "\n"
+    )
+    bad = sum(
+        r["nonfinite_obs"] + r["nonfinite_reward"] + r["nonfinite_info"] + r["exceptions"]
+        for r in rows
+    )
     print(f"total non-finite values and exceptions: {bad}")
     return 0 if bad == 0 else 1
 

@@ -49,41 +49,66 @@ def main() -> int:
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     spec = {
-        "algos": ["ppo"], "presets": ["small"], "seeds": list(range(args.seeds)),
-        "steps": args.steps, "classical": [],
+        "algos": ["ppo"],
+        "presets": ["small"],
+        "seeds": list(range(args.seeds)),
+        "steps": args.steps,
+        "classical": [],
         "evaluation": {"scenario": "nominal", "episodes": 5, "seed": 0},
         "audit": {"v": [40], "mu": [0.5, 1.0], "actuator_hz": [5]},
-    }  # fmt: skip
+    }
     spec_path = args.out / "spec.yml"
     spec_path.write_text(yaml.safe_dump(spec))
     rows = []
     for backend, workers in (("local", 1), ("local", 2), ("ray", 2)):
         out = args.out / f"{backend}_{workers}"
-        cmd = [sys.executable, "-m", "studies.cli", "sweep", str(spec_path), "--out", str(out),
-               "--backend", backend, "--workers", str(workers), "--no-progress"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "studies.cli",
+            "sweep",
+            str(spec_path),
+            "--out",
+            str(out),
+            "--backend",
+            backend,
+            "--workers",
+            str(workers),
+            "--no-progress",
+        ]
         print(f"running: {' '.join(cmd[2:])}", flush=True)
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True)
         wall = time.perf_counter() - t0
-        rows.append({"backend": backend, "workers": workers, "cells": args.seeds,
-                     "wall_s": round(wall, 1),
-                     "cells_per_hour": round(args.seeds / wall * 3600, 1)})  # fmt: skip
+        rows.append(
+            {
+                "backend": backend,
+                "workers": workers,
+                "cells": args.seeds,
+                "wall_s": round(wall, 1),
+                "cells_per_hour": round(args.seeds / wall * 3600, 1),
+            }
+        )
     ref = _cells(args.out / "local_1")
     equal = all(_cells(args.out / f"{r['backend']}_{r['workers']}") == ref for r in rows)
     base1, base2 = rows[0]["wall_s"], rows[1]["wall_s"]
     result = {
-        "spec": spec, "rows": rows, "cells_equal_on_all_runs": equal,
+        "spec": spec,
+        "rows": rows,
+        "cells_equal_on_all_runs": equal,
         "speedup_2_workers": round(base1 / base2, 2),
         "ray_overhead_s": round(rows[2]["wall_s"] - base2, 1),
         "ray_overhead_fraction": round(rows[2]["wall_s"] / base2 - 1, 3),
-    }  # fmt: skip
+    }
     (args.out / "benchmark.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{'backend':8} {'workers':>7} {'wall [s]':>9} {'cells/hour':>11}")
     for r in rows:
         print(f"{r['backend']:8} {r['workers']:7d} {r['wall_s']:9.1f} {r['cells_per_hour']:11.1f}")
-    print(f"2 workers vs 1: {result['speedup_2_workers']}x; Ray vs local (2 workers): "
-          f"{result['ray_overhead_s']:+.1f} s ({100 * result['ray_overhead_fraction']:+.1f} %); "
-          f"cells equal on all runs: {equal}")  # fmt: skip
+    print(
+        f"2 workers vs 1: {result['speedup_2_workers']}x; Ray vs local (2 workers): "
+        f"{result['ray_overhead_s']:+.1f} s ({100 * result['ray_overhead_fraction']:+.1f} %); "
+        f"cells equal on all runs: {equal}"
+    )
     return 0 if equal else 1
 
 

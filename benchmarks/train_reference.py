@@ -59,19 +59,41 @@ VARIANTS = {
 #: flags over today's preset): a DummyVecEnv of 4 envs x 512 steps, minibatches of 512,
 #: learning rate 3e-4 (the minibatch size sets the gradient steps per sample), the 64-64
 #: tanh actor with white exploration noise (no gSDE).
-BEFORE = ["--vec-env", "dummy", "--n-envs", "4",
-          "--params", "n_steps:512", "batch_size:512", "learning_rate:3e-4", "use_sde:false",
-          "policy_kwargs:{net_arch: [64, 64], log_std_init: -2.0}"]  # fmt: skip
+BEFORE = [
+    "--vec-env",
+    "dummy",
+    "--n-envs",
+    "4",
+    "--params",
+    "n_steps:512",
+    "batch_size:512",
+    "learning_rate:3e-4",
+    "use_sde:false",
+    "policy_kwargs:{net_arch: [64, 64], log_std_init: -2.0}",
+]
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _train(algo: str, out: Path, seed: int, extra: list[str] | None = None) -> float:
     """Run ``lanekeep train`` for the reference preset; its wall time [s]."""
     cmd = [
-        sys.executable, "-m", "studies.cli", "train", "--algo", algo, "--scenario", "train",
-        "--preset", "reference", "--seed", str(seed), "--out", str(out), "--no-progress",
+        sys.executable,
+        "-m",
+        "studies.cli",
+        "train",
+        "--algo",
+        algo,
+        "--scenario",
+        "train",
+        "--preset",
+        "reference",
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--no-progress",
         *(extra or []),
-    ]  # fmt: skip
+    ]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=ROOT)
     return time.perf_counter() - t0
@@ -87,9 +109,12 @@ def throughput(out: Path, steps: int, seed: int) -> dict[str, dict]:
         _train("ppo", run, seed, [*flags, *extra])
         s = json.loads((run / "summary.json").read_text())
         res[name] = {
-            "steps": s["steps"], "n_envs": s["n_envs"], "vec_env": s["vec_env"],
-            "learn_time_s": s["wall_time_s"], "steps_per_s": s["steps"] / s["wall_time_s"],
-        }  # fmt: skip
+            "steps": s["steps"],
+            "n_envs": s["n_envs"],
+            "vec_env": s["vec_env"],
+            "learn_time_s": s["wall_time_s"],
+            "steps_per_s": s["steps"] / s["wall_time_s"],
+        }
     return res
 
 
@@ -98,10 +123,13 @@ def time_to_requirement(run: Path) -> dict | None:
     with (run / "eval.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     first = next(
-        (r for r in rows
-         if float(r["failures"]) == 0 and float(r["max_peak_dy_S_m"]) <= REQUIREMENT_M),
+        (
+            r
+            for r in rows
+            if float(r["failures"]) == 0 and float(r["max_peak_dy_S_m"]) <= REQUIREMENT_M
+        ),
         None,
-    )  # fmt: skip
+    )
     if first is None:
         return None
     step = int(first["steps"])
@@ -144,9 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--skip-train", action="store_true", help="evaluate existing runs only")
     p.add_argument(
-        "--throughput-steps", type=int, default=0,
+        "--throughput-steps",
+        type=int,
+        default=0,
         help="also time N steps of PPO training before/now (0: skip)",
-    )  # fmt: skip
+    )
     args = p.parse_args(argv)
     if args.episodes < 20:
         raise SystemExit("--episodes must be >= 20")
@@ -160,12 +190,17 @@ def main(argv: list[str] | None = None) -> int:
         print("\n| PPO reference training | envs | steps | learn time [s] | steps/s |")
         print("|---|---|---|---|---|")
         for name, r in tp.items():
-            print(f"| {name} | {r['vec_env']} x {r['n_envs']} | {r['steps']} | "
-                  f"{r['learn_time_s']:.1f} | {r['steps_per_s']:,.0f} |")  # fmt: skip
+            print(
+                f"| {name} | {r['vec_env']} x {r['n_envs']} | {r['steps']} | "
+                f"{r['learn_time_s']:.1f} | {r['steps_per_s']:,.0f} |"
+            )
         ratio = tp["now (preset)"]["steps_per_s"] / tp["before (dummy, 4 envs)"]["steps_per_s"]
         results["throughput_ratio"] = ratio
-        print(f"\nspeed-up now / before: {ratio:.2f}x (target >= 3x: "
-              f"{'met' if ratio >= 3 else 'NOT met'}); {_load()}", flush=True)  # fmt: skip
+        print(
+            f"\nspeed-up now / before: {ratio:.2f}x (target >= 3x: "
+            f"{'met' if ratio >= 3 else 'NOT met'}); {_load()}",
+            flush=True,
+        )
     runs = {}
     for algo in args.algos:
         run = args.out / algo
@@ -174,32 +209,43 @@ def main(argv: list[str] | None = None) -> int:
             wall = _train(algo, run, args.seed)
         summary = json.loads((run / "summary.json").read_text())
         runs[algo] = {
-            "run": str(run), "steps": summary["steps"], "n_envs": summary["n_envs"],
-            "wall_time_cli_s": wall, "wall_time_training_s": summary["wall_time_s"],
+            "run": str(run),
+            "steps": summary["steps"],
+            "n_envs": summary["n_envs"],
+            "wall_time_cli_s": wall,
+            "wall_time_training_s": summary["wall_time_s"],
             "time_to_requirement": time_to_requirement(run),
             "eval": evaluate_run(run, args.episodes),
-        }  # fmt: skip
+        }
     results["runs"] = runs
     if runs:
-        print("\n| algo | steps | n_envs | wall time [s] | first evaluation meeting 0.15 m: "
-              "steps | its training time [s] |")  # fmt: skip
+        print(
+            "\n| algo | steps | n_envs | wall time [s] | first evaluation meeting 0.15 m: "
+            "steps | its training time [s] |"
+        )
         print("|" + "---|" * 6)
         for algo, r in runs.items():
             wall = r["wall_time_cli_s"] or r["wall_time_training_s"]
             ttr = r["time_to_requirement"] or {}
             t = ttr.get("training_time_s")
             t = "-" if t is None else f"{t:.0f}"
-            print(f"| {algo.upper()} | {r['steps']} | {r['n_envs']} | {wall:.0f} | "
-                  f"{ttr.get('steps', 'never')} | {t} |")  # fmt: skip
-        print(f"\n| algo | evaluation ({args.episodes} episodes) | max peak abs(dy_S) [m] | "
-              f"mean peak [m] | lane departures | meets {REQUIREMENT_M:g} m |")  # fmt: skip
+            print(
+                f"| {algo.upper()} | {r['steps']} | {r['n_envs']} | {wall:.0f} | "
+                f"{ttr.get('steps', 'never')} | {t} |"
+            )
+        print(
+            f"\n| algo | evaluation ({args.episodes} episodes) | max peak abs(dy_S) [m] | "
+            f"mean peak [m] | lane departures | meets {REQUIREMENT_M:g} m |"
+        )
         print("|" + "---|" * 6)
         for algo, r in runs.items():
             for name, ev in r["eval"].items():
                 ok = ev["max_peak_dy_S_m"] <= REQUIREMENT_M and ev["failures"] == 0
-                print(f"| {algo.upper()} | {name} | {ev['max_peak_dy_S_m']:.3f} | "
-                      f"{ev['mean_peak_dy_S_m']:.3f} | {ev['failures']} | "
-                      f"{'yes' if ok else 'no'} |")  # fmt: skip
+                print(
+                    f"| {algo.upper()} | {name} | {ev['max_peak_dy_S_m']:.3f} | "
+                    f"{ev['mean_peak_dy_S_m']:.3f} | {ev['failures']} | "
+                    f"{'yes' if ok else 'no'} |"
+                )
     print(f"\n{_load()}")
     (args.out / "benchmark.json").write_text(json.dumps(results, indent=2) + "\n")
     return 0

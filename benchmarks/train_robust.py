@@ -54,13 +54,28 @@ PRESETS = {
 def variants(preset: str) -> dict[str, dict]:
     """The env variants: constant mu and 0-2 mu steps, over the preset's speed range."""
     vr = PRESETS[preset]["v_range"]
-    return {"constant mu": {"v_range": vr, "mu_steps": [0, 0]},
-            "0-2 mu steps": {"v_range": vr, "mu_steps": [0, 2]}}  # fmt: skip
+    return {
+        "constant mu": {"v_range": vr, "mu_steps": [0, 0]},
+        "0-2 mu steps": {"v_range": vr, "mu_steps": [0, 2]},
+    }
 
 
 def train_run(algo: str, preset: str, out: Path, seed: int) -> float:
-    cmd = [sys.executable, "-m", "studies.cli", "train", "--algo", algo, "--preset", preset,
-           "--seed", str(seed), "--out", str(out), "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "studies.cli",
+        "train",
+        "--algo",
+        algo,
+        "--preset",
+        preset,
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=Path(__file__).resolve().parents[1])
     return time.perf_counter() - t0
@@ -75,8 +90,9 @@ def env_targets(run: Path, preset: str, episodes: int) -> dict:
     out = {}
     for name, kw in variants(preset).items():
         env_kwargs = {**pol.config.env, **kw}
-        out[name] = evaluate_policy(pol.action, lambda k=env_kwargs: make_env("nominal", k),
-                                    list(range(episodes)))  # fmt: skip
+        out[name] = evaluate_policy(
+            pol.action, lambda k=env_kwargs: make_env("nominal", k), list(range(episodes))
+        )
     return out
 
 
@@ -107,8 +123,11 @@ def validity_target(controller, audit: dict) -> dict:
     worst = min(audit["per_point"], key=lambda p: p["disk_margin_alpha"] or 0.0)
     lin = controller.linearization(worst["v"])
     st = validity_study(controller.policy, lin, mu=worst["mu"], bandwidth_hz=worst["actuator_hz"])
-    return {"point": [worst["v"], worst["mu"], worst["actuator_hz"]],
-            "parting_fraction": st.parting_fraction, "verdict": st.verdict()}  # fmt: skip
+    return {
+        "point": [worst["v"], worst["mu"], worst["actuator_hz"]],
+        "parting_fraction": st.parting_fraction,
+        "verdict": st.verdict(),
+    }
 
 
 def margins_target(controller, speeds) -> dict:
@@ -120,9 +139,11 @@ def margins_target(controller, speeds) -> dict:
         for r in p.ratio.values():
             if r is not None:
                 worst = max(worst, abs(r - 1.0))
-    return {"worst_relative_difference": worst,
-            "confirmed": sum(p.verdict.endswith("confirmed") for p in pts),
-            "points": [p.to_json() for p in pts]}  # fmt: skip
+    return {
+        "worst_relative_difference": worst,
+        "confirmed": sum(p.verdict.endswith("confirmed") for p in pts),
+        "points": [p.to_json() for p in pts],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,10 +169,14 @@ def main(argv: list[str] | None = None) -> int:
         wall = None if args.skip_train else train_run(algo, args.preset, run, args.seed)
         summary = json.loads((run / "summary.json").read_text())
         c = LearnedController(run)
-        r = {"run": str(run), "steps": summary["steps"], "wall_time_cli_s": wall,
-             "wall_time_training_s": summary["wall_time_s"],
-             "env": env_targets(run, args.preset, args.episodes),
-             "audit": audit_targets(c, speeds)}  # fmt: skip
+        r = {
+            "run": str(run),
+            "steps": summary["steps"],
+            "wall_time_cli_s": wall,
+            "wall_time_training_s": summary["wall_time_s"],
+            "env": env_targets(run, args.preset, args.episodes),
+            "audit": audit_targets(c, speeds),
+        }
         r["validity"] = validity_target(c, r["audit"])
         if args.margins:
             r["margins"] = margins_target(c, PRESETS[args.preset]["margins_v"])
@@ -188,8 +213,13 @@ def main(argv: list[str] | None = None) -> int:
             )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "benchmark.json").write_text(
-        json.dumps(results, indent=1, default=lambda x: None if isinstance(x, float)
-                   and not math.isfinite(x) else str(x)) + "\n")  # fmt: skip
+        json.dumps(
+            results,
+            indent=1,
+            default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else str(x),
+        )
+        + "\n"
+    )
     return 0
 
 

@@ -108,8 +108,9 @@ def _factory(unit_lti, geometry):
 
 
 def _scaled(unit: ct.StateSpace, k: float) -> ct.StateSpace:
-    return ct.ss(unit.A, unit.B, k * unit.C, k * unit.D,
-                 inputs=unit.input_labels, outputs=["delta"])  # fmt: skip
+    return ct.ss(
+        unit.A, unit.B, k * unit.C, k * unit.D, inputs=unit.input_labels, outputs=["delta"]
+    )
 
 
 def _vla1_unit(v: float) -> ct.StateSpace:
@@ -259,35 +260,39 @@ def _case2() -> LTIController:
 
 def _vla1() -> LTIController:
     return _scheduled(
-        "vla1", ("dy_S", "r", "rho_ref"),
+        "vla1",
+        ("dy_S", "r", "rho_ref"),
         {"d_v [m]": D_V, "omega_h [rad/s]": OMEGA_H, "T_I [s]": T_I, "T_f [s]": T_F},
         {"d_v": "chosen (see designs.py)", "omega_h": "a decade below cross-over"},
-    )  # fmt: skip
+    )
 
 
 def _vla2() -> LTIController:
     return _scheduled(
-        "vla2", ("dy_S", "dy_T"),
+        "vla2",
+        ("dy_S", "dy_T"),
         {"d_v [m]": D_V, "T_I [s]": T_I, "T_f [s]": T_F},
         {"d_v": "chosen (see designs.py)", "C_S, C_T": "eq. (29)"},
-    )  # fmt: skip
+    )
 
 
 def _vla3() -> LTIController:
     k_f = heading_kalman_gain(GYRO_PSD, HEADING_PSD)
     return _scheduled(
-        "vla3", ("dy_S", "dy_T", "r", "rho_ref"),
+        "vla3",
+        ("dy_S", "dy_T", "r", "rho_ref"),
         {"d_v [m]": D_V, "K_f [rad/s]": k_f, "T_I [s]": T_I, "T_f [s]": T_F},
         {"K_f": "ct.lqe, gyro 0.002 rad/s/sqrt(Hz), sensors 1 cm (assumptions)"},
-    )  # fmt: skip
+    )
 
 
 def _zeromod() -> LTIController:
     return _scheduled(
-        "zeromod", ("dy_S", "dy_T"),
+        "zeromod",
+        ("dy_S", "dy_T"),
         {"T_S [s]": ZM_T_S, "T_T [s]": ZM_T_T, "lead": "L(50) on 1-6 rad/s, 3 sections"},
         {"K_T(v)": "zero_modification.optimal_K_T criterion", "T_S, T_T": "chosen"},
-    )  # fmt: skip
+    )
 
 
 def _lqg() -> LTIController:
@@ -323,11 +328,11 @@ def _hinf() -> LTIController:
         parameters={**w.__dict__},
         sources={
             "synthesis": "classical.hinf: gamma_opt by control.hinfsyn, the central "
-                         "controller at gamma_factor x gamma_opt by slycot sb10fd",
+            "controller at gamma_factor x gamma_opt by slycot sb10fd",
             "weights": "classical.hinf.HinfWeights defaults (bound 17, command roll-off, "
-                       "closed loop above 5 Hz, 10 x the env's noise)",
+            "closed loop above 5 Hz, 10 x the env's noise)",
         },
-    )  # fmt: skip
+    )
 
 
 class Design(NamedTuple):
@@ -342,27 +347,38 @@ class Design(NamedTuple):
 #: The designs' table, name -> (factory, description), read by :mod:`classical.registry`.
 #: Read-only and built at import, so reloading this module rebuilds it; a new design is
 #: one row here.
-DESIGNS: Mapping[str, Design] = MappingProxyType({
-    "case1": Design(
-        _case1, "Case I (4.1): P control C = 0.03 rad/m with true look-ahead d_S = 16.9 m"),
-    "case1_lookdown": Design(
-        _case1_lookdown,
-        "Case I's P control C = 0.03 rad/m at look-down d_S = 1.96 m (fails at speed)"),
-    "case2": Design(
-        _case2, "Case II (4.1): PIDmTn 0.03 L(50) PI roll-off at d_S = 5.8 m (~d_S0)"),
-    "vla1": Design(
-        _vla1, "virtual look-ahead Method I (eq. 25): gyro + curvature preview, d_v = 25 m"),
-    "vla2": Design(
-        _vla2, "virtual look-ahead Method II (eq. 26, 29): front + tail sensors, d_v = 25 m"),
-    "vla3": Design(
-        _vla3, "virtual look-ahead Method III: Kalman fusion of gyro and tail-sensor heading"),
-    "zeromod": Design(
-        _zeromod, "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)"),
-    "lqg": Design(
-        _lqg, "LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward"),
-    "hinf": Design(
-        _hinf, "H-infinity: weighted synthesis on bound 17, command roll-off, gain above 5 Hz"),
-})  # fmt: skip
+DESIGNS: Mapping[str, Design] = MappingProxyType(
+    {
+        "case1": Design(
+            _case1, "Case I (4.1): P control C = 0.03 rad/m with true look-ahead d_S = 16.9 m"
+        ),
+        "case1_lookdown": Design(
+            _case1_lookdown,
+            "Case I's P control C = 0.03 rad/m at look-down d_S = 1.96 m (fails at speed)",
+        ),
+        "case2": Design(
+            _case2, "Case II (4.1): PIDmTn 0.03 L(50) PI roll-off at d_S = 5.8 m (~d_S0)"
+        ),
+        "vla1": Design(
+            _vla1, "virtual look-ahead Method I (eq. 25): gyro + curvature preview, d_v = 25 m"
+        ),
+        "vla2": Design(
+            _vla2, "virtual look-ahead Method II (eq. 26, 29): front + tail sensors, d_v = 25 m"
+        ),
+        "vla3": Design(
+            _vla3, "virtual look-ahead Method III: Kalman fusion of gyro and tail-sensor heading"
+        ),
+        "zeromod": Design(
+            _zeromod, "zero modification (eq. 30): K_T(v) moves V_v's zeros to D(s)'s poles, L(50)"
+        ),
+        "lqg": Design(
+            _lqg, "LQG servo: LQR + integral of dy_S + Kalman filter, curvature feedforward"
+        ),
+        "hinf": Design(
+            _hinf, "H-infinity: weighted synthesis on bound 17, command roll-off, gain above 5 Hz"
+        ),
+    }
+)
 DESIGN_NAMES = tuple(DESIGNS)
 
 

@@ -88,18 +88,21 @@ class HinfWeights:
                 raise ValueError(f"{k} must be a finite number > 0, got {x!r}")
         bad = [m for m in self.measure if m not in MEASURABLE]
         if bad or not self.measure or len(set(self.measure)) != len(self.measure):
-            raise ValueError(f"measure: distinct signals of {MEASURABLE} required, "
-                             f"got {self.measure!r}")  # fmt: skip
+            raise ValueError(
+                f"measure: distinct signals of {MEASURABLE} required, got {self.measure!r}"
+            )
         if self.gamma_factor <= 1.0:
             raise ValueError(f"gamma_factor must be > 1, got {self.gamma_factor!r}")
 
 
-def generalized_plant(v: float, w: HinfWeights = HinfWeights(),
-                      geometry: SensorGeometry | None = None) -> ct.StateSpace:  # fmt: skip
+def generalized_plant(
+    v: float, w: HinfWeights = HinfWeights(), geometry: SensorGeometry | None = None
+) -> ct.StateSpace:
     """The generalized plant: inputs ``[rho, w_1 .. w_m, u]``, outputs ``[z_H, z_u, z_a,
     y_1 .. y_m]`` for the ``m`` measured signals (module docstring)."""
-    P = lateral_plant_ss(v, w.mu, geometry=geometry or SensorGeometry(),
-                         actuator=ActuatorParams(w.actuator_hz))  # fmt: skip
+    P = lateral_plant_ss(
+        v, w.mu, geometry=geometry or SensorGeometry(), actuator=ActuatorParams(w.actuator_hz)
+    )
     A = P.A.copy()
     states = list(P.state_labels)
     for name in ("dpsi", "dy_CG"):
@@ -108,25 +111,37 @@ def generalized_plant(v: float, w: HinfWeights = HinfWeights(),
     out = list(P.output_labels)
     car_out = ["dy_S", "ay_S", *(m for m in w.measure if m not in ("dy_S", "rho_ref"))]
     rows = [out.index(n) for n in car_out]
-    car = ct.ss(A, P.B, P.C[rows], P.D[rows], inputs=["u", "rho"],
-                outputs=[f"car_{n}" for n in car_out])  # fmt: skip
+    car = ct.ss(
+        A, P.B, P.C[rows], P.D[rows], inputs=["u", "rho"], outputs=[f"car_{n}" for n in car_out]
+    )
     s = ct.tf("s")
     wa = 2 * math.pi * REQUIREMENTS.bandwidth_max_hz
     Wu = ct.ss(w.kh * ((s + 0.01 * w.w_u) / (s + w.w_u)) ** 2, inputs="u", outputs="zu")
-    Wa = ct.ss(w.ka / REQUIREMENTS.hf_gain_max * (s / wa) ** 2 / (s / wa + 1) ** 2 / v**2,
-               inputs="car_ay_S", outputs="za")  # fmt: skip
-    parts = [car, Wu, Wa,
-             ct.ss([], [], [], [[w.kb / REQUIREMENTS.bound17(v)]], inputs="car_dy_S",
-                   outputs="zH")]  # fmt: skip
+    Wa = ct.ss(
+        w.ka / REQUIREMENTS.hf_gain_max * (s / wa) ** 2 / (s / wa + 1) ** 2 / v**2,
+        inputs="car_ay_S",
+        outputs="za",
+    )
+    parts = [
+        car,
+        Wu,
+        Wa,
+        ct.ss([], [], [], [[w.kb / REQUIREMENTS.bound17(v)]], inputs="car_dy_S", outputs="zH"),
+    ]
     for j, m in enumerate(w.measure, start=1):
         src = "rho" if m == "rho_ref" else f"car_{m}"
-        parts += [ct.summing_junction(inputs=[src, f"n{j}"], output=f"y{j}"),
-                  ct.ss([], [], [], [[w.kn * signal(m).noise]], inputs=f"w{j}",
-                        outputs=f"n{j}")]  # fmt: skip
+        parts += [
+            ct.summing_junction(inputs=[src, f"n{j}"], output=f"y{j}"),
+            ct.ss([], [], [], [[w.kn * signal(m).noise]], inputs=f"w{j}", outputs=f"n{j}"),
+        ]
     m = len(w.measure)
-    return ct.ss(ct.interconnect(
-        parts, inputs=["rho", *(f"w{j}" for j in range(1, m + 1)), "u"],
-        outputs=["zH", "zu", "za", *(f"y{j}" for j in range(1, m + 1))]))  # fmt: skip
+    return ct.ss(
+        ct.interconnect(
+            parts,
+            inputs=["rho", *(f"w{j}" for j in range(1, m + 1)), "u"],
+            outputs=["zH", "zu", "za", *(f"y{j}" for j in range(1, m + 1))],
+        )
+    )
 
 
 @dataclass(frozen=True)
@@ -149,8 +164,9 @@ def hinf_design(v: float, w: HinfWeights = HinfWeights()) -> HinfDesign:
     m = len(w.measure)
     _, _, gamma_opt, _ = ct.hinfsyn(Pg, m, 1)
     gamma = w.gamma_factor * float(gamma_opt)
-    Ak, Bk, Ck, Dk, _ = sb10fd(Pg.nstates, Pg.ninputs, Pg.noutputs, 1, m, gamma,
-                               Pg.A, Pg.B, Pg.C, Pg.D)  # fmt: skip
+    Ak, Bk, Ck, Dk, _ = sb10fd(
+        Pg.nstates, Pg.ninputs, Pg.noutputs, 1, m, gamma, Pg.A, Pg.B, Pg.C, Pg.D
+    )
     K = ct.ss(Ak, Bk, Ck, Dk, inputs=list(w.measure), outputs=["delta"], name="hinf")
     if not np.all(np.isfinite(K.A)):
         raise ValueError(f"H-infinity synthesis at v = {v}: non-finite controller")

@@ -86,8 +86,16 @@ def closed_loop(
     if unknown:
         raise ValueError(f"outputs: {unknown} are not closed-loop outputs; allowed: {labels}")
     rows = [labels.index(o) for o in outputs]
-    return ct.ss(Y.A, Y.B[:, :1], Y.C[rows], Y.D[rows, :1], Y.dt, inputs=["rho_ref"],
-                 outputs=list(outputs), name="closed_loop")  # fmt: skip
+    return ct.ss(
+        Y.A,
+        Y.B[:, :1],
+        Y.C[rows],
+        Y.D[rows, :1],
+        Y.dt,
+        inputs=["rho_ref"],
+        outputs=list(outputs),
+        name="closed_loop",
+    )
 
 
 def margins(L: ct.LTI) -> tuple[float, float, float, float]:

@@ -109,8 +109,17 @@ class LQGWeights:
     def __post_init__(self) -> None:
         if not self.ff_tau >= 0.0:
             raise ValueError(f"ff_tau must be >= 0 s, got {self.ff_tau!r}")
-        for name in ("q_y", "q_i", "q_psi", "r_u", "sigma_y", "sigma_r", "sigma_d", "sigma_rho",
-                     "actuator_hz"):  # fmt: skip
+        for name in (
+            "q_y",
+            "q_i",
+            "q_psi",
+            "r_u",
+            "sigma_y",
+            "sigma_r",
+            "sigma_d",
+            "sigma_rho",
+            "actuator_hz",
+        ):
             check_positive(name, getattr(self, name))
         check_mu(self.mu_design)
 
@@ -188,8 +197,7 @@ def lqg_lti(
     """
     w = weights or LQGWeights()
     v = check_positive("v", v)
-    P = lateral_plant_ss(v, w.mu_design, geometry=geometry,
-                         actuator=ActuatorParams(w.actuator_hz))  # fmt: skip
+    P = lateral_plant_ss(v, w.mu_design, geometry=geometry, actuator=ActuatorParams(w.actuator_hz))
     A = P.A
     Bd = P.B[:, [0]]
     Br = P.B[:, [1]]
@@ -225,8 +233,9 @@ def lqg_lti(
         Fs = ct.ss(ct.tf([1.0], [w.ff_tau**2, 2.0 * w.ff_tau, 1.0]))
         nf = Fs.nstates
         Bc_raw = np.block([[L, Br], [np.array([[1.0, 0.0, 0.0, 0.0]])]])
-        Ac = np.block([[Ac, np.vstack([Bd @ g @ Fs.C, np.zeros((1, nf))])],
-                       [np.zeros((nf, n + 1)), Fs.A]])  # fmt: skip
+        Ac = np.block(
+            [[Ac, np.vstack([Bd @ g @ Fs.C, np.zeros((1, nf))])], [np.zeros((nf, n + 1)), Fs.A]]
+        )
         Bc = np.vstack([Bc_raw, np.hstack([np.zeros((nf, 3)), Fs.B])])
         Cc = np.hstack([Cc, g @ Fs.C])
         Dc = np.zeros((1, 4))

@@ -44,18 +44,32 @@ def is_lti_file(spec: str) -> bool:
     return spec.endswith(".json") and os.path.isfile(spec)
 
 
-def lti_json(name: str, K: ct.StateSpace, *, description: str = "",
-             geometry: SensorGeometry | None = None,
-             provenance: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def lti_json(
+    name: str,
+    K: ct.StateSpace,
+    *,
+    description: str = "",
+    geometry: SensorGeometry | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The file's content for the LTI form ``K`` (inputs named by signal, one output)."""
     K = ct.ss(K)
     g = geometry or SensorGeometry()
     return {
-        "format": FORMAT, "version": 1, "name": name, "description": description,
-        "inputs": list(K.input_labels), "output": "delta", "dt": float(K.dt or 0.0),
-        "A": K.A.tolist(), "B": K.B.tolist(), "C": K.C.tolist(), "D": K.D.tolist(),
-        "geometry": {"d_s": g.d_s, "d_t": g.d_t}, "provenance": provenance or {},
-    }  # fmt: skip
+        "format": FORMAT,
+        "version": 1,
+        "name": name,
+        "description": description,
+        "inputs": list(K.input_labels),
+        "output": "delta",
+        "dt": float(K.dt or 0.0),
+        "A": K.A.tolist(),
+        "B": K.B.tolist(),
+        "C": K.C.tolist(),
+        "D": K.D.tolist(),
+        "geometry": {"d_s": g.d_s, "d_t": g.d_t},
+        "provenance": provenance or {},
+    }
 
 
 def write_lti_controller(path: str | Path, data: dict[str, Any]) -> Path:
@@ -73,11 +87,15 @@ def write_lti_controller(path: str | Path, data: dict[str, Any]) -> Path:
 
 def _matrix(data: dict, key: str, shape: tuple[int, int], where: str) -> np.ndarray:
     try:
-        m = np.array(data[key], dtype=float).reshape(shape) if shape[0] * shape[1] else \
-            np.zeros(shape)  # fmt: skip
+        m = (
+            np.array(data[key], dtype=float).reshape(shape)
+            if shape[0] * shape[1]
+            else np.zeros(shape)
+        )
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: {key} must be a {shape[0]} x {shape[1]} matrix of "
-                         f"numbers ({exc})") from None  # fmt: skip
+        raise ValueError(
+            f"{where}: {key} must be a {shape[0]} x {shape[1]} matrix of numbers ({exc})"
+        ) from None
     if not np.isfinite(m).all():
         raise ValueError(f"{where}: {key} has non-finite entries")
     return m
@@ -90,8 +108,10 @@ def _parse(data: Any, where: str) -> tuple[ct.StateSpace, SensorGeometry]:
     if missing:
         raise ValueError(f"{where}: missing key(s) {missing} of a {FORMAT} file")
     if data["format"] != FORMAT or data["version"] != 1:
-        raise ValueError(f"{where}: format {data['format']!r} version {data['version']!r}; "
-                         f"expected {FORMAT!r} version 1")  # fmt: skip
+        raise ValueError(
+            f"{where}: format {data['format']!r} version {data['version']!r}; "
+            f"expected {FORMAT!r} version 1"
+        )
     inputs = data["inputs"]
     if not (isinstance(inputs, list) and inputs and all(isinstance(s, str) for s in inputs)):
         raise ValueError(f"{where}: inputs must be a non-empty list of signal names")
@@ -100,8 +120,9 @@ def _parse(data: Any, where: str) -> tuple[ct.StateSpace, SensorGeometry]:
         raise ValueError(f"{where}: unknown input signal(s) {bad}; allowed: {sorted(SIGNALS)}")
     dt = data["dt"]
     if isinstance(dt, bool) or not isinstance(dt, int | float) or not (0 <= dt <= 0.1):
-        raise ValueError(f"{where}: dt must be 0 (continuous) or a period in (0, 0.1] s, "
-                         f"got {dt!r}")  # fmt: skip
+        raise ValueError(
+            f"{where}: dt must be 0 (continuous) or a period in (0, 0.1] s, got {dt!r}"
+        )
     if not isinstance(data["A"], list):
         raise ValueError(f"{where}: A must be a square matrix (a list of rows)")
     n = len(data["A"])
@@ -112,8 +133,7 @@ def _parse(data: Any, where: str) -> tuple[ct.StateSpace, SensorGeometry]:
     D = _matrix(data, "D", (1, m), where)
     g = data.get("geometry") or {}
     geom = SensorGeometry(d_s=float(g.get("d_s", 1.96)), d_t=float(g.get("d_t", 2.84)))
-    K = ct.ss(A, B, C, D, float(dt), inputs=list(inputs), outputs=["delta"],
-              name=str(data["name"]))  # fmt: skip
+    K = ct.ss(A, B, C, D, float(dt), inputs=list(inputs), outputs=["delta"], name=str(data["name"]))
     if not all(math.isfinite(x) for x in (geom.d_s, geom.d_t)):
         raise ValueError(f"{where}: geometry must be finite")
     return K, geom
@@ -130,7 +150,11 @@ def load_lti_controller(path: str | Path) -> LTIController:
     K, geom = _parse(data, str(path))
     inputs = tuple(K.input_labels)
     return LTIController(
-        str(path), inputs, lambda v: K, description=str(data.get("description", "")),
-        required_geometry=geom, parameters={"file": str(path)},
+        str(path),
+        inputs,
+        lambda v: K,
+        description=str(data.get("description", "")),
+        required_geometry=geom,
+        parameters={"file": str(path)},
         sources={"provenance": json.dumps(data.get("provenance", {}))[:500]},
-    )  # fmt: skip
+    )

@@ -138,8 +138,12 @@ def method3_lti(
     base = ds + dt
     # estimator: x_dot = -K_f x + [K_f/base, -K_f/base, 1, -v] y ; dpsi_hat = x
     est = ct.ss([[-k_f]], [[k_f / base, -k_f / base, 1.0, -v]], [[1.0]], np.zeros((1, 4)))
-    cg = ct.ss(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((1, 0)),
-               [[dt / base, ds / base, 0.0, -float(y_v_ref)]])  # fmt: skip
+    cg = ct.ss(
+        np.zeros((0, 0)),
+        np.zeros((0, 4)),
+        np.zeros((1, 0)),
+        [[dt / base, ds / base, 0.0, -float(y_v_ref)]],
+    )
     yv = cg + d_v * est
     return _named(-ct.ss(C0) * yv, ["dy_S", "dy_T", "r", "rho_ref"])
 

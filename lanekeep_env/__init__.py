@@ -31,8 +31,11 @@ def _register() -> None:
                 disable_env_checker=False,
             )
     if "lanekeep/LaneKeepHighway-v0" not in _gym.registry:  # lanekeep_env.highway
-        _gym.register(id="lanekeep/LaneKeepHighway-v0", disable_env_checker=False,
-                      entry_point="lanekeep_env.highway.env:LaneKeepHighwayEnv")  # fmt: skip
+        _gym.register(
+            id="lanekeep/LaneKeepHighway-v0",
+            disable_env_checker=False,
+            entry_point="lanekeep_env.highway.env:LaneKeepHighwayEnv",
+        )
 
 
 _register()

@@ -52,8 +52,16 @@ def sampled(sys: ct.StateSpace, dt: float, method: str = "tustin") -> ct.StateSp
     """A continuous form (dt 0 or None) sampled at ``dt`` [s] by ``ct.sample_system`` with
     ``method``, keeping the signal names."""
     d = ct.sample_system(ct.ss(sys.A, sys.B, sys.C, sys.D, 0), dt, method=method)
-    return ct.ss(d.A, d.B, d.C, d.D, dt, inputs=list(sys.input_labels),
-                 outputs=list(sys.output_labels), name=sys.name)  # fmt: skip
+    return ct.ss(
+        d.A,
+        d.B,
+        d.C,
+        d.D,
+        dt,
+        inputs=list(sys.input_labels),
+        outputs=list(sys.output_labels),
+        name=sys.name,
+    )
 
 
 def check_command(delta: float, name: str = "delta") -> float:
@@ -212,10 +220,15 @@ class LTIController(Controller):
     def lti(self, v: float) -> ct.StateSpace:
         sys = ct.ss(self._lti_fn(float(v)))
         return ct.ss(
-            sys.A, sys.B, sys.C, sys.D, sys.dt,
-            inputs=list(self.lti_inputs), outputs=["delta"],
+            sys.A,
+            sys.B,
+            sys.C,
+            sys.D,
+            sys.dt,
+            inputs=list(self.lti_inputs),
+            outputs=["delta"],
             name=self.name.replace(".", "_"),  # python-control refuses '.' in a name (a path)
-        )  # fmt: skip
+        )
 
     def reset(self, *, v: float, dt: float) -> None:
         self._sys = self.discrete(v, dt)

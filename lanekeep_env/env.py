@@ -122,7 +122,8 @@ __all__ = [
     "parse_actions",
 ]
 __doc__ = __doc__.replace(
-    "{signal_table}", rst_table(("name", "unit", "offset", "scale", "description")))  # fmt: skip
+    "{signal_table}", rst_table(("name", "unit", "offset", "scale", "description"))
+)
 
 #: Bound of the observation box (normalized units).
 OBS_BOUND = 1000.0
@@ -174,8 +175,9 @@ def parse_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
             arr = None
     if arr is None or arr.dtype.kind not in "fiu":
         kind = "none" if arr is None else str(arr.dtype)
-        raise ValueError(f"action must be a real float array of shape {shape}, got {kind}: "
-                         f"{action!r}")  # fmt: skip
+        raise ValueError(
+            f"action must be a real float array of shape {shape}, got {kind}: {action!r}"
+        )
     if arr.shape != tuple(shape):
         raise ValueError(f"action must have shape {tuple(shape)}, got shape {arr.shape}")
     arr = arr.astype(np.float64)
@@ -204,8 +206,10 @@ def _option_step(name: str, value: Any) -> int:
     if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
         raise ValueError(f"options: {name} must be an integer step, got {value!r}")
     if abs(value) > MAX_EPISODE_STEPS:  # longer than any episode (and than a C long)
-        raise ValueError(f"options: {name} must be at most {MAX_EPISODE_STEPS} (the longest "
-                         f"episode), got {value!r}")  # fmt: skip
+        raise ValueError(
+            f"options: {name} must be at most {MAX_EPISODE_STEPS} (the longest "
+            f"episode), got {value!r}"
+        )
     return int(value)
 
 
@@ -235,8 +239,9 @@ def apply_episode_options(ep: Episode, options: Mapping[str, Any] | None) -> Epi
             try:
                 pairs = [(k, x) for k, x in o[key]]
             except (TypeError, ValueError):
-                raise ValueError(f"options: {key} must be (step, value) pairs, "
-                                 f"got {o[key]!r}") from None  # fmt: skip
+                raise ValueError(
+                    f"options: {key} must be (step, value) pairs, got {o[key]!r}"
+                ) from None
             lo, hi = OPTION_RANGES["rho"]
             events = []
             for k, x in pairs:
@@ -356,9 +361,11 @@ class LaneKeepEnv(gym.Env):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
         if self._ended is True:  # once per episode, as Gymnasium's checker does
-            gym.logger.warn("step() called after the episode ended (terminated or truncated): "
-                            "the model keeps integrating, but call reset() to start a new "
-                            "episode")  # fmt: skip
+            gym.logger.warn(
+                "step() called after the episode ended (terminated or truncated): "
+                "the model keeps integrating, but call reset() to start a new "
+                "episode"
+            )
             self._ended = None
         obs = np.empty(self._obs_shape, dtype=np.float32)  # fresh; out is reused
         self._batch.step_one(parse_action(action), obs, self._out)

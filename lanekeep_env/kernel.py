@@ -110,8 +110,20 @@ def _cols(layout: tuple[str, ...], *names: str) -> tuple[int, ...]:
 #: Columns of a row of :attr:`Batch.f` (float64): the plant state (PLANT_STATES), the
 #: applied and commanded steering angle [rad], the last ay_S [m/s^2], the current v [m/s],
 #: mu and rho_ref [1/m], then the episode's v0, mu0, accel [m/s^2], bandwidth [Hz], dy0 [m].
-F_LAYOUT = (*PLANT_STATES, "delta", "cmd", "ay", "v", "mu", "rho",
-            "v0", "mu0", "accel", "bw", "dy0")  # fmt: skip
+F_LAYOUT = (
+    *PLANT_STATES,
+    "delta",
+    "cmd",
+    "ay",
+    "v",
+    "mu",
+    "rho",
+    "v0",
+    "mu0",
+    "accel",
+    "bw",
+    "dy0",
+)
 F_DELTA, F_CMD, F_AY, F_V, F_MU, F_RHO = _cols(F_LAYOUT, "delta", "cmd", "ay", "v", "mu", "rho")
 F_V0, F_MU0, F_ACCEL, F_BW, F_DY0 = _cols(F_LAYOUT, "v0", "mu0", "accel", "bw", "dy0")
 _DYCG = F_LAYOUT.index("dy_CG")
@@ -119,12 +131,13 @@ NF = len(F_LAYOUT)
 #: Columns of a row of :attr:`Batch.i` (int64): step k, next curvature / mu event, step
 #: of the next event, start / end step of the speed ramp, matrix index, road code, noise
 #: quarter in the block, quarters buffered, pending matrix lookup, episode done.
-I_LAYOUT = ("k", "ir", "imu", "next", "astart", "aend", "mat", "road",
-            "q", "nleft", "pend", "done")  # fmt: skip
+I_LAYOUT = ("k", "ir", "imu", "next", "astart", "aend", "mat", "road", "q", "nleft", "pend", "done")
 I_K, I_IR, I_IMU, I_NEXT, I_ASTART, I_AEND = _cols(
-    I_LAYOUT, "k", "ir", "imu", "next", "astart", "aend")  # fmt: skip
+    I_LAYOUT, "k", "ir", "imu", "next", "astart", "aend"
+)
 I_MAT, I_ROAD, I_Q, I_NLEFT, I_PEND, I_DONE = _cols(
-    I_LAYOUT, "mat", "road", "q", "nleft", "pend", "done")  # fmt: skip
+    I_LAYOUT, "mat", "road", "q", "nleft", "pend", "done"
+)
 NIL = len(I_LAYOUT)
 #: Columns of a row of :attr:`Batch.rng` (uint64): PCG64 state and increment (high, low
 #: words), the raw draw whose 16-bit quarters are being used.
@@ -140,8 +153,15 @@ PEND_MATRIX, PEND_FIRST = 1, 2  # missing matrix for the next step / at reset
 # ---------------------------------------------------------------- packed step record
 #: Structurally nonzero columns of each state row of ``step_matrix`` (states, delta, rho):
 #: beta and r do not see dpsi, dy_CG, rho; dpsi not dy_CG; the actuator only itself, delta.
-PACK_COLS = ((0, 1, 4, 5, 6, 7), (0, 1, 4, 5, 6, 7), (0, 1, 2, 4, 5, 6, 7, 8),
-             tuple(range(9)), (4, 5, 6, 7), (4, 5, 6, 7), (4, 5, 6, 7))  # fmt: skip
+PACK_COLS = (
+    (0, 1, 4, 5, 6, 7),
+    (0, 1, 4, 5, 6, 7),
+    (0, 1, 2, 4, 5, 6, 7, 8),
+    tuple(range(9)),
+    (4, 5, 6, 7),
+    (4, 5, 6, 7),
+    (4, 5, 6, 7),
+)
 P_AY = sum(len(c) for c in PACK_COLS)  # 41: then the C row of ay_S at beta, r, delta_f
 NP = 48  # record length (6 cache lines)
 NPR = P_AY + 3  # entries of a record the step reads (44)
@@ -226,15 +246,25 @@ CF_LAYOUT = tuple(name for name, _ in CF_FIELDS)
 C_DMAX, C_RATE, C_DT, C_MARGIN = _cols(CF_LAYOUT, "dmax", "rate", "dt", "margin")
 C_WDY, C_WACC, C_WJERK, C_WRATE = _cols(CF_LAYOUT, "w_dy", "w_acc", "w_jerk", "w_rate")
 C_IDY, C_IACC, C_IJERK, C_IRATE, C_DINV = _cols(
-    CF_LAYOUT, "inv_dy", "inv_acc", "inv_jerk", "inv_rate", "inv_dmax")  # fmt: skip
+    CF_LAYOUT, "inv_dy", "inv_acc", "inv_jerk", "inv_rate", "inv_dmax"
+)
 C_VLO, C_VHI, C_VGRID, C_MULO, C_MUHI, C_MUGRID, C_BWLO, C_BWHI, C_BWGRID = _cols(
-    CF_LAYOUT, "v_lo", "v_hi", "v_grid", "mu_lo", "mu_hi", "mu_grid", "bw_lo", "bw_hi",
-    "bw_grid")  # fmt: skip
+    CF_LAYOUT, "v_lo", "v_hi", "v_grid", "mu_lo", "mu_hi", "mu_grid", "bw_lo", "bw_hi", "bw_grid"
+)
 C_APROB, C_ALO, C_AHI, C_EVLO, C_EVHI, C_DY0MAX, C_CSCALE, C_AREF = _cols(
-    CF_LAYOUT, "accel_prob", "accel_lo", "accel_hi", "event_lo", "event_hi", "dy0_max",
-    "curve_scale", "a_ref")  # fmt: skip
+    CF_LAYOUT,
+    "accel_prob",
+    "accel_lo",
+    "accel_hi",
+    "event_lo",
+    "event_hi",
+    "dy0_max",
+    "curve_scale",
+    "a_ref",
+)
 C_VBLO, C_VBHI, C_VRGRID, C_DLANE, C_DS, C_DTAIL = _cols(
-    CF_LAYOUT, "vb_lo", "vb_hi", "v_ramp_grid", "d_lane", "d_s", "d_t")  # fmt: skip
+    CF_LAYOUT, "vb_lo", "vb_hi", "v_ramp_grid", "d_lane", "d_s", "d_t"
+)
 #: The integer constants of a scenario, :attr:`Batch.ci` (int64) by name: episode steps,
 #: noise quarters and raw draws per block, uniforms per episode, event counts, speed-ramp
 #: steps, the observation's sizes (S signals, H, H_u, measurement part, dim), the event
@@ -244,26 +274,79 @@ C_VBLO, C_VBHI, C_VRGRID, C_DLANE, C_DS, C_DTAIL = _cols(
 #: (``ci``), info rows of the measured sources (M, ``ci``), measured index of each
 #: observed signal (S, ``ci``).
 CI_LAYOUT = (
-    "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo", "curve_hi",
-    "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr", "wm",
-    "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M",
-    "ncf", "nci", "nr", "wf", "nwf", "wi", "nwi",
-    "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src", "at_obs_sig",
+    "steps",
+    "nqb",
+    "nraw",
+    "nunif",
+    "max_curve",
+    "mu_lo",
+    "mu_hi",
+    "curve_lo",
+    "curve_hi",
+    "accel_steps",
+    "mu_with_curve",
+    "nroads",
+    "S",
+    "H",
+    "Hu",
+    "dim",
+    "ny",
+    "wr",
+    "wm",
+    "v_n",
+    "v_tab",
+    "mu_n",
+    "mu_tab",
+    "bw_n",
+    "bw_tab",
+    "M",
+    "ncf",
+    "nci",
+    "nr",
+    "wf",
+    "nwf",
+    "wi",
+    "nwi",
+    "at_std",
+    "at_noise",
+    "at_obs_off",
+    "at_obs_inv",
+    "at_roads",
+    "at_src",
+    "at_obs_sig",
     "at_jump",
-)  # fmt: skip
+)
 K_STEPS, K_NQB, K_NRAW, K_NUNIF, K_MCURVE, K_MULO, K_MUHI, K_CSLO, K_CSHI = _cols(
-    CI_LAYOUT, "steps", "nqb", "nraw", "nunif", "max_curve", "mu_lo", "mu_hi", "curve_lo",
-    "curve_hi")  # fmt: skip
+    CI_LAYOUT,
+    "steps",
+    "nqb",
+    "nraw",
+    "nunif",
+    "max_curve",
+    "mu_lo",
+    "mu_hi",
+    "curve_lo",
+    "curve_hi",
+)
 K_ADUR, K_WCURVE, K_NROADS, K_S, K_H, K_HU, K_DIM, K_NY, K_WR, K_WM = _cols(
-    CI_LAYOUT, "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr",
-    "wm")  # fmt: skip
+    CI_LAYOUT, "accel_steps", "mu_with_curve", "nroads", "S", "H", "Hu", "dim", "ny", "wr", "wm"
+)
 K_VN, K_VTAB, K_MUN, K_MUTAB, K_BWN, K_BWTAB, K_M = _cols(
-    CI_LAYOUT, "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M")  # fmt: skip
+    CI_LAYOUT, "v_n", "v_tab", "mu_n", "mu_tab", "bw_n", "bw_tab", "M"
+)
 K_NCF, K_NCI, K_NR = _cols(CI_LAYOUT, "ncf", "nci", "nr")
 K_WF, K_NWF, K_WI, K_NWI = _cols(CI_LAYOUT, "wf", "nwf", "wi", "nwi")
 K_STD, K_NOISE, K_OBSOFF, K_OBSINV, K_ROADS, K_SRC, K_OBSSIG, K_JUMP = _cols(
-    CI_LAYOUT, "at_std", "at_noise", "at_obs_off", "at_obs_inv", "at_roads", "at_src",
-    "at_obs_sig", "at_jump")  # fmt: skip
+    CI_LAYOUT,
+    "at_std",
+    "at_noise",
+    "at_obs_off",
+    "at_obs_inv",
+    "at_roads",
+    "at_src",
+    "at_obs_sig",
+    "at_jump",
+)
 _ROAD_STRAIGHT, _ROAD_STEPS, _ROAD_REVERSAL = _cols(ROAD_TYPES, "straight", "steps", "reversal")
 _TAB_MAX = 1 << 20  # largest precomputed grid table of a drawn value
 
@@ -336,8 +419,12 @@ def _draw16(q, nl, buf, sh, sl, ih, il, nqb):
 def _next64(U, i):
     """:func:`_pcg_next` of env ``i``'s stream."""
     c_, l_ = i // CH, i % CH
-    h, lo, out = _pcg_next(U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH], U[c_, l_ + U_IHI * CH],
-                           U[c_, l_ + U_ILO * CH])  # fmt: skip
+    h, lo, out = _pcg_next(
+        U[c_, l_ + U_SHI * CH],
+        U[c_, l_ + U_SLO * CH],
+        U[c_, l_ + U_IHI * CH],
+        U[c_, l_ + U_ILO * CH],
+    )
     U[c_, l_ + U_SHI * CH], U[c_, l_ + U_SLO * CH] = h, lo
     return out
 
@@ -1104,14 +1191,27 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     ci["at_noise"] = len(cf)
     rows = block_rows(sc)
     ci.update(
-        steps=sc.episode_steps, nqb=rows * M, nraw=(rows * M + 3) // 4, nunif=sc.n_uniforms,
-        max_curve=sc.max_curve_events, mu_lo=sc.mu_steps[0], mu_hi=sc.mu_steps[1],
-        curve_lo=sc.curve_steps[0], curve_hi=sc.curve_steps[1],
+        steps=sc.episode_steps,
+        nqb=rows * M,
+        nraw=(rows * M + 3) // 4,
+        nunif=sc.n_uniforms,
+        max_curve=sc.max_curve_events,
+        mu_lo=sc.mu_steps[0],
+        mu_hi=sc.mu_steps[1],
+        curve_lo=sc.curve_steps[0],
+        curve_hi=sc.curve_steps[1],
         accel_steps=max(round(sc.accel_duration / sc.dt), 1),
-        mu_with_curve=int(sc.mu_step_with_curve), nroads=len(sc.roads),
-        S=S, H=H, Hu=Hu, ny=S * (H + 1), dim=S * (H + 1) + Hu,
-        wr=sc.max_curve_events + 1, wm=sc.mu_steps[1] + 2, M=M,
-    )  # fmt: skip
+        mu_with_curve=int(sc.mu_step_with_curve),
+        nroads=len(sc.roads),
+        S=S,
+        H=H,
+        Hu=Hu,
+        ny=S * (H + 1),
+        dim=S * (H + 1) + Hu,
+        wr=sc.max_curve_events + 1,
+        wm=sc.mu_steps[1] + 2,
+        M=M,
+    )
     ci.update(nr=-(-(S * (H + 1) + Hu) // 16) * 16)  # rows of 64 bytes
     ci.update(ncf=FE + ci["wr"] + ci["wm"], nci=NI + ci["wr"] + ci["wm"])
     tail = {
@@ -1124,8 +1224,11 @@ def _constants(sc: Scenario) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     for key, vals in tail.items():
         ci_list[CI_LAYOUT.index(key)] = len(ci_list)
         ci_list += vals
-    return (np.concatenate([np.array(cf), NOISE_QUANTILES]), np.array(ci_list, dtype=np.int64),
-            names)  # fmt: skip
+    return (
+        np.concatenate([np.array(cf), NOISE_QUANTILES]),
+        np.array(ci_list, dtype=np.int64),
+        names,
+    )
 
 
 def pack_step(G: np.ndarray, C: np.ndarray, d_s: float, d_t: float) -> np.ndarray:
@@ -1207,8 +1310,12 @@ class _MatrixTable:
             self._grow()
         j = self.count
         sc = self.sc
-        self.P[j] = pack_step(step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t),
-                              output_matrix(v, mu, bw, sc.d_s, sc.d_t), sc.d_s, sc.d_t)  # fmt: skip
+        self.P[j] = pack_step(
+            step_matrix(v, mu, bw, sc.dt, sc.d_s, sc.d_t),
+            output_matrix(v, mu, bw, sc.d_s, sc.d_t),
+            sc.d_s,
+            sc.d_t,
+        )
         self.keys[j] = (v, mu, bw)
         _insert(self.H, v, mu, bw, j)
         self.count = j + 1
@@ -1355,10 +1462,17 @@ class Batch:
         rho = tuple((k, v) for k, v in zip(t[:wr], x[:wr], strict=True) if k != NEVER)
         mu = tuple((k, v) for k, v in zip(t[wr:], x[wr:], strict=True) if k != NEVER)
         return Episode(
-            v0=f[F_V0], accel=f[F_ACCEL], accel_start=it[I_ASTART], accel_end=it[I_AEND],
-            bandwidth_hz=f[F_BW], mu0=f[F_MU0], dy0=f[F_DY0], rho_events=rho, mu_events=mu,
+            v0=f[F_V0],
+            accel=f[F_ACCEL],
+            accel_start=it[I_ASTART],
+            accel_end=it[I_AEND],
+            bandwidth_hz=f[F_BW],
+            mu0=f[F_MU0],
+            dy0=f[F_DY0],
+            rho_events=rho,
+            mu_events=mu,
             road=ROAD_TYPES[it[I_ROAD]],
-        )  # fmt: skip
+        )
 
     def set_episode(self, i: int, ep: Episode) -> None:
         """Write an episode (e.g. changed by reset options) into env ``i``'s tables."""
@@ -1368,9 +1482,17 @@ class Batch:
             wr, wm = int(self.ci[K_WR]), int(self.ci[K_WM])
         (f, fi), (it, ii) = self._env("f", i), self._env("i", i)
         f[fi[[F_V0, F_MU0, F_BW, F_ACCEL, F_DY0]]] = (
-            ep.v0, ep.mu0, ep.bandwidth_hz, ep.accel, ep.dy0)  # fmt: skip
+            ep.v0,
+            ep.mu0,
+            ep.bandwidth_hz,
+            ep.accel,
+            ep.dy0,
+        )
         it[ii[[I_ASTART, I_AEND, I_ROAD]]] = (
-            ep.accel_start, ep.accel_end, ROAD_TYPES.index(ep.road))  # fmt: skip
+            ep.accel_start,
+            ep.accel_end,
+            ROAD_TYPES.index(ep.road),
+        )
         it[ii[NI : NI + wr + wm]], f[fi[FE : FE + wr + wm]] = NEVER, 0.0
         for off, evs in ((0, ep.rho_events), (wr, ep.mu_events)):
             for j, (k, val) in enumerate(evs):
@@ -1442,8 +1564,10 @@ class Batch:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads - 1)
             cuts = np.linspace(0, self.nch, self.threads + 1).astype(int).tolist()
-            futs = [self._pool.submit(step_range, cuts[j], cuts[j + 1], mode, j, *args)
-                    for j in range(1, self.threads)]  # fmt: skip
+            futs = [
+                self._pool.submit(step_range, cuts[j], cuts[j + 1], mode, j, *args)
+                for j in range(1, self.threads)
+            ]
             nmiss = step_range(0, cuts[1], mode, 0, *args)
             nmiss += sum(f.result() for f in futs)
         if nmiss:
@@ -1456,8 +1580,7 @@ class Batch:
         (``out[out_rows:out_rows + 2, 0]``: termination and truncation)."""
         t = self.table
         out[self.act_row, 0] = action
-        args = (0, 1, MODE_NONE, 0, self.f, self.i, t.T, self.cf, self.ci, self.ring,
-                obs, out)  # fmt: skip
+        args = (0, 1, MODE_NONE, 0, self.f, self.i, t.T, self.cf, self.ci, self.ring, obs, out)
         if self._step1 is None or t.T is not self._step1_T:
             nmiss = step_range(*args)  # compiles or loads the overload for these types
             # its compiled entry point, without the dispatcher's type resolution (a third
@@ -1487,8 +1610,7 @@ class Batch:
         pend[rows] = 0
         self.set_column("i", I_PEND, pend)
         if len(firsts):
-            _first_rows(firsts, self.f, self.i, self.rng, self.cf, self.ci, self.ring, obs,
-                        out)  # fmt: skip
+            _first_rows(firsts, self.f, self.i, self.rng, self.cf, self.ci, self.ring, obs, out)
 
 
 def seeded_generators(seeds: Sequence[int | None]) -> list[np.random.Generator]:

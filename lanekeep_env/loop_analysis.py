@@ -291,16 +291,31 @@ def build_closed_loop(K: ct.StateSpace, P: ct.StateSpace) -> ClosedLoop:
     C_delta, D_delta = -C_L, np.hstack(D_u)
     D_road = np.zeros((P.noutputs, len(exo)))
     D_road[:, 0] = P.D[:, 1]
-    C_Y = np.vstack([np.hstack([P.C, np.zeros((P.noutputs, n_k))]) + P.D[:, [0]] @ C_delta,
-                     C_delta])  # fmt: skip
+    C_Y = np.vstack(
+        [np.hstack([P.C, np.zeros((P.noutputs, n_k))]) + P.D[:, [0]] @ C_delta, C_delta]
+    )
     D_Y = np.vstack([D_road + P.D[:, [0]] @ D_delta, D_delta])
     Y = ct.ss(
-        A_cl, np.hstack(B_cl), C_Y, D_Y, dt,
-        inputs=exo, outputs=[*PLANT_OUTPUTS, "delta"], name="closed_loop",
-    )  # fmt: skip
+        A_cl,
+        np.hstack(B_cl),
+        C_Y,
+        D_Y,
+        dt,
+        inputs=exo,
+        outputs=[*PLANT_OUTPUTS, "delta"],
+        name="closed_loop",
+    )
     keep = [out["dy_S"], out["ay_S"], len(PLANT_OUTPUTS)]
-    T = ct.ss(A_cl, Y.B, C_Y[keep], D_Y[keep], dt, inputs=exo,
-              outputs=["dy_S", "ay_S", "delta"], name="closed_loop")  # fmt: skip
+    T = ct.ss(
+        A_cl,
+        Y.B,
+        C_Y[keep],
+        D_Y[keep],
+        dt,
+        inputs=exo,
+        outputs=["dy_S", "ay_S", "delta"],
+        name="closed_loop",
+    )
     disp = [i for i, s in enumerate(inputs) if s in DISPLACEMENT_INPUTS]
     K_disp = None
     if disp:
@@ -313,8 +328,16 @@ def build_closed_loop(K: ct.StateSpace, P: ct.StateSpace) -> ClosedLoop:
         B_n.append(np.vstack([Bd @ Dk, Bk]))
         D_n.append(Dk)
     D_N = np.vstack([P.D[:, [0]] @ np.hstack(D_n), np.hstack(D_n)])
-    N = ct.ss(A_cl, np.hstack(B_n), C_Y[keep], D_N[keep], dt, inputs=noisy,
-              outputs=["dy_S", "ay_S", "delta"], name="noise_loop")  # fmt: skip
+    N = ct.ss(
+        A_cl,
+        np.hstack(B_n),
+        C_Y[keep],
+        D_N[keep],
+        dt,
+        inputs=noisy,
+        outputs=["dy_S", "ay_S", "delta"],
+        name="noise_loop",
+    )
     return ClosedLoop(
         L=L,
         T=T,
@@ -681,8 +704,10 @@ def gm_pole_distance(cl: ClosedLoop, m: LoopMargins) -> float:
     """
     L = cl.L
     out = math.nan
-    for gm, wpc in ((m.gain_margin, m.phase_crossover),
-                    (m.gain_margin_lower, m.phase_crossover_lower)):  # fmt: skip
+    for gm, wpc in (
+        (m.gain_margin, m.phase_crossover),
+        (m.gain_margin_lower, m.phase_crossover_lower),
+    ):
         if not (math.isfinite(gm) and gm > 0 and math.isfinite(wpc)):
             continue
         p = np.linalg.eigvals(L.A - gm * L.B @ L.C)

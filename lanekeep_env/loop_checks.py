@@ -93,8 +93,9 @@ class SteeringLimits:
         )
 
 
-def band_peak(sys: ct.StateSpace, omega: np.ndarray, omega_lo: float, out: int = 0,
-              scale: float = 1.0) -> tuple[float, float]:  # fmt: skip
+def band_peak(
+    sys: ct.StateSpace, omega: np.ndarray, omega_lo: float, out: int = 0, scale: float = 1.0
+) -> tuple[float, float]:
     """``(peak, omega_peak)``: the largest ``|G|/scale`` of output ``out`` (input 0) for
     ``omega >= omega_lo``: at ``omega_lo`` and the points of the grid ``omega`` above it,
     refined between the neighbours of the largest value; ``(nan, nan)`` if the grid ends
@@ -111,8 +112,10 @@ def band_peak(sys: ct.StateSpace, omega: np.ndarray, omega_lo: float, out: int =
     if hi > lo:
         res = minimize_scalar(
             lambda x: -float(np.abs(freqresp(sys, np.array([10.0**x]))[0, out, 0])) / scale,
-            bounds=(lo, hi), method="bounded", options={"xatol": 1e-9},
-        )  # fmt: skip
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-9},
+        )
         if -float(res.fun) > best:
             best, w_best = -float(res.fun), float(10.0**res.x)
     return best, w_best
@@ -149,8 +152,15 @@ def step_horizon(poles: np.ndarray, dt: float, factor: float, t_min: float, t_ma
     return min(max(factor / max(sigma, 1e-12), t_min), t_max)
 
 
-def step_steering(cl: ClosedLoop, amplitude: float, *, factor: float = 10.0, t_min: float = 10.0,
-                  t_max: float = 120.0, dt_cont: float = 0.005) -> tuple[float, float]:  # fmt: skip
+def step_steering(
+    cl: ClosedLoop,
+    amplitude: float,
+    *,
+    factor: float = 10.0,
+    t_min: float = 10.0,
+    t_max: float = 120.0,
+    dt_cont: float = 0.005,
+) -> tuple[float, float]:
     """``(peak |delta| [rad], peak |d delta/dt| [rad/s])`` for a step of ``amplitude`` [1/m]
     in ``rho_ref`` (see the module docstring; horizon as the audit's step, simulation
     step ``dt_cont`` [s] for continuous loops). ``(nan, nan)`` for an unstable loop."""
@@ -197,8 +207,7 @@ def noise_steering(cl: ClosedLoop, noise: Mapping[str, float]) -> tuple[float, f
     n = A.shape[0]
     A_aug = np.block([[A, np.zeros((n, 1))], [C, np.zeros((1, 1))]])
     B_aug = np.vstack([B, D])
-    C_aug = np.vstack([np.hstack([C, np.zeros((1, 1))]),
-                       np.hstack([C, -np.ones((1, 1))]) / cl.dt])  # fmt: skip
+    C_aug = np.vstack([np.hstack([C, np.zeros((1, 1))]), np.hstack([C, -np.ones((1, 1))]) / cl.dt])
     D_aug = np.vstack([D, D / cl.dt])
     P = solve_discrete_lyapunov(A_aug, B_aug @ B_aug.T)
     var = np.diag(C_aug @ P @ C_aug.T + D_aug @ D_aug.T)

@@ -204,7 +204,13 @@ class ObservationBuilder:
         states = [f"{s}[k-{lag}]" for lag in range(1, H + 1) for s in self.signals]
         states += [f"delta[k-{lag}]" for lag in range(1, Hu + 1)]
         return ct.ss(
-            A, B, C, D, self.dt,
-            inputs=[*self.signals, "delta"], outputs=list(self.names), states=states,
+            A,
+            B,
+            C,
+            D,
+            self.dt,
+            inputs=[*self.signals, "delta"],
+            outputs=list(self.names),
+            states=states,
             name="observation",
-        )  # fmt: skip
+        )

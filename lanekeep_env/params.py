@@ -96,8 +96,10 @@ def check_actuator_hz(hz: float, name: str = "actuator_hz (actuator bandwidth [H
     """Validate an actuator bandwidth [Hz]: it must lie in :data:`ACTUATOR_HZ_RANGE`."""
     hz = float(hz)
     if not _in_range(hz, *ACTUATOR_HZ_RANGE):
-        raise ValueError(f"{name} must lie in [{ACTUATOR_HZ_RANGE[0]:g}, "
-                         f"{ACTUATOR_HZ_RANGE[1]:g}] Hz, got {hz!r}")  # fmt: skip
+        raise ValueError(
+            f"{name} must lie in [{ACTUATOR_HZ_RANGE[0]:g}, "
+            f"{ACTUATOR_HZ_RANGE[1]:g}] Hz, got {hz!r}"
+        )
     return hz
 
 
@@ -170,8 +172,9 @@ class SensorGeometry:
         for name, (lo, hi) in (("d_s", D_S_RANGE), ("d_t", D_T_RANGE)):
             value = float(getattr(self, name))
             if not _in_range(value, lo, hi):
-                raise ValueError(f"{name} (sensor distance [m]) must lie in [{lo:g}, {hi:g}] m, "
-                                 f"got {value!r}")  # fmt: skip
+                raise ValueError(
+                    f"{name} (sensor distance [m]) must lie in [{lo:g}, {hi:g}] m, got {value!r}"
+                )
             object.__setattr__(self, name, value)
 
 

@@ -68,14 +68,21 @@ class LaneKeepRenderer:
             width = 1.8
             c, s = np.cos(psi), np.sin(psi)
             front = sc.d_lane  # the car's front bumper (the sensor S may be far ahead of it)
-            corners = np.array([[-sc.d_t, -width / 2], [front, -width / 2],
-                                [front, width / 2], [-sc.d_t, width / 2]])  # fmt: skip
+            corners = np.array(
+                [
+                    [-sc.d_t, -width / 2],
+                    [front, -width / 2],
+                    [front, width / 2],
+                    [-sc.d_t, width / 2],
+                ]
+            )
             rot = corners @ np.array([[c, s], [-s, c]])
             rot[:, 1] += st["dy_CG"] * ex
             top.fill(rot[:, 0], rot[:, 1], color="tab:blue", alpha=0.7, label="car")
             top.plot([sc.d_s * c], [st["dy_CG"] * ex + sc.d_s * s], "ro", label="sensor S")
-            top.set_title(f"v = {st['v']:.1f} m/s, mu = {st['mu']:.2f}, t = {st['t']:.2f} s",
-                          fontsize=8)  # fmt: skip
+            top.set_title(
+                f"v = {st['v']:.1f} m/s, mu = {st['mu']:.2f}, t = {st['t']:.2f} s", fontsize=8
+            )
         top.set_xlim(-6, 6)
         top.set_ylim(-margin * _LAT_EXAGGERATION * 1.3, margin * _LAT_EXAGGERATION * 1.3)
         top.set_xlabel("along lane [m]")

@@ -90,9 +90,11 @@ class SB3VecEnv(VecEnv):
                 infos[i]["terminal_observation"] = final[i]
                 infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
                 infos[i]["episode"] = {
-                    "r": round(float(self._return[i]), 6), "l": int(self._length[i]), "t": t,
+                    "r": round(float(self._return[i]), 6),
+                    "l": int(self._length[i]),
+                    "t": t,
                     "peak_dy_S_m": float(self._peak[i]),
-                }  # fmt: skip
+                }
             self._return[done], self._length[done], self._peak[done] = 0.0, 0, 0.0
         return obs, rew.astype(np.float32), done, infos
 

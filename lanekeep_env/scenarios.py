@@ -247,8 +247,11 @@ class Scenario:
         if not isinstance(self.mu_step_with_curve, (bool, np.bool_)):
             raise ValueError(f"mu_step_with_curve must be a bool, got {self.mu_step_with_curve!r}")
         s(self, "mu_step_with_curve", bool(self.mu_step_with_curve))
-        s(self, "bandwidth_hz_range",
-          _pair("bandwidth_hz_range", self.bandwidth_hz_range, *ACTUATOR_HZ_RANGE))  # fmt: skip
+        s(
+            self,
+            "bandwidth_hz_range",
+            _pair("bandwidth_hz_range", self.bandwidth_hz_range, *ACTUATOR_HZ_RANGE),
+        )
         s(self, "bandwidth_grid_hz", _num("bandwidth_grid_hz", self.bandwidth_grid_hz, 0.0, 10.0))
         roads = (self.roads,) if isinstance(self.roads, str) else tuple(self.roads)
         if not roads or any(r not in ROAD_TYPES for r in roads):
@@ -257,15 +260,26 @@ class Scenario:
         s(self, "curve_steps", _pair("curve_steps", self.curve_steps, 0, 20, integer=True))
         s(self, "curve_scale", _num("curve_scale", self.curve_scale, 0.0, 2.0, lo_open=True))
         duration = self.episode_steps * self.dt
-        s(self, "event_time_range", _pair(
-            f"event_time_range (within the episode: episode_steps {self.episode_steps} x dt "
-            f"{self.dt:g} s = {duration:g} s)", self.event_time_range, 0, duration))  # fmt: skip
+        s(
+            self,
+            "event_time_range",
+            _pair(
+                f"event_time_range (within the episode: episode_steps {self.episode_steps} x dt "
+                f"{self.dt:g} s = {duration:g} s)",
+                self.event_time_range,
+                0,
+                duration,
+            ),
+        )
         s(self, "dy0_max", _num("dy0_max", self.dy0_max, 0.0, 0.5))
         s(self, "d_s", _num("d_s", self.d_s, *D_S_RANGE))
         s(self, "d_t", _num("d_t", self.d_t, 0.0, 10.0))  # a real sensor behind the CG
         s(self, "delta_max", _num("delta_max", self.delta_max, 0.0, 0.6, lo_open=True))
-        s(self, "delta_rate_max", _num("delta_rate_max", self.delta_rate_max, 0, math.inf,
-                                       lo_open=True))  # fmt: skip
+        s(
+            self,
+            "delta_rate_max",
+            _num("delta_rate_max", self.delta_rate_max, 0, math.inf, lo_open=True),
+        )
         obs = (self.observe,) if isinstance(self.observe, str) else tuple(self.observe)
         if not obs or any(o not in SIGNALS for o in obs) or len(set(obs)) != len(obs):
             raise ValueError(

@@ -111,24 +111,51 @@ def _add(*args: Any) -> None:
     _TABLE[s.name] = s
 
 
-_add("dy_S", "m", "lateral displacement at the front sensor S, d_S ahead of the CG [m]",
-     0.01, 0.0, 0.15, "dy_S", "feedback")  # fmt: skip
-_add("dy_T", "m", "lateral displacement at the tail sensor T, d_T behind the CG [m]",
-     0.01, 0.0, 0.15, "dy_T", "feedback")  # fmt: skip
+_add(
+    "dy_S",
+    "m",
+    "lateral displacement at the front sensor S, d_S ahead of the CG [m]",
+    0.01,
+    0.0,
+    0.15,
+    "dy_S",
+    "feedback",
+)
+_add(
+    "dy_T",
+    "m",
+    "lateral displacement at the tail sensor T, d_T behind the CG [m]",
+    0.01,
+    0.0,
+    0.15,
+    "dy_T",
+    "feedback",
+)
 _add("r", "rad/s", "yaw rate from a gyro [rad/s]", 0.002, 0.0, 0.2, "r", "feedback")
 _add("v", "m/s", "speed [m/s]", 0.1, 25.0, 15.0, "v", "scheduling")
-_add("rho_ref", "1/m", "curvature preview: road curvature at the CG's position [1/m]",
-     1e-5, 0.0, 0.005, "rho_ref", "feedforward")  # fmt: skip
+_add(
+    "rho_ref",
+    "1/m",
+    "curvature preview: road curvature at the CG's position [1/m]",
+    1e-5,
+    0.0,
+    0.005,
+    "rho_ref",
+    "feedforward",
+)
 
 
-def rst_table(columns: tuple[str, ...] = ("name", "unit", "noise", "offset", "scale",
-                                           "source", "role")) -> str:  # fmt: skip
+def rst_table(
+    columns: tuple[str, ...] = ("name", "unit", "noise", "offset", "scale", "source", "role"),
+) -> str:
     """The table (or ``columns`` of it) as a reStructuredText simple table (the docs)."""
     rows = [columns] + [
-        tuple(f"``{getattr(s, c)}``" if c in ("name", "source") else str(getattr(s, c))
-              for c in columns)
+        tuple(
+            f"``{getattr(s, c)}``" if c in ("name", "source") else str(getattr(s, c))
+            for c in columns
+        )
         for s in _TABLE.values()
-    ]  # fmt: skip
+    ]
     widths = [max(len(r[j]) for r in rows) for j in range(len(columns))]
     rule = "  ".join("=" * w for w in widths)
     lines = ["  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)).rstrip() for r in rows]

@@ -186,15 +186,34 @@ FEEDFORWARD_INPUTS = SignalNames("feedforward")  # of the table lanekeep_env.sig
 #: nominal step's steering and the noise-driven steering rate within the env's limits).
 VERDICT_SETS: dict[str, tuple[str, ...]] = {
     "project": (
-        "stable", "H_bound", "peak_dy", "phase_margin", "gain_margin", "disk_margin",
-        "damping_all", "hf_gain", "rolloff_inputs", "steering_peak", "steering_noise",
+        "stable",
+        "H_bound",
+        "peak_dy",
+        "phase_margin",
+        "gain_margin",
+        "disk_margin",
+        "damping_all",
+        "hf_gain",
+        "rolloff_inputs",
+        "steering_peak",
+        "steering_noise",
     ),
     "paper": (
-        "stable", "H_bound", "peak_dy", "phase_margin_paper", "gain_margin", "damping",
-        "damping_all", "bandwidth", "hf_gain", "noise_rolloff", "rolloff_inputs",
-        "steering_peak", "steering_noise",
+        "stable",
+        "H_bound",
+        "peak_dy",
+        "phase_margin_paper",
+        "gain_margin",
+        "damping",
+        "damping_all",
+        "bandwidth",
+        "hf_gain",
+        "noise_rolloff",
+        "rolloff_inputs",
+        "steering_peak",
+        "steering_noise",
     ),
-}  # fmt: skip
+}
 #: Verdict names, in report order (every verdict of either set).
 VERDICTS = (
     "stable",
@@ -336,8 +355,9 @@ def _step_peak(sys: ct.StateSpace, poles: np.ndarray, amplitude: float, s: Audit
     largest local maxima re-simulated finely (``s.step_dt_s / 10``) from the state one
     coarse sample before it. Discrete loops: every sample.
     """
-    t_end = step_horizon(poles, float(sys.dt or 0.0), s.step_settle_factor, s.step_t_min_s,
-                         s.step_t_max_s)  # fmt: skip
+    t_end = step_horizon(
+        poles, float(sys.dt or 0.0), s.step_settle_factor, s.step_t_min_s, s.step_t_max_s
+    )
     siso = sys[0, 0]
     if sys.dt:
         T = np.arange(0.0, t_end + sys.dt / 2, float(sys.dt))
@@ -455,9 +475,13 @@ def audit_point(
         alpha = m.disk_alpha
         hf, w_hf = band_peak(cl.T, omega, 2 * math.pi * th.bandwidth_max_hz, out=1, scale=v**2)
         step_delta, step_rate = step_steering(
-            cl, th.rho_ref_max(v), factor=st.step_settle_factor, t_min=st.step_t_min_s,
-            t_max=st.step_t_max_s, dt_cont=st.step_dt_s / 2,
-        )  # fmt: skip
+            cl,
+            th.rho_ref_max(v),
+            factor=st.step_settle_factor,
+            t_min=st.step_t_min_s,
+            t_max=st.step_t_max_s,
+            dt_cont=st.step_dt_s / 2,
+        )
         noise_delta, noise_rate = noise_steering(cl, limits.noise)
     else:
         H_inf = H_paper_inf = bandwidth_hz = peak = math.nan
@@ -491,8 +515,7 @@ def audit_point(
         "steering_peak": stable
         and step_delta <= limits.delta_max
         and step_rate <= limits.delta_rate_max,
-        "steering_noise": stable
-        and noise_rate <= th.noise_rate_rms_max(limits.delta_rate_max),
+        "steering_noise": stable and noise_rate <= th.noise_rate_rms_max(limits.delta_rate_max),
     }
     assert tuple(verdicts) == VERDICTS
     checks = {
@@ -737,9 +760,16 @@ def loop_response(
         amp = th.rho_ref_max(v)
         dy = np.asarray(ct.forced_response(cl.T[0, 0], t, amp * np.ones_like(t)).outputs)
     return LoopResponse(
-        v=float(v), mu=float(mu), actuator_hz=float(actuator_hz), omega=omega, L=Ljw, H=Hjw,
-        H_bound=H_bound(v, th), t=t, dy_S=dy,
-    )  # fmt: skip
+        v=float(v),
+        mu=float(mu),
+        actuator_hz=float(actuator_hz),
+        omega=omega,
+        L=Ljw,
+        H=Hjw,
+        H_bound=H_bound(v, th),
+        t=t,
+        dy_S=dy,
+    )
 
 
 def representative_points(grid: AuditGrid, max_points: int = 5) -> list[AuditPoint]:

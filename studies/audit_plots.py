@@ -90,11 +90,17 @@ def pole_map_plot(grid: AuditGrid, max_abs_rad_s: float | None = None):
         poles = np.asarray(p.poles, dtype=complex)
         if p.dt:
             poles = np.log(poles[np.abs(poles) > 1e-300]) / p.dt
-        band = np.abs(poles) <= (max_abs_rad_s or grid.thresholds.damping_band_fraction * 2
-                                 * math.pi * p.actuator_hz)  # fmt: skip
+        band = np.abs(poles) <= (
+            max_abs_rad_s or grid.thresholds.damping_band_fraction * 2 * math.pi * p.actuator_hz
+        )
         top = max(top, float(np.max(np.abs(poles[band]), initial=0.0)))
-        ax.scatter(poles[band].real, poles[band].imag, s=14, color=cmap(norm(p.v)),
-                   marker=markers.get(p.actuator_hz, "o"))  # fmt: skip
+        ax.scatter(
+            poles[band].real,
+            poles[band].imag,
+            s=14,
+            color=cmap(norm(p.v)),
+            marker=markers.get(p.actuator_hz, "o"),
+        )
     D_min = min(p.car_D_p for p in grid.points)
     r = np.linspace(0, top * 1.05 + 1e-9, 2)
     ang = math.acos(min(max(D_min, -1.0), 1.0))

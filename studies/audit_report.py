@@ -115,8 +115,12 @@ def _extremes(grid: AuditGrid) -> list[tuple[str, str, str]]:
 
     add("least phase margin [deg]", lambda p: p.phase_margin_deg, lambda x: f"{x:.2f}")
     add("least upper gain margin [dB]", lambda p: p.gain_margin_db, lambda x: f"{x:.2f}")
-    add("largest lower gain margin [dB]", lambda p: p.gain_margin_lower_db, lambda x: f"{x:.2f}",
-        True)  # fmt: skip
+    add(
+        "largest lower gain margin [dB]",
+        lambda p: p.gain_margin_lower_db,
+        lambda x: f"{x:.2f}",
+        True,
+    )
     add("least delay margin [s]", lambda p: p.delay_margin_s, lambda x: f"{x:.4f}")
     add("least disk margin alpha", lambda p: p.disk_margin_alpha, lambda x: f"{x:.3f}")
     add("largest H_inf / H_bound", lambda p: p.H_inf / p.H_bound, lambda x: f"{x:.3f}", True)
@@ -125,14 +129,30 @@ def _extremes(grid: AuditGrid) -> list[tuple[str, str, str]]:
     add("least min_damping - car D_p", lambda p: p.min_damping - p.car_D_p, lambda x: f"{x:.3f}")
     add("least damping of any pole", lambda p: p.min_damping_all, lambda x: f"{x:.3f}")
     add("largest closed-loop gain above 5 Hz", lambda p: p.hf_gain, lambda x: f"{x:.3g}", True)
-    add("largest roll-off ratio of any input", lambda p: max(p.rolloff.values(), default=math.nan),
-        lambda x: f"{x:.3g}", True)  # fmt: skip
-    add("largest step steering angle [rad]", lambda p: p.step_delta_peak_rad,
-        lambda x: f"{x:.4f}", True)  # fmt: skip
-    add("largest step steering rate [rad/s]", lambda p: p.step_rate_peak_rad_s,
-        lambda x: f"{x:.3g}", True)  # fmt: skip
-    add("largest noise-driven RMS steering rate [rad/s]", lambda p: p.noise_rate_rms_rad_s,
-        lambda x: f"{x:.4f}", True)  # fmt: skip
+    add(
+        "largest roll-off ratio of any input",
+        lambda p: max(p.rolloff.values(), default=math.nan),
+        lambda x: f"{x:.3g}",
+        True,
+    )
+    add(
+        "largest step steering angle [rad]",
+        lambda p: p.step_delta_peak_rad,
+        lambda x: f"{x:.4f}",
+        True,
+    )
+    add(
+        "largest step steering rate [rad/s]",
+        lambda p: p.step_rate_peak_rad_s,
+        lambda x: f"{x:.3g}",
+        True,
+    )
+    add(
+        "largest noise-driven RMS steering rate [rad/s]",
+        lambda p: p.noise_rate_rms_rad_s,
+        lambda x: f"{x:.4f}",
+        True,
+    )
     return rows
 
 
@@ -203,17 +223,26 @@ def render_markdown(grid: AuditGrid, figures: dict[str, str], learned: dict | No
         )
     for key in VERDICT_SETS:
         e = s[key]
-        L.append(f"| **set {key}** | every verdict of the set | {key} | {e['passed']}/{e['total']} "
-                 f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
+        L.append(
+            f"| **set {key}** | every verdict of the set | {key} | {e['passed']}/{e['total']} "
+            f"| {100 * e['fraction']:.0f}% |"
+        )
     e = s["all"]
-    L.append(f"| **all** | every verdict | both | {e['passed']}/{e['total']} "
-             f"| {100 * e['fraction']:.0f}% |")  # fmt: skip
+    L.append(
+        f"| **all** | every verdict | both | {e['passed']}/{e['total']} "
+        f"| {100 * e['fraction']:.0f}% |"
+    )
     if learned is not None:
         from studies.learned import learned_markdown
 
         L += ["", *learned_markdown(grid.controller, learned, level="##")]
-    L += ["", "## Extremes over the stable points", "", "| quantity | value | where |",
-          "|---|---|---|"]  # fmt: skip
+    L += [
+        "",
+        "## Extremes over the stable points",
+        "",
+        "| quantity | value | where |",
+        "|---|---|---|",
+    ]
     L += [f"| {a} | {b} | {c} |" for a, b, c in _extremes(grid)]
     L += ["", "## Consistency checks", "", *_checks(grid), "", "## Figures", ""]
     for caption, path in figures.items():
@@ -350,6 +379,11 @@ def write_audit(
         from studies.loop_export import grid_loops_json
 
         loops = grid_loops_json(controller, *grid, geometry=geometry)
-        write_report(result, controller, out_dir, learned=learned,
-                     extra_files={"loops.json": json.dumps(loops, allow_nan=False) + "\n"})
+        write_report(
+            result,
+            controller,
+            out_dir,
+            learned=learned,
+            extra_files={"loops.json": json.dumps(loops, allow_nan=False) + "\n"},
+        )
     return result, learned

@@ -71,8 +71,11 @@ def _path_error(args: argparse.Namespace, exc: OSError) -> str:
     if out is not None and str(out).strip() and failing is not None:
         user = Path(out).absolute()
         f = Path(str(failing)).absolute()
-        if f == user or user in f.parents or (f.parent == user.parent
-                                               and f.name.startswith(f".{user.name}")):
+        if (
+            f == user
+            or user in f.parents
+            or (f.parent == user.parent and f.name.startswith(f".{user.name}"))
+        ):
             failing = out  # not the internal temporary name
     reason = exc.strerror or str(exc) or type(exc).__name__
     return f"cannot write {failing}: {reason}" if failing is not None else reason
@@ -93,8 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `lanekeep linearize RUN --json | head`
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout
-        print(f"lanekeep {args.command}: error: the output pipe was closed early",
-              file=sys.stderr)  # fmt: skip
+        print(f"lanekeep {args.command}: error: the output pipe was closed early", file=sys.stderr)
         return 2
     except OSError as exc:  # permissions, a file where a directory should be, a full disk
         print(f"lanekeep {args.command}: error: {_path_error(args, exc)}", file=sys.stderr)

@@ -145,16 +145,18 @@ def compare(
     measured: list[MarginPoint] = []
     if margins:
         say(f"measure margins in the env at the focus point, excitations {list(excitations)}")
-        measured = measure_margins(ctrls, [focus[0]], [focus[1]], [focus[2]], excitations,
-                                   progress=progress)  # fmt: skip
+        measured = measure_margins(
+            ctrls, [focus[0]], [focus[1]], [focus[2]], excitations, progress=progress
+        )
     cc = None
     if crosscheck:  # the same episodes on highway-env's nonlinear vehicle
         from studies.crosscheck import crosscheck as run_crosscheck
         from studies.crosscheck import linearity_sweep
 
         say(f"cross-check on highway-env: {episodes} '{scenario}' episodes, seed {seed}")
-        cc = run_crosscheck(ctrls, scenario, episodes, seed, progress=progress,
-                            **(eval_overrides or {}))  # fmt: skip
+        cc = run_crosscheck(
+            ctrls, scenario, episodes, seed, progress=progress, **(eval_overrides or {})
+        )
         say(f"linearity sweep of the vehicle, driven by {ctrls[0].name}'s steering")
         cc.sweep = linearity_sweep(ctrls[0], progress=progress)
     placed = None
@@ -163,10 +165,14 @@ def compare(
 
         f0 = front["fronts"][0]
         say(f"place {len(ctrls)} controllers on the frontier {f0['x']} against {f0['y']}")
-        placed = {"source": str(frontier), "fronts": front["fronts"],
-                  "placed": place(ctrls, f0["set_name"], f0["x"], f0["y"])}  # fmt: skip
-    return Comparison(ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured, cc,
-                      placed)  # fmt: skip
+        placed = {
+            "source": str(frontier),
+            "fronts": front["fronts"],
+            "placed": place(ctrls, f0["set_name"], f0["x"], f0["y"]),
+        }
+    return Comparison(
+        ctrls, audits, ev, learned, tuple(float(x) for x in focus), measured, cc, placed
+    )
 
 
 def summary_table(cmp: Comparison) -> dict[str, dict[str, Any]]:
@@ -240,8 +246,14 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
     ]
     L += [f"- {s}" for s in summary_lines(cmp)]
     L += ["", "## Audit verdicts (fraction of grid points passing)", ""]
-    L += ["Sets: `project` = " + ", ".join(VERDICT_SETS["project"]) + "; `paper` = "
-          + ", ".join(VERDICT_SETS["paper"]) + ".", ""]  # fmt: skip
+    L += [
+        "Sets: `project` = "
+        + ", ".join(VERDICT_SETS["project"])
+        + "; `paper` = "
+        + ", ".join(VERDICT_SETS["paper"])
+        + ".",
+        "",
+    ]
     keys = (*VERDICTS, *VERDICT_SETS, "all")
     head = ["controller", *VERDICTS, *(f"set {k}" for k in VERDICT_SETS), "all"]
     L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -249,13 +261,18 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
         L.append("| " + " | ".join([name, *(f"{row['audit'][k]:.0%}" for k in keys)]) + " |")
     L += ["", f"## Margins at the focus point v = {v:g} m/s, µ = {mu:g}, actuator {hz:g} Hz", ""]
     cols = [
-        ("stable", "stable", "s"), ("GM [dB]", "gain_margin_db", ".3g"),
-        ("PM [deg]", "phase_margin_deg", ".3g"), ("delay margin [s]", "delay_margin_s", ".3g"),
-        ("disk α", "disk_margin_alpha", ".3g"), ("crossover [Hz]", "crossover_hz", ".3g"),
-        ("min damping", "min_damping", ".3f"), ("car D_p", "car_D_p", ".3f"),
-        ("‖H‖∞/bound", None, ".3g"), ("bandwidth [Hz]", "bandwidth_hz", ".3g"),
+        ("stable", "stable", "s"),
+        ("GM [dB]", "gain_margin_db", ".3g"),
+        ("PM [deg]", "phase_margin_deg", ".3g"),
+        ("delay margin [s]", "delay_margin_s", ".3g"),
+        ("disk α", "disk_margin_alpha", ".3g"),
+        ("crossover [Hz]", "crossover_hz", ".3g"),
+        ("min damping", "min_damping", ".3f"),
+        ("car D_p", "car_D_p", ".3f"),
+        ("‖H‖∞/bound", None, ".3g"),
+        ("bandwidth [Hz]", "bandwidth_hz", ".3g"),
         ("peak Δy step [m]", "peak_dy_step_m", ".3f"),
-    ]  # fmt: skip
+    ]
     L += ["| controller | " + " | ".join(c[0] for c in cols) + " |", "|---|" + "---|" * len(cols)]
     for name, g in cmp.audits.items():
         p = min(g.points, key=lambda q: abs(q.v - v) + abs(q.mu - mu) + abs(q.actuator_hz - hz))
@@ -288,14 +305,19 @@ def _markdown(cmp: Comparison, figures: dict[str, str]) -> str:
         from studies.frontier import front_markdown
 
         f0 = cmp.frontier["fronts"][0]
-        L += ["## Design frontier", "",
-              f"The front of `{cmp.frontier['source']}` ({f0['set_name']} set: the worst "
-              f"`{f0['x']}` ratio over its grid against the worst ratio of "
-              f"{'every other verdict' if f0['y'] == 'rest' else '`' + f0['y'] + '`'}; "
-              ">= 1 passes), with this report's controllers placed on it from their audits "
-              "over the same grid. The front comes from a local optimizer, so it is a lower "
-              "bound on what each structure can reach.", "",
-              *front_markdown(cmp.frontier["fronts"], cmp.frontier["placed"]), ""]  # fmt: skip
+        L += [
+            "## Design frontier",
+            "",
+            f"The front of `{cmp.frontier['source']}` ({f0['set_name']} set: the worst "
+            f"`{f0['x']}` ratio over its grid against the worst ratio of "
+            f"{'every other verdict' if f0['y'] == 'rest' else '`' + f0['y'] + '`'}; "
+            ">= 1 passes), with this report's controllers placed on it from their audits "
+            "over the same grid. The front comes from a local optimizer, so it is a lower "
+            "bound on what each structure can reach.",
+            "",
+            *front_markdown(cmp.frontier["fronts"], cmp.frontier["placed"]),
+            "",
+        ]
     L += ["## Figures", ""]
     for caption, fname in figures.items():
         L += [f"### {caption}", "", f"![{caption}]({fname})", ""]
@@ -321,8 +343,10 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> Path:
     out = check_new_output_dir(out_dir)
     with new_output_dir(out) as tmp:
         v, mu, hz = cmp.focus
-        resp = {c.name: loop_response(c, v, mu, hz, geometry=cmp.audits[c.name].geometry)
-                for c in cmp.controllers}  # fmt: skip
+        resp = {
+            c.name: loop_response(c, v, mu, hz, geometry=cmp.audits[c.name].geometry)
+            for c in cmp.controllers
+        }
         pts = {
             n: min(g.points, key=lambda q: abs(q.v - v) + abs(q.mu - mu) + abs(q.actuator_hz - hz))
             for n, g in cmp.audits.items()

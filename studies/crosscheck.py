@@ -126,15 +126,24 @@ class CrosscheckResult:
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-serializable dict (NaN/inf as null)."""
-        return jsonify({
-            "scenario": self.scenario.to_dict(), "seed": self.seed, "episodes": self.episodes,
-            "sim_hz": self.sim_hz, "dy_limit_m": self.dy_limit_m, "metric_units": PAIRED_METRICS,
-            "controllers": self.controllers, "summary": self.summary,
-            "per_episode": {n: {k: [asdict(m) for m in ms] for k, ms in d.items()}
-                            for n, d in self.per_episode.items()},
-            "draws": self.draws,
-            "sweep": None if self.sweep is None else self.sweep.to_json(),
-        })  # fmt: skip
+        return jsonify(
+            {
+                "scenario": self.scenario.to_dict(),
+                "seed": self.seed,
+                "episodes": self.episodes,
+                "sim_hz": self.sim_hz,
+                "dy_limit_m": self.dy_limit_m,
+                "metric_units": PAIRED_METRICS,
+                "controllers": self.controllers,
+                "summary": self.summary,
+                "per_episode": {
+                    n: {k: [asdict(m) for m in ms] for k, ms in d.items()}
+                    for n, d in self.per_episode.items()
+                },
+                "draws": self.draws,
+                "sweep": None if self.sweep is None else self.sweep.to_json(),
+            }
+        )
 
 
 def _summary(lin: list[EpisodeMetrics], hw: list[EpisodeMetrics]) -> dict[str, Any]:
@@ -142,16 +151,20 @@ def _summary(lin: list[EpisodeMetrics], hw: list[EpisodeMetrics]) -> dict[str, A
     for k in PAIRED_METRICS:
         a = np.array([getattr(m, k) for m in lin])
         b = np.array([getattr(m, k) for m in hw])
-        out[k] = {"linear": float(a.mean()), "highway": float(b.mean()),
-                  "diff": float((b - a).mean()),
-                  "max_abs_diff": float(np.abs(b - a).max())}  # fmt: skip
+        out[k] = {
+            "linear": float(a.mean()),
+            "highway": float(b.mean()),
+            "diff": float((b - a).mean()),
+            "max_abs_diff": float(np.abs(b - a).max()),
+        }
     out["departures"] = {"linear": sum(m.failed for m in lin), "highway": sum(m.failed for m in hw)}
-    out["pass_rate"] = {"linear": float(np.mean([m.passed for m in lin])),
-                        "highway": float(np.mean([m.passed for m in hw]))}  # fmt: skip
+    out["pass_rate"] = {
+        "linear": float(np.mean([m.passed for m in lin])),
+        "highway": float(np.mean([m.passed for m in hw])),
+    }
     peaks = [max(a.peak_dy_m, b.peak_dy_m) for a, b in zip(lin, hw, strict=True)]
     out["worst_episode"] = int(np.argmax(peaks))
     return out
-
 
 
 def check_crosscheck(controllers: Sequence[Controller], scenario: str, **overrides: Any):
@@ -221,8 +234,10 @@ def crosscheck(
     sc = check_crosscheck(ctrls, scenario, **overrides)  # all checks before any run
     geoms = [controller_geometry(c) for c in ctrls]
     limit = sc.pass_limit_m
-    pairs = [(make_env(sc, g), LaneKeepHighwayEnv(sc, sim_hz=sim_hz, d_s=g.d_s, d_t=g.d_t))
-             for g in geoms]  # fmt: skip
+    pairs = [
+        (make_env(sc, g), LaneKeepHighwayEnv(sc, sim_hz=sim_hz, d_s=g.d_s, d_t=g.d_t))
+        for g in geoms
+    ]
     per = {c.name: {"linear": [], "highway": []} for c in ctrls}
     draws: list[dict[str, Any]] = []
     bar = tqdm(total=episodes * len(ctrls), desc="crosscheck", unit="ep", disable=not progress)
@@ -247,8 +262,18 @@ def crosscheck(
         for lin_env, hw_env in pairs:
             lin_env.close()
             hw_env.close()
-    return CrosscheckResult(sc, seed, episodes, pairs[0][1].sim_hz, limit,
-                            [c.name for c in ctrls], per, summary, draws, worst)  # fmt: skip
+    return CrosscheckResult(
+        sc,
+        seed,
+        episodes,
+        pairs[0][1].sim_hz,
+        limit,
+        [c.name for c in ctrls],
+        per,
+        summary,
+        draws,
+        worst,
+    )
 
 
 # --------------------------------------------------------------------------- sweep
@@ -287,8 +312,12 @@ class LinearitySweep:
     mu: float
 
     def to_json(self) -> dict[str, Any]:
-        return jsonify({k: ({str(a): b for a, b in v.items()} if isinstance(v, dict) else v)
-                        for k, v in asdict(self).items()})  # fmt: skip
+        return jsonify(
+            {
+                k: ({str(a): b for a, b in v.items()} if isinstance(v, dict) else v)
+                for k, v in asdict(self).items()
+            }
+        )
 
 
 def _limit(amps: Sequence[float], dev: Sequence[float], threshold: float) -> float | None:
@@ -302,16 +331,18 @@ def _limit(amps: Sequence[float], dev: Sequence[float], threshold: float) -> flo
     return None
 
 
-def _deviation(commands: np.ndarray, v: float, mu: float, bw: float, dt: float, d_s: float,
-               sim_hz: float) -> float:  # fmt: skip
+def _deviation(
+    commands: np.ndarray, v: float, mu: float, bw: float, dt: float, d_s: float, sim_hz: float
+) -> float:
     import control as ct
 
     from lanekeep_env.highway.vehicle import command_response
     from lanekeep_env.params import ActuatorParams, SensorGeometry
     from lanekeep_env.plant import lateral_plant_ss
 
-    r_hw, ay_hw = command_response(commands, v, mu, bandwidth_hz=bw, dt=dt,
-                                   substeps=round(sim_hz * dt), d_s=d_s)  # fmt: skip
+    r_hw, ay_hw = command_response(
+        commands, v, mu, bandwidth_hz=bw, dt=dt, substeps=round(sim_hz * dt), d_s=d_s
+    )
     P = lateral_plant_ss(v, mu, geometry=SensorGeometry(d_s=d_s), actuator=ActuatorParams(bw))
     Pd = ct.sample_system(P[["r", "ay_S"], "delta"], dt, method="zoh")
     u = np.append(commands, commands[-1])
@@ -322,8 +353,9 @@ def _deviation(commands: np.ndarray, v: float, mu: float, bw: float, dt: float, 
     return dev
 
 
-def _curve_commands(controller: Controller, v: float, scale: float, mu: float, bw: float,
-                    steps: int) -> np.ndarray:  # fmt: skip
+def _curve_commands(
+    controller: Controller, v: float, scale: float, mu: float, bw: float, steps: int
+) -> np.ndarray:
     """The controller's commands [rad] in the linear env for a curvature step of ``scale``
     x 0.2 g / v^2 at t = 1 s (noise off, angle limit 0.6 rad, no rate limit)."""
     import gymnasium as gym
@@ -332,11 +364,21 @@ def _curve_commands(controller: Controller, v: float, scale: float, mu: float, b
 
     g = controller_geometry(controller)
     sc = get_scenario(
-        "nominal", v_range=(v, v), mu_range=(mu, mu), bandwidth_hz_range=(bw, bw),
-        event_time_range=(1.0, 1.0), episode_steps=steps, delta_max=0.6,
-        delta_rate_max=math.inf, noise_dy_S=0.0, noise_dy_T=0.0, noise_r=0.0, noise_v=0.0,
-        noise_rho_ref=0.0, lane_margin=5.0,
-    )  # fmt: skip
+        "nominal",
+        v_range=(v, v),
+        mu_range=(mu, mu),
+        bandwidth_hz_range=(bw, bw),
+        event_time_range=(1.0, 1.0),
+        episode_steps=steps,
+        delta_max=0.6,
+        delta_rate_max=math.inf,
+        noise_dy_S=0.0,
+        noise_dy_T=0.0,
+        noise_r=0.0,
+        noise_v=0.0,
+        noise_rho_ref=0.0,
+        lane_margin=5.0,
+    )
     env = make_env(sc, g)
     rho = rho_max(v, scale)  # the nominal curvature step, scale * 0.2 g / v^2
 
@@ -413,12 +455,17 @@ def linearity_sweep(
                 steer_dev[v].append(_deviation(cmd, v, mu, bandwidth_hz, dt, d_s, sim_hz))
                 bar.update(1)
     return LinearitySweep(
-        tuple(map(float, speeds)), tuple(map(float, curve_scales)), tuple(map(float, steer_deg)),
-        curve_dev, steer_dev,
+        tuple(map(float, speeds)),
+        tuple(map(float, curve_scales)),
+        tuple(map(float, steer_deg)),
+        curve_dev,
+        steer_dev,
         {v: _limit(curve_scales, d, threshold) for v, d in curve_dev.items()},
         {v: _limit(steer_deg, d, threshold) for v, d in steer_dev.items()},
-        float(threshold), ctrl.name, float(mu),
-    )  # fmt: skip
+        float(threshold),
+        ctrl.name,
+        float(mu),
+    )
 
 
 def sweep_plot(sweep: LinearitySweep):
@@ -438,8 +485,9 @@ def sweep_plot(sweep: LinearitySweep):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_xlabel("curvature step [× 0.2 g / v²]")
-    axes[0].set_title(f"{sweep.controller}'s steering for a curvature step, µ = {sweep.mu:g}",
-                      fontsize=9)  # fmt: skip
+    axes[0].set_title(
+        f"{sweep.controller}'s steering for a curvature step, µ = {sweep.mu:g}", fontsize=9
+    )
     axes[1].set_xlabel("steering step δ [deg]")
     axes[1].set_title(f"steering step through the actuator, µ = {sweep.mu:g}", fontsize=9)
     fig.tight_layout()
@@ -453,39 +501,54 @@ def _f(x: Any, fmt: str = ".4f") -> str:
     return format(x, fmt)
 
 
-def crosscheck_markdown(res: CrosscheckResult, figures: Mapping[str, str] | None = None,
-                        level: int = 2) -> list[str]:  # fmt: skip
+def crosscheck_markdown(
+    res: CrosscheckResult, figures: Mapping[str, str] | None = None, level: int = 2
+) -> list[str]:
     """The cross-check section (a heading of ``level``), lines of Markdown."""
     h = "#" * level
     sc = res.scenario
-    L = [f"{h} Cross-check on highway-env's nonlinear vehicle", "",
-         f"{res.episodes} '{sc.name}' episodes (seeds {res.seed}..{res.seed + res.episodes - 1}), "
-         "the same draws on `lanekeep/LaneKeep-v0` (linear) and `lanekeep/LaneKeepHighway-v0` "
-         f"(highway-env `BicycleVehicle` with Table 1, Euler at {res.sim_hz:g} Hz). "
-         f"diff = highway-env − linear, per episode; pass: peak |Δy_S| ≤ {res.dy_limit_m:g} m "
-         "and no lane departure.", "",
-         "| controller | metric | linear | highway-env | mean diff | max abs diff |",
-         "|---|---|---|---|---|---|"]  # fmt: skip
+    L = [
+        f"{h} Cross-check on highway-env's nonlinear vehicle",
+        "",
+        f"{res.episodes} '{sc.name}' episodes (seeds {res.seed}..{res.seed + res.episodes - 1}), "
+        "the same draws on `lanekeep/LaneKeep-v0` (linear) and `lanekeep/LaneKeepHighway-v0` "
+        f"(highway-env `BicycleVehicle` with Table 1, Euler at {res.sim_hz:g} Hz). "
+        f"diff = highway-env − linear, per episode; pass: peak |Δy_S| ≤ {res.dy_limit_m:g} m "
+        "and no lane departure.",
+        "",
+        "| controller | metric | linear | highway-env | mean diff | max abs diff |",
+        "|---|---|---|---|---|---|",
+    ]
     for name in res.controllers:
         s = res.summary[name]
         for k, unit in PAIRED_METRICS.items():
             m = s[k]
-            L.append(f"| {name} | mean {k} [{unit}] | {_f(m['linear'])} | {_f(m['highway'])} | "
-                     f"{_f(m['diff'], '+.4f')} | {_f(m['max_abs_diff'])} |")  # fmt: skip
+            L.append(
+                f"| {name} | mean {k} [{unit}] | {_f(m['linear'])} | {_f(m['highway'])} | "
+                f"{_f(m['diff'], '+.4f')} | {_f(m['max_abs_diff'])} |"
+            )
         d, p = s["departures"], s["pass_rate"]
-        L.append(f"| {name} | lane departures | {d['linear']} | {d['highway']} | "
-                 f"{d['highway'] - d['linear']:+d} | |")  # fmt: skip
-        L.append(f"| {name} | pass rate | {p['linear']:.0%} | {p['highway']:.0%} | "
-                 f"{p['highway'] - p['linear']:+.0%} | |")  # fmt: skip
+        L.append(
+            f"| {name} | lane departures | {d['linear']} | {d['highway']} | "
+            f"{d['highway'] - d['linear']:+d} | |"
+        )
+        L.append(
+            f"| {name} | pass rate | {p['linear']:.0%} | {p['highway']:.0%} | "
+            f"{p['highway'] - p['linear']:+.0%} | |"
+        )
     L.append("")
     if res.sweep is not None:
         sw = res.sweep
-        L += [f"{h}# Where the linear model stops holding", "",
-              f"Deviation of the nonlinear vehicle from eq. (1) under the same commands "
-              f"(µ = {sw.mu:g}; > {sw.threshold:.0%} marks the limit; the curvature sweep "
-              f"drives both with `{sw.controller}`'s steering for the step in the linear env).",
-              "", "| v [m/s] | curvature-step limit [× 0.2 g/v²] | steering-step limit [deg] |",
-              "|---|---|---|"]  # fmt: skip
+        L += [
+            f"{h}# Where the linear model stops holding",
+            "",
+            f"Deviation of the nonlinear vehicle from eq. (1) under the same commands "
+            f"(µ = {sw.mu:g}; > {sw.threshold:.0%} marks the limit; the curvature sweep "
+            f"drives both with `{sw.controller}`'s steering for the step in the linear env).",
+            "",
+            "| v [m/s] | curvature-step limit [× 0.2 g/v²] | steering-step limit [deg] |",
+            "|---|---|---|",
+        ]
         for v in sw.speeds:
             L.append(f"| {v:g} | {_f(sw.curve_limit[v], '.3g')} | {_f(sw.steer_limit[v], '.3g')} |")
         L.append("")
@@ -502,13 +565,21 @@ def crosscheck_figures(res: CrosscheckResult) -> dict[str, tuple[str, Any]]:
     figs: dict[str, tuple[str, Any]] = {}
     for j, name in enumerate(res.controllers):
         k = res.seed + res.summary[name]["worst_episode"]
-        fig = episode_plot(res.worst[name], title=f"{name}: episode seed {k}",
-                           dy_limit_m=res.dy_limit_m, delta_max=res.scenario.delta_max)  # fmt: skip
+        fig = episode_plot(
+            res.worst[name],
+            title=f"{name}: episode seed {k}",
+            dy_limit_m=res.dy_limit_m,
+            delta_max=res.scenario.delta_max,
+        )
         figs[f"{name}: worst episode (seed {k}), linear vs highway-env"] = (
-            f"crosscheck_worst_{j}.png", fig)  # fmt: skip
+            f"crosscheck_worst_{j}.png",
+            fig,
+        )
     if res.sweep is not None:
         figs["Linearity sweep: deviation of the nonlinear vehicle over amplitude"] = (
-            "linearity_sweep.png", sweep_plot(res.sweep))  # fmt: skip
+            "linearity_sweep.png",
+            sweep_plot(res.sweep),
+        )
     return figs
 
 

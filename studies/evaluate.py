@@ -267,8 +267,9 @@ def window_jerk(ay: np.ndarray, dt: float, window_s: float) -> float:
     return float(np.max(np.abs(ay[n:] - ay[:-n])) / (n * dt))
 
 
-def episode_metrics(traj: Trajectory, seed: int, dy_limit_m: float,
-                    requirements: Requirements | None = None) -> EpisodeMetrics:  # fmt: skip
+def episode_metrics(
+    traj: Trajectory, seed: int, dy_limit_m: float, requirements: Requirements | None = None
+) -> EpisodeMetrics:
     """The metrics of the module docstring for one trajectory (comfort limits from
     ``requirements``, default :data:`~lanekeep_env.requirements.REQUIREMENTS`)."""
     req = requirements or REQUIREMENTS
@@ -439,10 +440,15 @@ def _resolve(controllers: Sequence[Controller | str]) -> list[Controller]:
 
 def _draw_record(ep: Episode) -> dict[str, Any]:
     return {
-        "v0": ep.v0, "mu0": ep.mu0, "bandwidth_hz": ep.bandwidth_hz, "road": ep.road,
-        "dy0": ep.dy0, "accel": ep.accel, "rho_events": [list(e) for e in ep.rho_events],
+        "v0": ep.v0,
+        "mu0": ep.mu0,
+        "bandwidth_hz": ep.bandwidth_hz,
+        "road": ep.road,
+        "dy0": ep.dy0,
+        "accel": ep.accel,
+        "rho_events": [list(e) for e in ep.rho_events],
         "mu_events": [list(e) for e in ep.mu_events],
-    }  # fmt: skip
+    }
 
 
 def summarize(

@@ -63,8 +63,12 @@ def summary_table(result: EvaluationResult, fmt: str = "text") -> str:
     if fmt != "text":
         raise ValueError(f"fmt must be 'text' or 'md', got {fmt!r}")
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
-    out = ["  ".join(x.rjust(w) if i else x.ljust(w) for i, (x, w) in enumerate(zip(r, widths,
-           strict=True))) for r in [head, *rows]]  # fmt: skip
+    out = [
+        "  ".join(
+            x.rjust(w) if i else x.ljust(w) for i, (x, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in [head, *rows]
+    ]
     return "\n".join(out) + "\n"
 
 
@@ -170,9 +174,11 @@ def write_report(
                 f"{d['mu0']:g}, actuator {d['bandwidth_hz']:g} Hz, road {d['road']}"
             )
             fig, _ = episode_plot(
-                traces, title=title, dy_limit_m=result.dy_limit_m,
+                traces,
+                title=title,
+                dy_limit_m=result.dy_limit_m,
                 delta_max=result.scenario.delta_max,
-            )  # fmt: skip
+            )
             fname = f"worst_episode_{i}.png"
             fig.savefig(tmp / fname, dpi=100)
             plt.close(fig)

@@ -28,8 +28,17 @@ import numpy as np
 
 from lanekeep_env.requirements import REQUIREMENTS, Requirements
 
-__all__ = ["Front", "FrontPoint", "audit_ratios", "front_figure", "front_markdown",
-           "load_frontier", "place", "trace_front", "write_frontier"]
+__all__ = [
+    "Front",
+    "FrontPoint",
+    "audit_ratios",
+    "front_figure",
+    "front_markdown",
+    "load_frontier",
+    "place",
+    "trace_front",
+    "write_frontier",
+]
 
 
 def audit_ratios(p, req: Requirements = REQUIREMENTS) -> dict[str, float]:
@@ -115,16 +124,29 @@ class Front:
     runtime_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
-        return {**{k: v for k, v in asdict(self).items() if k != "points"},
-                "points": [asdict(p) for p in self.points]}  # fmt: skip
+        return {
+            **{k: v for k, v in asdict(self).items() if k != "points"},
+            "points": [asdict(p) for p in self.points],
+        }
 
 
-def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
-                levels: Sequence[float] = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2),
-                starts: int = 2, seed: int = 0, iterations: int = 80, model=None,
-                init: Sequence[np.ndarray] = (), every_level: bool = False,
-                screen: int | None = None, keep: int = 4,
-                progress: Callable[[str], None] | None = None) -> Front:  # fmt: skip
+def trace_front(
+    structure: str,
+    set_name: str,
+    x: str,
+    y: str = "rest",
+    *,
+    levels: Sequence[float] = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2),
+    starts: int = 2,
+    seed: int = 0,
+    iterations: int = 80,
+    model=None,
+    init: Sequence[np.ndarray] = (),
+    every_level: bool = False,
+    screen: int | None = None,
+    keep: int = 4,
+    progress: Callable[[str], None] | None = None,
+) -> Front:
     """Trace the front of ``structure`` (module docstring). ``levels``: ratios of ``x``,
     each > 0 (sorted ascending here); ``init``: laws (gains) that the first level also
     starts from, e.g. a direct design's; ``every_level``: ``starts`` new random starts at
@@ -162,6 +184,7 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
             r0 = 0.01
             s = torch.where(r > r0, torch.log(r.clamp(min=r0)), math.log(r0) + (r - r0) / r0)
             return s - math.log(level)
+
         return c
 
     def fun(K):
@@ -178,8 +201,14 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
         if K_prev is None or every_level:
             inits += [_stable_start(model, rng) for _ in range(starts)]
         best = None
-        for r in multistart(fun, inits, iterations=iterations, constraints=constraint(level),
-                            screen=screen, keep=keep):  # fmt: skip
+        for r in multistart(
+            fun,
+            inits,
+            iterations=iterations,
+            constraints=constraint(level),
+            screen=screen,
+            keep=keep,
+        ):
             if math.isfinite(r["value"]) and (best is None or r["value"] > best[1]):
                 best = (r["K"], r["value"])
         if best is None:
@@ -190,11 +219,14 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
         K_prev = best[0]
         r, _ = verdict_ratios(model, torch.as_tensor(best[0]))
         per = {n: float(r[:, j].min()) for j, n in enumerate(RATIO_NAMES)}
-        front.points.append(FrontPoint(level, per[x], min(per[n] for n in names), per,
-                                       best[0].tolist()))  # fmt: skip
+        front.points.append(
+            FrontPoint(level, per[x], min(per[n] for n in names), per, best[0].tolist())
+        )
         if progress:
-            progress(f"{structure}: {x} >= {level:g}: worst {y} {front.points[-1].y:.3f} "
-                     f"({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+            progress(
+                f"{structure}: {x} >= {level:g}: worst {y} {front.points[-1].y:.3f} "
+                f"({time.perf_counter() - t0:.0f} s)"
+            )
     front.runtime_s = time.perf_counter() - t0
     return front
 
@@ -202,8 +234,7 @@ def trace_front(structure: str, set_name: str, x: str, y: str = "rest", *,
 _GRID = ((40.0,), (0.5, 0.6, 0.7, 0.8, 0.9, 1.0), (5.0, 10.0))
 
 
-def place(controllers: Sequence, set_name: str, x: str, y: str,
-          grid=_GRID) -> dict[str, dict]:  # fmt: skip
+def place(controllers: Sequence, set_name: str, x: str, y: str, grid=_GRID) -> dict[str, dict]:
     """Each controller's ``(worst_x, worst_y)`` and every verdict's worst ratio over
     ``grid`` from its audit; ``controllers``: specs (registered names, run directories,
     LTI files) or :class:`~classical.base.Controller` objects, keyed by spec or name."""
@@ -218,7 +249,10 @@ def place(controllers: Sequence, set_name: str, x: str, y: str,
         rs = [audit_ratios(p) for p in g.points]
         per = {n: min(r[n] for r in rs) for n in _names()}
         out[spec if isinstance(spec, str) else c.name] = {
-            "x": per[x], "y": min(per[n] for n in names), "per_verdict": per}
+            "x": per[x],
+            "y": min(per[n] for n in names),
+            "per_verdict": per,
+        }
     return out
 
 
@@ -231,8 +265,10 @@ def load_frontier(path: str | Path) -> dict[str, Any]:
         f0 = fronts[0]
         _ = (f0["set_name"], f0["x"], f0["y"], f0["points"], data["placed"])
     except (OSError, ValueError, KeyError, IndexError, TypeError) as exc:
-        raise ValueError(f"frontier {path}: not an output directory of `lanekeep frontier` "
-                         f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+        raise ValueError(
+            f"frontier {path}: not an output directory of `lanekeep frontier` "
+            f"({type(exc).__name__}: {exc})"
+        ) from None
     return data
 
 
@@ -253,13 +289,13 @@ def front_figure(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]):
     for name, d in placed.items():
         xv, yv = min(d["x"], 3.0), min(d["y"], 3.0)
         ax.plot(xv, yv, "k^" if "/" in name else "ks", ms=6)
-        ax.annotate(Path(name).name, (xv, yv), textcoords="offset points", xytext=(4, 4),
-                    fontsize=8)  # fmt: skip
+        ax.annotate(
+            Path(name).name, (xv, yv), textcoords="offset points", xytext=(4, 4), fontsize=8
+        )
     ax.axhline(1.0, color="g", lw=0.8, ls="--")
     ax.axvline(1.0, color="g", lw=0.8, ls="--")
     ax.set_xlabel(f"worst {f0['x']} ratio over the grid (>= 1 passes)")
-    ax.set_ylabel(f"worst {'other verdict' if f0['y'] == 'rest' else f0['y']} ratio "
-                  "(>= 1 passes)")  # fmt: skip
+    ax.set_ylabel(f"worst {'other verdict' if f0['y'] == 'rest' else f0['y']} ratio (>= 1 passes)")
     ax.set_title(f"{f0['set_name']} set: {f0['x']} against {f0['y']}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -270,15 +306,20 @@ def front_figure(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]):
 def front_markdown(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]) -> list[str]:
     """The fronts' table (level, worst x, worst y, the three worst of y) and the placed
     controllers' table, as Markdown lines."""
-    L = ["| structure | level | worst x | worst y | binding (the three worst of y) |",
-         "|---|---|---|---|---|"]  # fmt: skip
+    L = [
+        "| structure | level | worst x | worst y | binding (the three worst of y) |",
+        "|---|---|---|---|---|",
+    ]
     for f in fronts:
         names = _y_names(f["set_name"], f["x"], f["y"])
         for p in f["points"]:
             rest = {k: v for k, v in p["per_verdict"].items() if k in names}
             worst = sorted(rest.items(), key=lambda kv: kv[1])[:3]
-            L.append(f"| {f['structure']} | {p['level']:g} | {p['x']:.3f} | {p['y']:.3f} | "
-                     + ", ".join(f"{k} {v:.2f}" for k, v in worst) + " |")  # fmt: skip
+            L.append(
+                f"| {f['structure']} | {p['level']:g} | {p['x']:.3f} | {p['y']:.3f} | "
+                + ", ".join(f"{k} {v:.2f}" for k, v in worst)
+                + " |"
+            )
         for lvl in f["unreachable"]:
             L.append(f"| {f['structure']} | {lvl:g} | not reached | | |")
     L += ["", "| controller | worst x | worst y |", "|---|---|---|"]
@@ -286,8 +327,12 @@ def front_markdown(fronts: Sequence[dict[str, Any]], placed: dict[str, dict]) ->
     return L
 
 
-def write_frontier(out_dir: str | Path, fronts: Sequence[Front], placed: dict[str, dict],
-                   provenance: dict[str, Any]) -> Path:  # fmt: skip
+def write_frontier(
+    out_dir: str | Path,
+    fronts: Sequence[Front],
+    placed: dict[str, dict],
+    provenance: dict[str, Any],
+) -> Path:
     """``frontier.json``, ``frontier.png``, ``report.md`` and ``report.html`` (the same page,
     the figure embedded) in the new directory ``out_dir`` (all or nothing)."""
     import matplotlib.pyplot as plt
@@ -302,11 +347,18 @@ def write_frontier(out_dir: str | Path, fronts: Sequence[Front], placed: dict[st
         fig.savefig(tmp / "frontier.png", dpi=110)
         plt.close(fig)
         data = {"fronts": js, "placed": placed, "provenance": provenance}
-        (tmp / "frontier.json").write_text(json.dumps(data, indent=1, allow_nan=False,
-                                                      default=float) + "\n")  # fmt: skip
-        L = [f"# Design frontier: `{f0.x}` against `{f0.y}` ({f0.set_name} set)", "",
-             f"Command: `{provenance.get('command', '')}`", "", "![frontier](frontier.png)", "",
-             *front_markdown(js, placed)]  # fmt: skip
+        (tmp / "frontier.json").write_text(
+            json.dumps(data, indent=1, allow_nan=False, default=float) + "\n"
+        )
+        L = [
+            f"# Design frontier: `{f0.x}` against `{f0.y}` ({f0.set_name} set)",
+            "",
+            f"Command: `{provenance.get('command', '')}`",
+            "",
+            "![frontier](frontier.png)",
+            "",
+            *front_markdown(js, placed),
+        ]
         (tmp / "report.md").write_text("\n".join(L) + "\n")
         write_html(tmp / "report.md")
     return Path(out_dir)

@@ -26,9 +26,13 @@ __all__ = ["TUNED", "hinf_controller", "tune_weights", "weights_score"]
 #: 1-300 rad/s, the weight above 5 Hz 0.01-100, noise 0.1-100 x the env's, gamma 1.05-5 x
 #: the optimum).
 TUNED: dict[str, tuple[float, float]] = {
-    "kb": (0.1, 100.0), "kh": (0.1, 1000.0), "w_u": (1.0, 300.0), "ka": (0.01, 100.0),
-    "kn": (0.1, 100.0), "gamma_factor": (1.05, 5.0),
-}  # fmt: skip
+    "kb": (0.1, 100.0),
+    "kh": (0.1, 1000.0),
+    "w_u": (1.0, 300.0),
+    "ka": (0.01, 100.0),
+    "kn": (0.1, 100.0),
+    "gamma_factor": (1.05, 5.0),
+}
 
 
 def hinf_controller(w, name: str = "hinf"):
@@ -38,8 +42,13 @@ def hinf_controller(w, name: str = "hinf"):
     from classical.hinf import hinf_design
     from lanekeep_env.controller import LTIController
 
-    return LTIController(name, (*w.measure, "v"), lambda v: hinf_design(v, w).K,
-                         required_geometry=LOOKDOWN, parameters=asdict(w))  # fmt: skip
+    return LTIController(
+        name,
+        (*w.measure, "v"),
+        lambda v: hinf_design(v, w).K,
+        required_geometry=LOOKDOWN,
+        parameters=asdict(w),
+    )
 
 
 def weights_score(w, set_name: str, grid) -> tuple[float, dict[str, float]]:
@@ -60,10 +69,16 @@ def weights_score(w, set_name: str, grid) -> tuple[float, dict[str, float]]:
     return float(worst), per
 
 
-def tune_weights(base=None, set_name: str = "paper", *, grid=None, fevals: int = 120,
-                 popsize: int = 8, seed: int = 0,
-                 progress: Callable[[int, float], None] | None = None,
-                 ) -> dict[str, Any]:  # fmt: skip
+def tune_weights(
+    base=None,
+    set_name: str = "paper",
+    *,
+    grid=None,
+    fevals: int = 120,
+    popsize: int = 8,
+    seed: int = 0,
+    progress: Callable[[int, float], None] | None = None,
+) -> dict[str, Any]:
     """CMA-ES over the log weights :data:`TUNED` from ``base`` (default
     :class:`~classical.hinf.HinfWeights` measuring dy_S, dy_T, r and rho_ref), at most
     ``fevals`` syntheses; ``progress(evaluations, best)`` per generation. Returns the best
@@ -79,16 +94,24 @@ def tune_weights(base=None, set_name: str = "paper", *, grid=None, fevals: int =
     hi = np.log([TUNED[n][1] - (1.0 if n == "gamma_factor" else 0.0) for n in names])
 
     def weights(x: Sequence[float]):
-        vals = {n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi,
-                                                                          strict=True)}
+        vals = {
+            n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi, strict=True)
+        }
         vals["gamma_factor"] += 1.0
         return replace(base, **vals)
 
     x0 = np.log([getattr(base, n) - (1.0 if n == "gamma_factor" else 0.0) for n in names])
-    es = cma.CMAEvolutionStrategy(np.clip(x0, lo, hi), 1.0, {
-        "bounds": [list(lo), list(hi)], "popsize": popsize, "seed": seed + 1,
-        "maxfevals": fevals, "verbose": -9,
-    })  # fmt: skip
+    es = cma.CMAEvolutionStrategy(
+        np.clip(x0, lo, hi),
+        1.0,
+        {
+            "bounds": [list(lo), list(hi)],
+            "popsize": popsize,
+            "seed": seed + 1,
+            "maxfevals": fevals,
+            "verbose": -9,
+        },
+    )
     t0 = time.perf_counter()
     history: list[dict[str, Any]] = []
     best: tuple[float, Any, dict[str, float]] = (-math.inf, base, {})
@@ -105,6 +128,14 @@ def tune_weights(base=None, set_name: str = "paper", *, grid=None, fevals: int =
         es.tell(X, fs)
         if progress is not None:
             progress(len(history), best[0])
-    return {"weights": asdict(best[1]), "worst_ratio": best[0], "per_verdict": best[2],
-            "set": set_name, "grid": [list(g) for g in grid], "fevals": len(history),
-            "seed": seed, "history": history, "runtime_s": time.perf_counter() - t0}
+    return {
+        "weights": asdict(best[1]),
+        "worst_ratio": best[0],
+        "per_verdict": best[2],
+        "set": set_name,
+        "grid": [list(g) for g in grid],
+        "fevals": len(history),
+        "seed": seed,
+        "history": history,
+        "runtime_s": time.perf_counter() - t0,
+    }

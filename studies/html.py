@@ -56,7 +56,7 @@ def markdown_to_html(text: str, base_dir: str | Path, title: str = "lanekeep rep
     body = _IMG.sub(lambda m: _embed(m, base), body)
     body = _HREF.sub(lambda m: _relink(m, base), body)
     return (
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
         f"<title>{html.escape(title)}</title>\n<style>{_STYLE}</style>\n</head>\n"
         f"<body>\n{body}\n</body>\n</html>\n"
     )

@@ -240,9 +240,15 @@ def loop_json(
 
         geometry = controller_geometry(controller)
     cl = closed_loop_at(
-        controller, v, mu, actuator_hz, K=K, vehicle=vehicle, geometry=geometry,
+        controller,
+        v,
+        mu,
+        actuator_hz,
+        K=K,
+        vehicle=vehicle,
+        geometry=geometry,
         settings=settings,
-    )  # fmt: skip
+    )
     L = cl.L
     w_plane = None
     if cl.dt:

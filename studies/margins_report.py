@@ -65,8 +65,9 @@ def margins_plot(points: Sequence[MarginPoint]):
         vals = []
         for i, name in enumerate(names):
             for filled in (True, False):
-                pts = [p for p in points if p.controller == name
-                       and (p.excitation == e_min) == filled]  # fmt: skip
+                pts = [
+                    p for p in points if p.controller == name and (p.excitation == e_min) == filled
+                ]
                 xy = [(getattr(p.linear, key), getattr(p.measured, key)) for p in pts]
                 xy = [(x, y) for x, y in xy if x is not None and y is not None and x > 0 and y > 0]
                 if not xy:
@@ -74,15 +75,25 @@ def margins_plot(points: Sequence[MarginPoint]):
                 x, y = np.array(xy).T
                 vals += [*x, *y]
                 ax.scatter(
-                    x, y, marker=markers[i % len(markers)], s=40,
-                    facecolors=f"C{i}" if filled else "none", edgecolors=f"C{i}",
+                    x,
+                    y,
+                    marker=markers[i % len(markers)],
+                    s=40,
+                    facecolors=f"C{i}" if filled else "none",
+                    edgecolors=f"C{i}",
                     label=name if filled else None,
-                )  # fmt: skip
+                )
         if vals:
             lo, hi = min(vals) / 1.3, max(vals) * 1.3
             ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
-            ax.fill_between([lo, hi], [lo / 1.1, hi / 1.1], [lo * 1.1, hi * 1.1],
-                            color="0.9", zorder=0, label="±10 %")  # fmt: skip
+            ax.fill_between(
+                [lo, hi],
+                [lo / 1.1, hi / 1.1],
+                [lo * 1.1, hi * 1.1],
+                color="0.9",
+                zorder=0,
+                label="±10 %",
+            )
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlim(lo, hi)
@@ -109,8 +120,13 @@ def write_margins(points: Sequence[MarginPoint], out_dir: str | Path) -> Path:
         fig, _ = margins_plot(points)
         fig.savefig(tmp / "margins.png", dpi=100)
         plt.close(fig)
-        md = ["# Linear audit vs measured margins", "", *margins_markdown(points),
-              "![measured vs linear margins](margins.png)", ""]  # fmt: skip
+        md = [
+            "# Linear audit vs measured margins",
+            "",
+            *margins_markdown(points),
+            "![measured vs linear margins](margins.png)",
+            "",
+        ]
         (tmp / "margins.md").write_text("\n".join(md))
         data = {"points": [p.to_json() for p in points]}
         (tmp / "margins.json").write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")

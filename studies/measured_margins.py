@@ -176,19 +176,28 @@ class MarginSettings:
     agree_rel: float = 0.10
 
     def __post_init__(self) -> None:
-        for name in ("pulse_start_s", "pulse_s", "settle_factor", "horizon_min_s",
-                     "window_min_s", "delay_max_s", "agree_rel"):  # fmt: skip
+        for name in (
+            "pulse_start_s",
+            "pulse_s",
+            "settle_factor",
+            "horizon_min_s",
+            "window_min_s",
+            "delay_max_s",
+            "agree_rel",
+        ):
             check_positive(name, getattr(self, name))
         if not self.horizon_max_s >= self.horizon_min_s:
             raise ValueError(f"horizon_max_s must be >= horizon_min_s, got {self.horizon_max_s}")
         if not 0.0 < self.decay_ratio < 1.0:
             raise ValueError(f"decay_ratio must lie in (0, 1), got {self.decay_ratio}")
         if not self.k_max > 1.0 or not 0.0 < self.k_min < 1.0:
-            raise ValueError(f"k_max must be > 1 and k_min in (0, 1), got {self.k_max}, "
-                             f"{self.k_min}")  # fmt: skip
+            raise ValueError(
+                f"k_max must be > 1 and k_min in (0, 1), got {self.k_max}, {self.k_min}"
+            )
         if int(self.n_gains) < 8 or int(self.substeps) < 1:
-            raise ValueError(f"n_gains must be >= 8 and substeps >= 1, got {self.n_gains}, "
-                             f"{self.substeps}")  # fmt: skip
+            raise ValueError(
+                f"n_gains must be >= 8 and substeps >= 1, got {self.n_gains}, {self.substeps}"
+            )
 
 
 @dataclass(frozen=True)
@@ -254,18 +263,35 @@ class MarginPoint:
 
 
 def _scenario(
-    geometry: SensorGeometry, v: float, mu: float, hz: float, dt: float, steps: int,
-    limits: bool, base: Scenario | None,
-) -> Scenario:  # fmt: skip
+    geometry: SensorGeometry,
+    v: float,
+    mu: float,
+    hz: float,
+    dt: float,
+    steps: int,
+    limits: bool,
+    base: Scenario | None,
+) -> Scenario:
     sc = base or get_scenario("nominal")
     noise = {f"noise_{s}": 0.0 for s in ("dy_S", "dy_T", "r", "v", "rho_ref")}
     lim = {} if limits else {"delta_rate_max": math.inf, "delta_max": 0.6}
     return sc.replace(
-        dt=dt, episode_steps=steps, v_range=(v, v), mu_range=(mu, mu), mu_steps=(0, 0),
-        mu_step_with_curve=False, bandwidth_hz_range=(hz, hz), accel_prob=0.0, dy0_max=0.0,
-        lane_margin=5.0, d_s=geometry.d_s, d_t=geometry.d_t, event_time_range=(0.0, 0.0),
-        **noise, **lim,
-    )  # fmt: skip
+        dt=dt,
+        episode_steps=steps,
+        v_range=(v, v),
+        mu_range=(mu, mu),
+        mu_steps=(0, 0),
+        mu_step_with_curve=False,
+        bandwidth_hz_range=(hz, hz),
+        accel_prob=0.0,
+        dy0_max=0.0,
+        lane_margin=5.0,
+        d_s=geometry.d_s,
+        d_t=geometry.d_t,
+        event_time_range=(0.0, 0.0),
+        **noise,
+        **lim,
+    )
 
 
 def simulate(
@@ -333,10 +359,15 @@ def simulate(
     _, info = env.reset(
         seed=0,
         options=dict(
-            v0=v, mu0=mu, bandwidth_hz=actuator_hz, dy0=0.0, accel=0.0,
-            rho_events=((k_on, float(rho_amplitude)), (k_off, 0.0)), mu_events=(),
+            v0=v,
+            mu0=mu,
+            bandwidth_hz=actuator_hz,
+            dy0=0.0,
+            accel=0.0,
+            rho_events=((k_on, float(rho_amplitude)), (k_off, 0.0)),
+            mu_events=(),
         ),
-    )  # fmt: skip
+    )
     act = controller.batch(n, v=v, dt=dt)
     hist = np.zeros((n, ticks + 1))  # controller outputs, times k
     u = np.zeros((n, ticks + 1)) if commands else None
@@ -365,9 +396,16 @@ def simulate(
 
 
 def decays(
-    dy: np.ndarray, alive: np.ndarray, dt: float, window_s: float, first_start_s: float,
-    decay_ratio: float, *, u: np.ndarray | None = None, output_limit: float | None = None,
-) -> np.ndarray:  # fmt: skip
+    dy: np.ndarray,
+    alive: np.ndarray,
+    dt: float,
+    window_s: float,
+    first_start_s: float,
+    decay_ratio: float,
+    *,
+    u: np.ndarray | None = None,
+    output_limit: float | None = None,
+) -> np.ndarray:
     """The stability criterion of the module docstring, per row of ``dy`` (n, ticks + 1);
     with the controller's outputs ``u`` (same shape) and its ``output_limit`` [rad], a row
     whose ``|u|`` reaches the limit in the last window does not decay."""
@@ -425,9 +463,7 @@ def _gain_rounds(
 def linear_margins(p: AuditPoint) -> Margins:
     """The audit point's margins in the form of :class:`Margins` (factors, seconds)."""
     up = 10 ** (p.gain_margin_db / 20) if math.isfinite(p.gain_margin_db) else None
-    down = (
-        10 ** (p.gain_margin_lower_db / 20) if math.isfinite(p.gain_margin_lower_db) else None
-    )
+    down = 10 ** (p.gain_margin_lower_db / 20) if math.isfinite(p.gain_margin_lower_db) else None
     dm = p.delay_margin_s if p.stable and math.isfinite(p.delay_margin_s) else None
     if not p.stable:
         dm = 0.0
@@ -443,9 +479,11 @@ def _horizon(p: AuditPoint, st: MarginSettings) -> tuple[float, float]:
         rates = -poles.real
     rates = rates[rates > 1e-9]
     sigma = float(np.min(rates)) if len(rates) else 1.0
-    freqs = [2 * math.pi * f for f in (p.crossover_hz, p.phase_crossover_hz,
-                                       p.phase_crossover_lower_hz)
-             if f is not None and math.isfinite(f) and f > 0]  # fmt: skip
+    freqs = [
+        2 * math.pi * f
+        for f in (p.crossover_hz, p.phase_crossover_hz, p.phase_crossover_lower_hz)
+        if f is not None and math.isfinite(f) and f > 0
+    ]
     period = 2 * math.pi / min(freqs) if freqs else 1.0
     T = max(st.settle_factor / sigma, st.n_periods * period)
     T = min(max(T, st.horizon_min_s), st.horizon_max_s)
@@ -528,15 +566,30 @@ def measure_point(
     rho = excitation * REQUIREMENTS.rho_ref_max(v)
     first_start = st.pulse_start_s + st.pulse_s
     common = dict(
-        rho_amplitude=rho, horizon_s=T, dt=dt, pulse_start_s=st.pulse_start_s,
-        pulse_s=st.pulse_s, geometry=geom, limits=st.limits, base=base,
-    )  # fmt: skip
+        rho_amplitude=rho,
+        horizon_s=T,
+        dt=dt,
+        pulse_start_s=st.pulse_start_s,
+        pulse_s=st.pulse_s,
+        geometry=geom,
+        limits=st.limits,
+        base=base,
+    )
 
     limit = getattr(controller, "output_limit", None)
 
     def run(gains, delays, substeps=1):
-        dy, alive, u = simulate(controller, v, mu, actuator_hz, gains, delays,
-                                substeps=substeps, commands=True, **common)  # fmt: skip
+        dy, alive, u = simulate(
+            controller,
+            v,
+            mu,
+            actuator_hz,
+            gains,
+            delays,
+            substeps=substeps,
+            commands=True,
+            **common,
+        )
         return decays(dy, alive, dt, W, first_start, st.decay_ratio, u=u, output_limit=limit)
 
     n = int(st.n_gains)
@@ -589,14 +642,28 @@ def measure_point(
     rel = st.agree_rel
     agreement = {
         "stable": stable == lin_pt.stable,
-        "gain_margin_up": _agree(gm_up, lin.gain_margin_up, rel, 0.0,
-                                 lin.gain_margin_up is None or lin.gain_margin_up > st.k_max),
-        "gain_margin_down": _agree(gm_dn, lin.gain_margin_down, rel, 0.0,
-                                   lin.gain_margin_down is None
-                                   or lin.gain_margin_down < st.k_min),
-        "delay_margin_s": _agree(dm, lin.delay_margin_s, rel, res_d or 0.0,
-                                 lin.delay_margin_s is None or lin.delay_margin_s > d_max),
-    }  # fmt: skip
+        "gain_margin_up": _agree(
+            gm_up,
+            lin.gain_margin_up,
+            rel,
+            0.0,
+            lin.gain_margin_up is None or lin.gain_margin_up > st.k_max,
+        ),
+        "gain_margin_down": _agree(
+            gm_dn,
+            lin.gain_margin_down,
+            rel,
+            0.0,
+            lin.gain_margin_down is None or lin.gain_margin_down < st.k_min,
+        ),
+        "delay_margin_s": _agree(
+            dm,
+            lin.delay_margin_s,
+            rel,
+            res_d or 0.0,
+            lin.delay_margin_s is None or lin.delay_margin_s > d_max,
+        ),
+    }
     return MarginPoint(
         controller=controller.name,
         v=v,
@@ -612,10 +679,14 @@ def measure_point(
             "gain_margin_down": ratio(gm_dn, lin.gain_margin_down),
             "delay_margin_s": ratio(dm, lin.delay_margin_s),
         },
-        resolution={"gain_margin_up": res_up, "gain_margin_down": res_dn,
-                    "delay_margin_s": res_d},
-        search={"k_max": st.k_max, "k_min": st.k_min, "delay_max_s": m_max * dt,
-                "horizon_s": T, "window_s": W},
+        resolution={"gain_margin_up": res_up, "gain_margin_down": res_dn, "delay_margin_s": res_d},
+        search={
+            "k_max": st.k_max,
+            "k_min": st.k_min,
+            "delay_max_s": m_max * dt,
+            "horizon_s": T,
+            "window_s": W,
+        },
         verdict=CONFIRMED if all(agreement.values()) else CONTRADICTED,
         runtime_s=time.perf_counter() - t0,
         limits=st.limits,
@@ -653,8 +724,9 @@ def measure_margins(
         lin = audit_point(c, a, b, h, geometry=geom)
         for e in exc:
             bar.set_postfix_str(f"{c.name} v={a:g} mu={b:g} {h:g} Hz e={e:g}")
-            out.append(measure_point(c, a, b, h, e, settings=settings, audit=lin,
-                                     geometry=geom, base=base))  # fmt: skip
+            out.append(
+                measure_point(c, a, b, h, e, settings=settings, audit=lin, geometry=geom, base=base)
+            )
             bar.update()
     bar.close()
     return out

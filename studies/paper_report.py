@@ -88,8 +88,9 @@ def write_paper(
     """
     t0 = time.perf_counter()
     if isinstance(dpi, bool) or not isinstance(dpi, int) or not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
-        raise ValueError(f"--dpi must be an integer in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], "
-                         f"got {dpi!r}")  # fmt: skip
+        raise ValueError(
+            f"--dpi must be an integer in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], got {dpi!r}"
+        )
     path = check_out_dir(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))

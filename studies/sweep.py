@@ -129,9 +129,11 @@ def run_sweep(
         if progress:
             import sys
 
-            print(f"sweep {out}: {len(cells)} cells, {len(skipped)} complete, {len(todo)} to run "
-                  f"({backend}, {workers} worker{'s' if workers > 1 else ''})",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"sweep {out}: {len(cells)} cells, {len(skipped)} complete, {len(todo)} to run "
+                f"({backend}, {workers} worker{'s' if workers > 1 else ''})",
+                file=sys.stderr,
+            )
         with SweepDisplay(out, len(cells), len(skipped), enabled=progress) as display:
             if backend == "local":
                 outcome = run_local(spec.to_dict(), out, todo, workers, display)

@@ -27,8 +27,7 @@ from typing import Any
 from studies.sweep_cell import cell_dir, read_progress, run_cell
 from studies.sweep_spec import Cell
 
-__all__ = ["BACKENDS", "SweepDisplay", "SweepInterrupted", "ray_session", "run_local",
-           "run_ray"]
+__all__ = ["BACKENDS", "SweepDisplay", "SweepInterrupted", "ray_session", "run_local", "run_ray"]
 
 BACKENDS = ("local", "ray")
 
@@ -79,13 +78,19 @@ class SweepDisplay:
             )
 
             self._progress = Progress(
-                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[note]}"),
-                console=Console(stderr=True), refresh_per_second=4,
-            )  # fmt: skip
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[note]}"),
+                console=Console(stderr=True),
+                refresh_per_second=4,
+            )
             self._progress.__enter__()
-            self._sweep = self._progress.add_task("sweep", total=self.total,
-                                                  completed=self.done, note="cells")  # fmt: skip
+            self._sweep = self._progress.add_task(
+                "sweep", total=self.total, completed=self.done, note="cells"
+            )
         return self
 
     def __exit__(self, *exc) -> None:
@@ -118,8 +123,10 @@ class SweepDisplay:
             self._progress.update(self._sweep, completed=self.done)
             if error is not None:
                 self._progress.console.print(f"[red]cell {cell.id} failed:[/red] {error}")
-        self._line(f"{'FAILED ' if error else 'done '}{cell.id}"
-                   f"{': ' + error if error else ''}; {self._eta()}")  # fmt: skip
+        self._line(
+            f"{'FAILED ' if error else 'done '}{cell.id}"
+            f"{': ' + error if error else ''}; {self._eta()}"
+        )
 
     def poll(self, running: Sequence[Cell]) -> None:
         """Refresh the running cells' lines from their ``progress.json``."""
@@ -131,8 +138,9 @@ class SweepDisplay:
             if task is None or p is None:
                 continue
             if p.get("phase") == "train" and p.get("total"):
-                self._progress.update(task, total=p["total"], completed=p["done"],
-                                      note="train steps")  # fmt: skip
+                self._progress.update(
+                    task, total=p["total"], completed=p["done"], note="train steps"
+                )
             else:
                 self._progress.update(task, note=str(p.get("phase", "")))
 
@@ -165,8 +173,12 @@ def _error_line(sweep_dir: Path, cell: Cell) -> str:
 #: the environment of every worker: one thread per library. Each worker is one cell on one
 #: CPU; OpenBLAS's own threads on the tiny matrices of the model otherwise spin on the other
 #: core and halve the speed of two workers (measured: PPO cells took 12 s instead of 5 s).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-              "NUMBA_NUM_THREADS": "1"}  # fmt: skip
+WORKER_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+}
 
 
 @contextmanager
@@ -231,8 +243,9 @@ def _worker(index: int, spec_data: dict, sweep_dir: str, tasks, results, stop) -
         return
 
 
-def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int,
-              display: SweepDisplay) -> Outcome:  # fmt: skip
+def run_local(
+    spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: int, display: SweepDisplay
+) -> Outcome:
     """Run ``cells`` on ``workers`` spawned worker processes (each single-threaded, each
     running one cell after another)."""
     import queue as queue_mod
@@ -245,9 +258,14 @@ def run_local(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], workers: 
     n = min(workers, len(cells))
     for _ in range(n):
         tasks.put(None)
-    procs = [ctx.Process(target=_worker, args=(i, spec_data, str(sweep_dir), tasks, results,
-                                               stop), name=f"lanekeep-sweep-worker-{i}")
-             for i in range(n)]  # fmt: skip
+    procs = [
+        ctx.Process(
+            target=_worker,
+            args=(i, spec_data, str(sweep_dir), tasks, results, stop),
+            name=f"lanekeep-sweep-worker-{i}",
+        )
+        for i in range(n)
+    ]
     running: dict[int, Cell] = {}  # worker index -> its cell
     pending = set(by_id)
     outcome = Outcome()
@@ -318,16 +336,22 @@ def ray_session(workers: int, address: str | None = None) -> Iterator[None]:
 
     started_here = not ray.is_initialized()
     if started_here:
-        kw: dict[str, Any] = {"include_dashboard": False, "logging_level": "ERROR",
-                              "log_to_driver": True,
-                              "runtime_env": {"env_vars": dict(WORKER_ENV)}}  # fmt: skip
+        kw: dict[str, Any] = {
+            "include_dashboard": False,
+            "logging_level": "ERROR",
+            "log_to_driver": True,
+            "runtime_env": {"env_vars": dict(WORKER_ENV)},
+        }
         if address is None:
             kw["num_cpus"] = workers
         try:
             ray.init(address=address, **kw)
         except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
-            what = f"--address {address}: cannot connect to the Ray cluster" if address else (
-                "--backend ray: cannot start a local Ray instance")  # fmt: skip
+            what = (
+                f"--address {address}: cannot connect to the Ray cluster"
+                if address
+                else ("--backend ray: cannot start a local Ray instance")
+            )
             detail = str(exc).strip().splitlines()
             raise ValueError(
                 f"{what} ({type(exc).__name__}{': ' + detail[0] if detail else ''})"
@@ -339,8 +363,9 @@ def ray_session(workers: int, address: str | None = None) -> Iterator[None]:
             ray.shutdown()
 
 
-def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], display: SweepDisplay
-            ) -> Outcome:  # fmt: skip
+def run_ray(
+    spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], display: SweepDisplay
+) -> Outcome:
     """Run ``cells`` as Ray tasks (1 CPU each), inside :func:`ray_session`. Run directories
     are written to ``sweep_dir``, which every node must see at the same path (a shared
     filesystem)."""
@@ -377,9 +402,11 @@ def run_ray(spec_data: dict, sweep_dir: Path, cells: Sequence[Cell], display: Sw
                     if cancelled:
                         display.finished(cell, "interrupted")
                     else:
-                        err = _error_line(sweep_dir, cell) if (
-                            cell_dir(sweep_dir, cell) / "error.log").is_file() else str(
-                            exc).splitlines()[0]  # fmt: skip
+                        err = (
+                            _error_line(sweep_dir, cell)
+                            if (cell_dir(sweep_dir, cell) / "error.log").is_file()
+                            else str(exc).splitlines()[0]
+                        )
                         outcome.failed[cell.id] = err
                         display.finished(cell, err)
                 else:

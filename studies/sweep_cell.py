@@ -54,8 +54,10 @@ def cell_status(sweep_dir: str | Path, spec: SweepSpec, cell: Cell) -> str:
     d = cell_dir(sweep_dir, cell)
     if not d.exists():
         return "new"
-    parts = [(d / "evaluation" / "evaluation.json").is_file(),
-             (d / "audit" / "audit.json").is_file()]  # fmt: skip
+    parts = [
+        (d / "evaluation" / "evaluation.json").is_file(),
+        (d / "audit" / "audit.json").is_file(),
+    ]
     if cell.kind == "learned":
         parts.append(_train_done(d / "run", spec.train_config(cell).steps))
     return "done" if all(parts) and (d / "cell.json").is_file() else "partial"
@@ -68,8 +70,10 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def _progress(d: Path, phase: str, done: int = 0, total: int = 0) -> None:
-    _write_json(d / PROGRESS_FILE, {"phase": phase, "done": done, "total": total,
-                                    "pid": os.getpid(), "time": time.time()})  # fmt: skip
+    _write_json(
+        d / PROGRESS_FILE,
+        {"phase": phase, "done": done, "total": total, "pid": os.getpid(), "time": time.time()},
+    )
 
 
 def read_progress(sweep_dir: str | Path, cell: Cell) -> dict[str, Any] | None:
@@ -138,9 +142,15 @@ def run_cell(spec_data: dict[str, Any], sweep_dir: str, cell_data: dict[str, Any
             t0 = time.perf_counter()
             _progress(d, "train", 0, cfg.steps)
             resume = (run / "config.yml").is_file()
-            train(cfg, run, resume=resume, progress=False, args={"sweep": str(sweep_dir)},
-                  command=f"lanekeep sweep (cell {cell.id})",
-                  extra_callbacks=[_progress_callback(d, cfg.steps)])  # fmt: skip
+            train(
+                cfg,
+                run,
+                resume=resume,
+                progress=False,
+                args={"sweep": str(sweep_dir)},
+                command=f"lanekeep sweep (cell {cell.id})",
+                extra_callbacks=[_progress_callback(d, cfg.steps)],
+            )
             walls["train_s"] = time.perf_counter() - t0
         controller = resolve_controller(str(run))
         controller.name = cell.id  # reports name the cell, not its absolute path
@@ -150,8 +160,9 @@ def run_cell(spec_data: dict[str, Any], sweep_dir: str, cell_data: dict[str, Any
     if not (d / "evaluation" / "evaluation.json").is_file():
         _progress(d, "evaluate")
         t0 = time.perf_counter()
-        result = evaluate([controller], ev["scenario"], ev["episodes"], ev["seed"],
-                          progress=False, **ev["env"])  # fmt: skip
+        result = evaluate(
+            [controller], ev["scenario"], ev["episodes"], ev["seed"], progress=False, **ev["env"]
+        )
         write_report(result, [controller], d / "evaluation")
         walls["evaluate_s"] = time.perf_counter() - t0
     if not (d / "audit" / "audit.json").is_file():
@@ -161,11 +172,14 @@ def run_cell(spec_data: dict[str, Any], sweep_dir: str, cell_data: dict[str, Any
         write_audit(controller, (a["v"], a["mu"], a["actuator_hz"]), d / "audit")
         walls["audit_s"] = time.perf_counter() - t0
     info = {
-        "cell": cell.to_dict(), "controller": controller.name,
+        "cell": cell.to_dict(),
+        "controller": controller.name,
         "run": "run" if cell.kind == "learned" else None,
-        "evaluation": "evaluation/evaluation.json", "audit": "audit/audit.json",
-        "wall_time_s": walls, "pid": os.getpid(),
-    }  # fmt: skip
+        "evaluation": "evaluation/evaluation.json",
+        "audit": "audit/audit.json",
+        "wall_time_s": walls,
+        "pid": os.getpid(),
+    }
     _write_json(d / "cell.json", info)
     (d / PROGRESS_FILE).unlink(missing_ok=True)
     return info

@@ -42,8 +42,9 @@ def intervals_plot(stats: dict[str, Any]):
     import matplotlib.pyplot as plt
 
     names = list(stats["learned"])
-    fig, axes = plt.subplots(3, 3, figsize=(13, 2.2 + 0.45 * len(names) * 3), squeeze=False,
-                             layout="constrained")  # fmt: skip
+    fig, axes = plt.subplots(
+        3, 3, figsize=(13, 2.2 + 0.45 * len(names) * 3), squeeze=False, layout="constrained"
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, m in zip(axes.flat, METRICS, strict=False):
         for i, name in enumerate(names):
@@ -52,8 +53,14 @@ def intervals_plot(stats: dict[str, Any]):
                 ax.text(0.5, i, "not finite", va="center", transform=ax.get_yaxis_transform())
                 continue
             lo, hi = (np.nan if x is None else x for x in e["ci"])
-            ax.errorbar([e["iqm"]], [i], xerr=[[e["iqm"] - lo], [hi - e["iqm"]]], fmt="o",
-                        color="k", capsize=4)  # fmt: skip
+            ax.errorbar(
+                [e["iqm"]],
+                [i],
+                xerr=[[e["iqm"] - lo], [hi - e["iqm"]]],
+                fmt="o",
+                color="k",
+                capsize=4,
+            )
         for j, (ref, c) in enumerate(stats["classical"].items()):
             e = c[m.key]
             if e["iqm"] is None:
@@ -65,13 +72,17 @@ def intervals_plot(stats: dict[str, Any]):
                 ax.axvspan(lo, hi, color=col, alpha=0.12)
         ax.set_yticks(range(len(names)), names, fontsize=8)
         ax.set_ylim(-0.7, len(names) - 0.3)
-        ax.set_title(f"{m.label} ({'higher' if m.higher_is_better else 'lower'} is better)",
-                     fontsize=9)  # fmt: skip
+        ax.set_title(
+            f"{m.label} ({'higher' if m.higher_is_better else 'lower'} is better)", fontsize=9
+        )
         ax.grid(axis="x", alpha=0.3)
     if stats["classical"]:
         axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle("IQM with 95 % stratified-bootstrap CIs over seeds (dashed: classical designs, "
-                 "band: their CI over the episodes)", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        "IQM with 95 % stratified-bootstrap CIs over seeds (dashed: classical designs, "
+        "band: their CI over the episodes)",
+        fontsize=10,
+    )
     return fig
 
 
@@ -94,15 +105,23 @@ def profiles_plot(scores: SweepScores):
         pad = 0.05 * (hi - lo) if hi > lo else max(abs(lo) * 0.05, 1e-3)
         taus = np.linspace(lo - pad, hi + pad, 101)
         for name, s, ls in groups:
-            ax.plot(taus, performance_profile(s[m.key], taus, m.higher_is_better), ls=ls,
-                    label=name, drawstyle="steps-post")  # fmt: skip
+            ax.plot(
+                taus,
+                performance_profile(s[m.key], taus, m.higher_is_better),
+                ls=ls,
+                label=name,
+                drawstyle="steps-post",
+            )
         ax.set_xlabel(f"τ: {m.label}", fontsize=8)
         ax.set_ylabel(f"fraction {'>' if m.higher_is_better else '<'} τ", fontsize=8)
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle("Performance profiles (solid: learned configurations over seeds x episodes; "
-                 "dashed: classical designs)", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        "Performance profiles (solid: learned configurations over seeds x episodes; "
+        "dashed: classical designs)",
+        fontsize=10,
+    )
     return fig
 
 
@@ -111,20 +130,23 @@ def improvement_plot(stats: dict[str, Any]):
     import matplotlib.pyplot as plt
 
     pairs = list(stats["improvement"])
-    fig, axes = plt.subplots(3, 3, figsize=(13, 2.2 + 0.4 * len(pairs) * 3), squeeze=False,
-                             layout="constrained")  # fmt: skip
+    fig, axes = plt.subplots(
+        3, 3, figsize=(13, 2.2 + 0.4 * len(pairs) * 3), squeeze=False, layout="constrained"
+    )
     for ax, m in zip(axes.flat, METRICS, strict=False):
         for i, pair in enumerate(pairs):
             e = stats["improvement"][pair][m.key]
             lo, hi = e["ci"]
-            ax.errorbar([e["p"]], [i], xerr=[[e["p"] - lo], [hi - e["p"]]], fmt="s",
-                        color="C0", capsize=3)  # fmt: skip
+            ax.errorbar(
+                [e["p"]], [i], xerr=[[e["p"] - lo], [hi - e["p"]]], fmt="s", color="C0", capsize=3
+            )
         ax.axvline(0.5, color="0.5", lw=1)
         ax.set_xlim(-0.03, 1.03)
         ax.set_yticks(range(len(pairs)), pairs, fontsize=7)
         ax.set_title(m.label, fontsize=9)
-    fig.suptitle("Probability of improvement P(learned better than classical), 95 % CIs",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        "Probability of improvement P(learned better than classical), 95 % CIs", fontsize=10
+    )
     return fig
 
 
@@ -157,29 +179,42 @@ def _markdown(spec, stats: dict[str, Any], cells: list[dict[str, Any]], figures:
         row = [_ci(stats["learned"][n][m.key]) for n in stats["learned"]]
         for n in stats["classical"]:
             e = stats["classical"][n][m.key]
-            row.append(_fmt(e["iqm"]) + (" (exact)" if e["exact"] else
-                                         f" [{_fmt(e['ci'][0])}, {_fmt(e['ci'][1])}]"))
+            row.append(
+                _fmt(e["iqm"])
+                + (" (exact)" if e["exact"] else f" [{_fmt(e['ci'][0])}, {_fmt(e['ci'][1])}]")
+            )
         better = "↑" if m.higher_is_better else "↓"
         lines.append(f"| {_md(m.label)} {better} | " + " | ".join(row) + " |")
     lines.append("")
     if stats["improvement"]:
-        lines += ["## Probability of improvement over the classical designs", "",
-                  "P(a run of the learned configuration is better than the classical design), "
-                  "95 % CI; 0.5 is a tie.", ""]  # fmt: skip
-        lines.append("| learned vs classical | " + " | ".join(_md(m.label) for m in METRICS)
-                     + " |")
+        lines += [
+            "## Probability of improvement over the classical designs",
+            "",
+            "P(a run of the learned configuration is better than the classical design), "
+            "95 % CI; 0.5 is a tie.",
+            "",
+        ]
+        lines.append("| learned vs classical | " + " | ".join(_md(m.label) for m in METRICS) + " |")
         lines.append("|---" * (len(METRICS) + 1) + "|")
         for pair, e in stats["improvement"].items():
-            lines.append(f"| {pair} | " + " | ".join(
-                f"{e[m.key]['p']:.2f} [{e[m.key]['ci'][0]:.2f}, {e[m.key]['ci'][1]:.2f}]"
-                for m in METRICS) + " |")  # fmt: skip
+            lines.append(
+                f"| {pair} | "
+                + " | ".join(
+                    f"{e[m.key]['p']:.2f} [{e[m.key]['ci'][0]:.2f}, {e[m.key]['ci'][1]:.2f}]"
+                    for m in METRICS
+                )
+                + " |"
+            )
         lines.append("")
     lines += ["## Figures", ""]
     for caption, name in figures.items():
         lines += [f"### {caption}", "", f"![{caption}]({name})", ""]
-    lines += ["## Cells", "",
-              "| cell | configuration | seed | train wall [s] | evaluation | audit | run |",
-              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "## Cells",
+        "",
+        "| cell | configuration | seed | train wall [s] | evaluation | audit | run |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in cells:
         cid = c["cell"]["id"]
         base = f"../cells/{cid}"
@@ -216,11 +251,15 @@ def write_sweep_report(sweep_dir: str | Path, spec, *, reps: int = 2000) -> Path
     out = sweep_dir / "report"
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=sweep_dir))
     try:
-        figs = {"IQM and 95 % confidence intervals": ("intervals.png", intervals_plot(stats)),
-                "Performance profiles": ("profiles.png", profiles_plot(scores))}  # fmt: skip
+        figs = {
+            "IQM and 95 % confidence intervals": ("intervals.png", intervals_plot(stats)),
+            "Performance profiles": ("profiles.png", profiles_plot(scores)),
+        }
         if stats["improvement"]:
             figs["Probability of improvement over the classical designs"] = (
-                "improvement.png", improvement_plot(stats))  # fmt: skip
+                "improvement.png",
+                improvement_plot(stats),
+            )
         captions = {}
         for caption, (name, fig) in figs.items():
             fig.savefig(tmp / name, dpi=90)
@@ -228,11 +267,13 @@ def write_sweep_report(sweep_dir: str | Path, spec, *, reps: int = 2000) -> Path
             captions[caption] = name
         (tmp / "report.md").write_text(_markdown(spec, stats, cells, captions))
         raw = {
-            "learned": {n: {k: v.tolist() for k, v in s.items()}
-                        for n, s in scores.learned.items()},
-            "classical": {n: {k: v.tolist() for k, v in s.items()}
-                          for n, s in scores.classical.items()},
-        }  # fmt: skip
+            "learned": {
+                n: {k: v.tolist() for k, v in s.items()} for n, s in scores.learned.items()
+            },
+            "classical": {
+                n: {k: v.tolist() for k, v in s.items()} for n, s in scores.classical.items()
+            },
+        }
         data = {"spec": spec.to_dict(), "statistics": stats, "scores": raw, "cells": cells}
         (tmp / "report.json").write_text(json.dumps(jsonify(data), indent=1) + "\n")
         # tmp is a sibling of DIR/report, so the relative links resolve the same from it

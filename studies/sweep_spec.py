@@ -92,8 +92,15 @@ class Cell:
         return f"{self.algo}-{self.preset}-{self.scenario}-seed{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "name": self.name, "algo": self.algo, "preset": self.preset,
-                "scenario": self.scenario, "seed": self.seed, "id": self.id}  # fmt: skip
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "algo": self.algo,
+            "preset": self.preset,
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "id": self.id,
+        }
 
 
 @dataclass(frozen=True)
@@ -113,13 +120,18 @@ class SweepSpec:
     def to_dict(self) -> dict[str, Any]:
         """The spec as plain YAML/JSON data (what ``DIR/spec.yml`` holds)."""
         return {
-            "algos": list(self.algos), "presets": list(self.presets), "seeds": list(self.seeds),
-            "steps": self.steps, "scenarios": list(self.scenarios), "env": dict(self.env),
+            "algos": list(self.algos),
+            "presets": list(self.presets),
+            "seeds": list(self.seeds),
+            "steps": self.steps,
+            "scenarios": list(self.scenarios),
+            "env": dict(self.env),
             "classical": list(self.classical),
-            "evaluation": {k: (dict(v) if isinstance(v, dict) else v)
-                           for k, v in self.evaluation.items()},
+            "evaluation": {
+                k: (dict(v) if isinstance(v, dict) else v) for k, v in self.evaluation.items()
+            },
             "audit": {k: list(v) for k, v in self.audit.items()},
-        }  # fmt: skip
+        }
 
     def cells(self) -> list[Cell]:
         """Every cell: the classical designs first (cheap), then algo x preset x scenario x seed."""
@@ -128,8 +140,16 @@ class SweepSpec:
             for preset in self.presets:
                 for scenario in self.scenarios:
                     for seed in self.seeds:
-                        out.append(Cell("learned", f"{algo}/{preset}/{scenario}", algo, preset,
-                                        scenario, seed))  # fmt: skip
+                        out.append(
+                            Cell(
+                                "learned",
+                                f"{algo}/{preset}/{scenario}",
+                                algo,
+                                preset,
+                                scenario,
+                                seed,
+                            )
+                        )
         return out
 
     def train_config(self, cell: Cell):
@@ -137,9 +157,13 @@ class SweepSpec:
         from agents.config import resolve_config
 
         return resolve_config(
-            algo=cell.algo, scenario=cell.scenario, preset=cell.preset, steps=self.steps,
-            seed=cell.seed, env_kwargs=dict(self.env),
-        )  # fmt: skip
+            algo=cell.algo,
+            scenario=cell.scenario,
+            preset=cell.preset,
+            steps=self.steps,
+            seed=cell.seed,
+            env_kwargs=dict(self.env),
+        )
 
 
 def _fail(key: str, msg: str) -> ValueError:
@@ -245,8 +269,10 @@ def parse_spec(data: Any) -> SweepSpec:
         "env": ev.get("env") or {},
     }
     if evaluation["scenario"] not in SCENARIOS:
-        raise _fail("evaluation.scenario", f"unknown scenario {evaluation['scenario']!r}; "
-                    f"allowed: {', '.join(SCENARIOS)}")  # fmt: skip
+        raise _fail(
+            "evaluation.scenario",
+            f"unknown scenario {evaluation['scenario']!r}; allowed: {', '.join(SCENARIOS)}",
+        )
     if not isinstance(evaluation["env"], dict):
         raise _fail("evaluation.env", f"expected a mapping, got {evaluation['env']!r}")
     try:
@@ -256,17 +282,25 @@ def parse_spec(data: Any) -> SweepSpec:
 
     au = _mapping("audit", data.get("audit"), _AUDIT_KEYS)
     defaults = {"v": DEFAULT_V, "mu": DEFAULT_MU, "actuator_hz": DEFAULT_ACTUATOR_HZ}
-    audit = {k: _float_list(f"audit.{k}", au[k]) if k in au else tuple(defaults[k])
-             for k in _AUDIT_KEYS}  # fmt: skip
+    audit = {
+        k: _float_list(f"audit.{k}", au[k]) if k in au else tuple(defaults[k]) for k in _AUDIT_KEYS
+    }
     try:
         check_grid(list(audit["v"]), list(audit["mu"]), list(audit["actuator_hz"]))
     except ValueError as exc:
         raise _fail("audit", str(exc)) from None
 
     spec = SweepSpec(
-        algos=algos, presets=presets, seeds=seeds, classical=classical,
-        evaluation=evaluation, audit=audit, steps=steps, scenarios=scenarios, env=dict(env),
-    )  # fmt: skip
+        algos=algos,
+        presets=presets,
+        seeds=seeds,
+        classical=classical,
+        evaluation=evaluation,
+        audit=audit,
+        steps=steps,
+        scenarios=scenarios,
+        env=dict(env),
+    )
     from agents.run_dir import make_env
 
     for cell in spec.cells():

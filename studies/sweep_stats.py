@@ -107,10 +107,12 @@ def audit_scores(audit: dict[str, Any]) -> dict[str, float]:
         alpha.append(_num(p["disk_margin_alpha"], math.inf))
         h.append(_num(p["H_inf"], math.inf) / float(p["H_bound"]))
     return {
-        "worst_pm_deg": min(pm), "worst_disk_alpha": min(alpha),
-        "least_damping": float(np.nanmin(damp)), "H_ratio": max(h),
+        "worst_pm_deg": min(pm),
+        "worst_disk_alpha": min(alpha),
+        "least_damping": float(np.nanmin(damp)),
+        "H_ratio": max(h),
         "all_pass": float(audit["summary"]["all"]["fraction"]),
-    }  # fmt: skip
+    }
 
 
 @dataclass
@@ -196,9 +198,12 @@ def _interval(scores: np.ndarray, *, task_bootstrap: bool, reps: int, seed: int)
         return v, (v, v)
     with _quiet(seed):
         point, ci = rly.get_interval_estimates(
-            {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
-            task_bootstrap=task_bootstrap, random_state=np.random.RandomState(seed),
-        )  # fmt: skip
+            {"x": scores},
+            lambda s: np.array([metrics.aggregate_iqm(s)]),
+            reps=reps,
+            task_bootstrap=task_bootstrap,
+            random_state=np.random.RandomState(seed),
+        )
     return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
 
 
@@ -227,9 +232,11 @@ def _poi_interval(x, y, higher: bool, reps: int, seed: int):
     sign = 1.0 if higher else -1.0
     with _quiet(seed):
         point, ci = rly.get_interval_estimates(
-            {"p": [sign * x, sign * y]}, lambda a, b: np.array([_poi(a, b)]),
-            reps=reps, random_state=np.random.RandomState(seed),
-        )  # fmt: skip
+            {"p": [sign * x, sign * y]},
+            lambda a, b: np.array([_poi(a, b)]),
+            reps=reps,
+            random_state=np.random.RandomState(seed),
+        )
     return float(point["p"][0]), (float(ci["p"][0, 0]), float(ci["p"][1, 0]))
 
 
@@ -240,34 +247,45 @@ def performance_profile(scores: np.ndarray, taus: np.ndarray, higher: bool) -> n
 
     sign = 1.0 if higher else -1.0
     with _quiet():
-        prof, _ = rly.create_performance_profile({"x": sign * scores}, sign * np.asarray(taus),
-                                             reps=1)  # fmt: skip
+        prof, _ = rly.create_performance_profile(
+            {"x": sign * scores}, sign * np.asarray(taus), reps=1
+        )
     return np.asarray(prof["x"], dtype=float)
 
 
 def summarize(scores: SweepScores, *, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
     """IQM and 95 % CIs of every metric and configuration, and the probabilities of
     improvement of every learned configuration over every classical design (JSON-ready)."""
-    out: dict[str, Any] = {"metrics": {m.key: {"label": m.label, "kind": m.kind,
-                                               "higher_is_better": m.higher_is_better}
-                                       for m in METRICS},
-                           "learned": {}, "classical": {}, "improvement": {},
-                           "bootstrap": {"reps": reps, "seed": seed, "confidence": 0.95,
-                                         "method": "percentile"}}  # fmt: skip
+    out: dict[str, Any] = {
+        "metrics": {
+            m.key: {"label": m.label, "kind": m.kind, "higher_is_better": m.higher_is_better}
+            for m in METRICS
+        },
+        "learned": {},
+        "classical": {},
+        "improvement": {},
+        "bootstrap": {"reps": reps, "seed": seed, "confidence": 0.95, "method": "percentile"},
+    }
     for name, s in scores.learned.items():
         out["learned"][name] = {"runs": scores.cells[name]}
         for m in METRICS:
             point, (lo, hi) = _interval(s[m.key], task_bootstrap=False, reps=reps, seed=seed)
-            out["learned"][name][m.key] = {"iqm": _finite_or_none(point), "ci": [
-                _finite_or_none(lo), _finite_or_none(hi)], "n_runs": int(s[m.key].shape[0]),
-                "n_tasks": int(s[m.key].shape[1])}  # fmt: skip
+            out["learned"][name][m.key] = {
+                "iqm": _finite_or_none(point),
+                "ci": [_finite_or_none(lo), _finite_or_none(hi)],
+                "n_runs": int(s[m.key].shape[0]),
+                "n_tasks": int(s[m.key].shape[1]),
+            }
     for name, s in scores.classical.items():
         out["classical"][name] = {}
         for m in METRICS:
             point, (lo, hi) = _interval(s[m.key], task_bootstrap=True, reps=reps, seed=seed)
-            out["classical"][name][m.key] = {"iqm": _finite_or_none(point), "ci": [
-                _finite_or_none(lo), _finite_or_none(hi)], "n_tasks": int(s[m.key].shape[1]),
-                "exact": m.kind == "audit"}  # fmt: skip
+            out["classical"][name][m.key] = {
+                "iqm": _finite_or_none(point),
+                "ci": [_finite_or_none(lo), _finite_or_none(hi)],
+                "n_tasks": int(s[m.key].shape[1]),
+                "exact": m.kind == "audit",
+            }
     for name, s in scores.learned.items():
         for ref, c in scores.classical.items():
             row = {}

@@ -80,9 +80,16 @@ def reference_policy(
     if saturation is not None:
         check_positive("saturation", saturation)
     model = PPO(
-        "MlpPolicy", DummyVecEnv([lambda: e]), n_steps=64, batch_size=64, seed=0, device="cpu",
-        policy_kwargs={"net_arch": {"pi": net, "vf": [8]}}, use_sde=use_sde, verbose=0,
-    )  # fmt: skip
+        "MlpPolicy",
+        DummyVecEnv([lambda: e]),
+        n_steps=64,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": {"pi": net, "vf": [8]}},
+        use_sde=use_sde,
+        verbose=0,
+    )
     pol = model.policy
     with torch.no_grad():
         if saturation is None:
@@ -96,9 +103,14 @@ def reference_policy(
             pol.action_net.bias.fill_(float(bias))
     b = u.observation_builder
     cfg = TrainConfig(
-        algo="ppo", scenario=scenario, preset="reference_policy", steps=1, seed=0, n_envs=1,
+        algo="ppo",
+        scenario=scenario,
+        preset="reference_policy",
+        steps=1,
+        seed=0,
+        n_envs=1,
         env=env_kw,
-    )  # fmt: skip
+    )
     return DeployedPolicy(
         model=model,
         obs_mean=np.zeros(b.dim),
@@ -148,9 +160,12 @@ def save_run(policy, out: Path) -> Path:
         (tmp / "best").mkdir(parents=True)
         (tmp / "config.yml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
         vn = VecNormalize(
-            DummyVecEnv([lambda: make_env(cfg.scenario, cfg.env)]), norm_obs=True,
-            norm_reward=False, clip_obs=policy.clip_obs, epsilon=policy.epsilon,
-        )  # fmt: skip
+            DummyVecEnv([lambda: make_env(cfg.scenario, cfg.env)]),
+            norm_obs=True,
+            norm_reward=False,
+            clip_obs=policy.clip_obs,
+            epsilon=policy.epsilon,
+        )
         vn.obs_rms.mean = np.asarray(policy.obs_mean, dtype=np.float64).copy()
         vn.obs_rms.var = np.asarray(policy.obs_var, dtype=np.float64).copy()
         for d in (tmp, tmp / "best"):

@@ -90,8 +90,9 @@ def sample_episode(scenario: Scenario, rng: np.random.Generator) -> Episode:
     bw = _draw(*sc.bandwidth_hz_range, sc.bandwidth_grid_hz, u[2])
     road = sc.roads[min(int(u[3] * len(sc.roads)), len(sc.roads) - 1)]
     n_lo, n_hi = sc.curve_steps
-    n_curve = {"straight": 0, "reversal": 2}.get(road, n_lo + min(int(u[4] * (n_hi - n_lo + 1)),
-                                                                   n_hi - n_lo))  # fmt: skip
+    n_curve = {"straight": 0, "reversal": 2}.get(
+        road, n_lo + min(int(u[4] * (n_hi - n_lo + 1)), n_hi - n_lo)
+    )
     dy0 = sc.dy0_max * (2.0 * u[5] - 1.0)
     accel, a_start, a_end = 0.0, last, last
     if u[6] < sc.accel_prob:

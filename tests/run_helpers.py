@@ -9,10 +9,27 @@ from pathlib import Path
 SHORT_ENV = ["episode_steps:200", "event_time_range:[0.5, 3.0]"]
 #: a 2048-step PPO run (2 envs, evaluations at 1024 and 2048); append ``--out DIR``
 PPO_ARGS = [
-    "train", "--algo", "ppo", "--scenario", "nominal", "--preset", "small", "--steps", "2048",
-    "--seed", "3", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "2",
-    "--no-progress", "--env-kwargs", *SHORT_ENV,
-]  # fmt: skip
+    "train",
+    "--algo",
+    "ppo",
+    "--scenario",
+    "nominal",
+    "--preset",
+    "small",
+    "--steps",
+    "2048",
+    "--seed",
+    "3",
+    "--n-envs",
+    "2",
+    "--eval-freq",
+    "1024",
+    "--eval-episodes",
+    "2",
+    "--no-progress",
+    "--env-kwargs",
+    *SHORT_ENV,
+]
 
 
 def snapshot(root: Path) -> dict[str, str]:

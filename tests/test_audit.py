@@ -196,9 +196,13 @@ def test_bandwidth_vs_ct_bandwidth():
 def test_mimo_feedforward_closed_loop_vs_interconnect():
     """A controller reading dy_S, dy_T, r and rho_ref: H and stability vs ct.interconnect."""
     K = ct.ss(
-        [[-5.0]], [[1.0, 0.0, 0.0, 0.0]], [[-0.05]], [[-0.02, 0.01, -0.05, 2.0]],
-        inputs=["dy_S", "dy_T", "r", "rho_ref"], outputs=["delta"],
-    )  # fmt: skip
+        [[-5.0]],
+        [[1.0, 0.0, 0.0, 0.0]],
+        [[-0.05]],
+        [[-0.02, 0.01, -0.05, 2.0]],
+        inputs=["dy_S", "dy_T", "r", "rho_ref"],
+        outputs=["delta"],
+    )
     c = LTIController("mimo", K.input_labels, lambda v: K)
     v, mu, hz = 30.0, 0.8, 10.0
     p = audit_point(c, v, mu, hz, settings=CONT)
@@ -240,10 +244,24 @@ def test_noise_gain_and_damping_definitions():
 
 
 REQUIRED_KEYS = {
-    "v", "mu", "actuator_hz", "stable", "gain_margin_db", "phase_margin_deg",
-    "delay_margin_s", "disk_margin_alpha", "crossover_hz", "min_damping", "car_D_p",
-    "H_inf", "H_bound", "bandwidth_hz", "noise_gain_hf", "peak_dy_step_m", "verdicts",
-}  # fmt: skip
+    "v",
+    "mu",
+    "actuator_hz",
+    "stable",
+    "gain_margin_db",
+    "phase_margin_deg",
+    "delay_margin_s",
+    "disk_margin_alpha",
+    "crossover_hz",
+    "min_damping",
+    "car_D_p",
+    "H_inf",
+    "H_bound",
+    "bandwidth_hz",
+    "noise_gain_hf",
+    "peak_dy_step_m",
+    "verdicts",
+}
 
 
 def test_grid_json_keys_and_summary():

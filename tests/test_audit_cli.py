@@ -60,16 +60,34 @@ def test_non_numeric_list_exits_2(capsys):
 
 
 def test_json_output_and_geometry(fake_registry, capsys):
-    assert main(["audit", "p_case1", "--v", "20,40", "--mu", "1", "--actuator-hz", "10",
-                 "--json"]) == 0  # fmt: skip
+    assert (
+        main(["audit", "p_case1", "--v", "20,40", "--mu", "1", "--actuator-hz", "10", "--json"])
+        == 0
+    )
     d = json.loads(capsys.readouterr().out)
     assert d["controller"] == "p_case1"
     assert d["geometry"]["d_s"] == 16.9
     assert [p["v"] for p in d["points"]] == [20.0, 40.0]
     assert d["summary"]["stable"]["total"] == 2
     # --d-s overrides the controller's geometry
-    assert main(["audit", "p_case1", "--v", "40", "--mu", "1", "--actuator-hz", "10",
-                 "--d-s", "1.96", "--json"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "audit",
+                "p_case1",
+                "--v",
+                "40",
+                "--mu",
+                "1",
+                "--actuator-hz",
+                "10",
+                "--d-s",
+                "1.96",
+                "--json",
+            ]
+        )
+        == 0
+    )
     d2 = json.loads(capsys.readouterr().out)
     assert d2["geometry"]["d_s"] == 1.96
     assert d2["points"][0]["gain_margin_db"] != d["points"][1]["gain_margin_db"]
@@ -77,11 +95,33 @@ def test_json_output_and_geometry(fake_registry, capsys):
 
 def test_report_directory(fake_registry, tmp_path, capsys):
     out = tmp_path / "rep"
-    assert main(["audit", "p_case1", "--v", "10,40", "--mu", "0.5,1", "--actuator-hz", "5",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "audit",
+                "p_case1",
+                "--v",
+                "10,40",
+                "--mu",
+                "0.5,1",
+                "--actuator-hz",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     names = {p.name for p in out.iterdir()}
-    assert {"report.md", "audit.json", "bode.png", "nyquist.png", "poles.png", "h_bound.png",
-            "step.png"} <= names  # fmt: skip
+    assert {
+        "report.md",
+        "audit.json",
+        "bode.png",
+        "nyquist.png",
+        "poles.png",
+        "h_bound.png",
+        "step.png",
+    } <= names
     text = (out / "report.md").read_text()
     assert "# Loop audit: `p_case1`" in text and "| v | mu |" in text
     assert json.loads((out / "audit.json").read_text())["summary"]["all"]["total"] == 4

@@ -46,10 +46,19 @@ print(json.dumps({"before": before, "after": blas_threads(), **seen}))
 
 
 def test_small_linear_algebra_runs_on_one_blas_thread():
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}  # fmt: skip
-    res = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
-                         text=True, timeout=300, check=True)  # fmt: skip
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    }
+    res = subprocess.run(
+        [sys.executable, "-c", SCRIPT],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
     r = json.loads(res.stdout.strip().splitlines()[-1])
     # the caller's BLAS runs threaded (this machine has >= 2 cores): the check can fail
     assert max(r["before"]) >= 2, r

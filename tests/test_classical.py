@@ -44,8 +44,11 @@ def _closed_loop_A(P: ct.StateSpace, K: ct.StateSpace) -> np.ndarray:
     Cy = P.C[rows]
     Bd = P.B[:, [0]]
     Dk = K.D[:, cols]
-    return np.block([[P.A + Bd @ Dk @ Cy, Bd @ K.C], [K.B[:, cols] @ Cy, K.A]]) if K.nstates \
-        else P.A + Bd @ Dk @ Cy  # fmt: skip
+    return (
+        np.block([[P.A + Bd @ Dk @ Cy, Bd @ K.C], [K.B[:, cols] @ Cy, K.A]])
+        if K.nstates
+        else P.A + Bd @ Dk @ Cy
+    )
 
 
 def test_registry_has_required_names() -> None:
@@ -203,8 +206,10 @@ def test_bad_parameters_raise() -> None:
 def test_cli_controllers_json() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "studies.cli", "controllers", "--json"],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert out.returncode == 0, out.stderr
     rows = {r["name"]: r for r in json.loads(out.stdout)}
     assert set(DESIGN_NAMES) <= set(rows)
@@ -220,8 +225,7 @@ def test_design_summary_matches_H_tf_and_bound17() -> None:
     assert REQUIREMENTS.bound17(40.0) == pytest.approx(0.15 / (0.2 * 9.81 / 40.0**2))
     s = design_summary(get_controller("case1"), vs=(40.0,), mus=(1.0,), actuators_hz=(5.0,))
     r = s.reports[0]
-    H = H_tf(case1_tf(), 40.0, 1.0, geometry=SensorGeometry(d_s=16.9),
-             actuator=ActuatorParams(5.0))  # fmt: skip
+    H = H_tf(case1_tf(), 40.0, 1.0, geometry=SensorGeometry(d_s=16.9), actuator=ActuatorParams(5.0))
     assert r.h_inf == pytest.approx(float(ct.linfnorm(H)[0]), rel=1e-6)
     assert r.stable and s.met()["stable"] and not s.met()["bound17"]
     json.dumps(s.to_json())
@@ -271,8 +275,9 @@ def test_lqg_feedforward_cancels_on_design_model() -> None:
 
     v = 25.0
     w = scheduled_weights(v)
-    P = lateral_plant_ss(v, w.mu_design, geometry=SensorGeometry(),
-                         actuator=ActuatorParams(w.actuator_hz))  # fmt: skip
+    P = lateral_plant_ss(
+        v, w.mu_design, geometry=SensorGeometry(), actuator=ActuatorParams(w.actuator_hz)
+    )
     om = np.geomspace(0.01, 100.0, 400)
     h = {}
     for ff in (True, False):
@@ -312,6 +317,8 @@ def test_vla_feedforward_reduces_H(name: str) -> None:
     D0[:, j] = 0.0
     K0 = ct.ss(K.A, B0, K.C, D0, inputs=K.input_labels, outputs=["delta"])
     om = np.geomspace(0.01, 100.0, 400)
-    hn = [np.abs(np.squeeze(ct.frequency_response(closed_loop(k, P), om).complex)).max()
-          for k in (K, K0)]  # fmt: skip
+    hn = [
+        np.abs(np.squeeze(ct.frequency_response(closed_loop(k, P), om).complex)).max()
+        for k in (K, K0)
+    ]
     assert hn[0] < 0.8 * hn[1]

@@ -48,9 +48,14 @@ def test_linear_policy_audits_like_the_same_discrete_P_controller(linear_run: Pa
 
 def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
     cmp = compare(
-        [str(linear_run), "lqg"], episodes=2, seed=3, focus=(40.0, 1.0, 5.0),
-        eval_overrides={"v_range": (40.0, 40.0)}, progress=False, **GRID,
-    )  # fmt: skip
+        [str(linear_run), "lqg"],
+        episodes=2,
+        seed=3,
+        focus=(40.0, 1.0, 5.0),
+        eval_overrides={"v_range": (40.0, 40.0)},
+        progress=False,
+        **GRID,
+    )
     # the summary fractions are the audits' own
     table = summary_table(cmp)
     for name, grid in cmp.audits.items():
@@ -64,8 +69,15 @@ def test_report_end_to_end(linear_run: Path, tmp_path: Path) -> None:
     assert len(summary_lines(cmp)) == 2
     out = write_comparison(cmp, tmp_path / "report")
     names = {p.name for p in out.iterdir()}
-    assert {"report.md", "report.json", "heat_phase_margin.png", "heat_damping.png",
-            "bode_overlay.png", "poles_overlay.png", "worst_episode.png"} <= names  # fmt: skip
+    assert {
+        "report.md",
+        "report.json",
+        "heat_phase_margin.png",
+        "heat_damping.png",
+        "bode_overlay.png",
+        "poles_overlay.png",
+        "worst_episode.png",
+    } <= names
     data = json.loads((out / "report.json").read_text())
     assert set(data["audits"]) == {str(linear_run), "lqg"}
     assert data["evaluation"]["episodes"] == 2
@@ -119,12 +131,27 @@ def test_report_crosscheck_section(tmp_path: Path, monkeypatch) -> None:
     import studies.crosscheck as cc
 
     full = cc.linearity_sweep
-    monkeypatch.setattr(cc, "linearity_sweep", lambda c, progress=False: full(
-        c, speeds=(40.0,), curve_scales=(1.0, 2.0), steer_deg=(1.0,)))  # fmt: skip
+    monkeypatch.setattr(
+        cc,
+        "linearity_sweep",
+        lambda c, progress=False: full(
+            c, speeds=(40.0,), curve_scales=(1.0, 2.0), steer_deg=(1.0,)
+        ),
+    )
     kw = {"v_range": (40.0, 40.0), "episode_steps": 200, "event_time_range": (0.5, 3.0)}
-    cmp = compare(["lqg"], episodes=1, seed=3, v=(40.0,), mu=(1.0,), actuator_hz=(5.0,),
-                  focus=(40.0, 1.0, 5.0), eval_overrides=kw, progress=False, margins=False,
-                  crosscheck=True)  # fmt: skip
+    cmp = compare(
+        ["lqg"],
+        episodes=1,
+        seed=3,
+        v=(40.0,),
+        mu=(1.0,),
+        actuator_hz=(5.0,),
+        focus=(40.0, 1.0, 5.0),
+        eval_overrides=kw,
+        progress=False,
+        margins=False,
+        crosscheck=True,
+    )
     alone = cc.crosscheck(["lqg"], "nominal", 1, 3, progress=False, **kw)
     out = write_comparison(cmp, tmp_path / "report")
     md = (out / "report.md").read_text()
@@ -142,8 +169,14 @@ def test_report_crosscheck_refuses_an_unsupported_scenario_before_any_audit(monk
 
     monkeypatch.setattr(sc, "audit_grid", no_audit)
     with pytest.raises(ValueError, match="outside LaneKeepHighway-v0's support"):
-        compare(["lqg"], episodes=1, eval_overrides={"v_range": (1.0, 1.0)}, progress=False,
-                margins=False, crosscheck=True)  # fmt: skip
+        compare(
+            ["lqg"],
+            episodes=1,
+            eval_overrides={"v_range": (1.0, 1.0)},
+            progress=False,
+            margins=False,
+            crosscheck=True,
+        )
 
 
 def test_heat_maps_share_one_colour_scale_across_controllers() -> None:
@@ -153,15 +186,19 @@ def test_heat_maps_share_one_colour_scale_across_controllers() -> None:
 
     from studies.compare_plots import grid_heatmap_plot
 
-    grids = {name: audit_grid(get_controller(name), [20.0, 40.0], [0.5, 1.0], [5.0])
-             for name in ("lqg", "case2")}  # fmt: skip
+    grids = {
+        name: audit_grid(get_controller(name), [20.0, 40.0], [0.5, 1.0], [5.0])
+        for name in ("lqg", "case2")
+    }
     fig, axes = grid_heatmap_plot(grids, "phase_margin_deg")
     images = [ax.images[0] for ax in axes.flat if ax.images]
     assert len(images) == 2
     values = [
         min(p.phase_margin_deg for p in g.points if p.v == v and p.mu == mu)
-        for g in grids.values() for v in (20.0, 40.0) for mu in (0.5, 1.0)
-    ]  # fmt: skip
+        for g in grids.values()
+        for v in (20.0, 40.0)
+        for mu in (0.5, 1.0)
+    ]
     finite = [x for x in values if np.isfinite(x)]
     for im in images:
         assert im.get_clim() == pytest.approx((min(finite), max(finite)))

@@ -49,8 +49,13 @@ def law(model) -> np.ndarray:
 #: peaks and crossings read off a grid of 100 points per decade to 2 % (a peak of damping
 #: zeta sampled 1.2 % off its frequency is low by about (0.012 / zeta)^2 / 2: 0.7 % at 0.1;
 #: a crossing interpolated log-linearly is off by the curvature of log|L| over one step).
-TOL = {"damping": 1e-6, "damping_all": 1e-6, "steering_peak": 1e-6, "steering_noise": 1e-6,
-       "peak_dy": 1e-6}  # fmt: skip
+TOL = {
+    "damping": 1e-6,
+    "damping_all": 1e-6,
+    "steering_peak": 1e-6,
+    "steering_noise": 1e-6,
+    "peak_dy": 1e-6,
+}
 
 
 def _tol(name: str, rho: float, model: DesignModel) -> float:
@@ -84,9 +89,10 @@ def test_score_jacobian_against_central_differences(model, law):
     u /= np.linalg.norm(u)
     K = torch.tensor(law, requires_grad=True)
     s = scores(model, K, cols)
-    (g,) = torch.autograd.grad(s, K, grad_outputs=torch.eye(len(s), dtype=torch.float64),
-                               is_grads_batched=True)  # fmt: skip
-    jd = (g.numpy() @ u)
+    (g,) = torch.autograd.grad(
+        s, K, grad_outputs=torch.eye(len(s), dtype=torch.float64), is_grads_batched=True
+    )
+    jd = g.numpy() @ u
 
     def sv(x: np.ndarray) -> np.ndarray:
         return scores(model, torch.as_tensor(x), cols).detach().numpy()
@@ -163,13 +169,18 @@ def test_exported_law_rebuilt_with_python_control_alone(law):
     (python-control's margins on a 20 000-point grid: 1e-3 relative; eigenvalues: 1e-9)."""
     path = _write(law, "rebuilt")
     data = json.loads(open(path).read())
-    K = ct.ss(np.array(data["A"]), np.array(data["B"]), np.array(data["C"]),
-              np.array(data["D"]), data["dt"])  # fmt: skip
+    K = ct.ss(
+        np.array(data["A"]),
+        np.array(data["B"]),
+        np.array(data["C"]),
+        np.array(data["D"]),
+        data["dt"],
+    )
     v, mu, hz = V, 1.0, 5.0
-    P = ct.sample_system(lateral_plant_ss(v, mu, geometry=ST.geometry,
-                                          actuator=ActuatorParams(hz)), 0.02, "zoh")  # fmt: skip
-    P = ct.ss(P.A, P.B, P.C, P.D, 0.02, inputs=["delta", "rho_ref"],
-              outputs=list(P.output_labels))  # fmt: skip
+    P = ct.sample_system(
+        lateral_plant_ss(v, mu, geometry=ST.geometry, actuator=ActuatorParams(hz)), 0.02, "zoh"
+    )
+    P = ct.ss(P.A, P.B, P.C, P.D, 0.02, inputs=["delta", "rho_ref"], outputs=list(P.output_labels))
     fb = [i for i, s in enumerate(data["inputs"]) if s != "rho_ref"]
     Ky = ct.ss(K.A, K.B[:, fb], K.C, K.D[:, fb], 0.02)
     rows = [list(P.output_labels).index(data["inputs"][i]) for i in fb]
@@ -196,14 +207,17 @@ def test_exported_law_rebuilt_with_python_control_alone(law):
     assert bw == pytest.approx(p.bandwidth_hz, rel=2e-3)  # the first grid point below
 
 
-@pytest.mark.parametrize("edit, match", [
-    (lambda d: d.pop("A"), r"missing key\(s\) \['A'\]"),
-    (lambda d: d.update(inputs=["dy_S", "gps"]), "unknown input signal"),
-    (lambda d: d.update(B=[[1.0]]), "B must be a"),
-    (lambda d: d.update(dt=-1), "dt must be 0"),
-    (lambda d: d.update(format="other"), "expected 'lanekeep-lti'"),
-    (lambda d: d["D"][0].__setitem__(0, float("nan")), "non-finite"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda d: d.pop("A"), r"missing key\(s\) \['A'\]"),
+        (lambda d: d.update(inputs=["dy_S", "gps"]), "unknown input signal"),
+        (lambda d: d.update(B=[[1.0]]), "B must be a"),
+        (lambda d: d.update(dt=-1), "dt must be 0"),
+        (lambda d: d.update(format="other"), "expected 'lanekeep-lti'"),
+        (lambda d: d["D"][0].__setitem__(0, float("nan")), "non-finite"),
+    ],
+)
 def test_bad_lti_files_are_refused_naming_the_problem(tmp_path, law, edit, match):
     data = lti_json("x", controller_lti(ST, law), geometry=ST.geometry)
     edit(data)
@@ -228,9 +242,22 @@ def test_design_command_writes_a_law_that_audit_and_evaluate_accept(tmp_path, ca
     assert "torch" in prov["versions"]
     assert main(["audit", str(out), "--v", "40", "--mu", "0.5", "--actuator-hz", "5"]) == 0
     assert "set paper" in capsys.readouterr().out
-    assert main(["evaluate", str(out), "--episodes", "1", "--no-progress",
-                 "--env-kwargs", "v_range:[40,40]", "episode_steps:100",
-                 "event_time_range:[0.5,1]"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "evaluate",
+                str(out),
+                "--episodes",
+                "1",
+                "--no-progress",
+                "--env-kwargs",
+                "v_range:[40,40]",
+                "episode_steps:100",
+                "event_time_range:[0.5,1]",
+            ]
+        )
+        == 0
+    )
     # refused: an existing file, a bad name, a bad count; nothing written
     assert main(["design", str(out), "--starts", "1"]) == 2
     assert main(["design", str(tmp_path / "x.txt")]) == 2
@@ -241,8 +268,12 @@ def test_design_command_writes_a_law_that_audit_and_evaluate_accept(tmp_path, ca
 
 
 def test_design_command_runs_as_a_subprocess_help():
-    r = subprocess.run([sys.executable, "-m", "studies.cli", "design", "--help"],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "studies.cli", "design", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0 and "--structure" in r.stdout
 
 
@@ -269,31 +300,73 @@ def test_epsilon_constraint_solver_recovers_a_closed_form_front(level):
 
 def test_frontier_command_writes_the_front_and_places_controllers(tmp_path, capsys):
     out = tmp_path / "front"
-    assert main(["frontier", str(out), "--levels", "0.3,0.4", "--starts", "1",
-                 "--iterations", "4", "--place", "case2", "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "frontier",
+                str(out),
+                "--levels",
+                "0.3,0.4",
+                "--starts",
+                "1",
+                "--iterations",
+                "4",
+                "--place",
+                "case2",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "frontier.json").read_text())
     (front,) = data["fronts"]
     assert front["structure"] == "linear_actor" and front["x"] == "H_bound"
     for p in front["points"]:  # each level met, the y reported is the worst of the rest
         assert p["x"] >= p["level"] * (1 - 1e-9)
-        rest = [v for k, v in p["per_verdict"].items()
-                if k in VERDICT_SETS["paper"] and k != "H_bound"]  # fmt: skip
+        rest = [
+            v for k, v in p["per_verdict"].items() if k in VERDICT_SETS["paper"] and k != "H_bound"
+        ]
         assert p["y"] == pytest.approx(min(rest))
     assert set(data["placed"]) == {"case2"}
     assert (out / "frontier.png").stat().st_size > 10_000 and (out / "report.md").is_file()
     assert "data:image/png;base64" in (out / "report.html").read_text()
     # the comparison report's section: its controllers placed as `place` places them
     rep = tmp_path / "report"
-    assert main(["report", "lqg", "--out", str(rep), "--frontier", str(out), "--episodes", "1",
-                 "--eval-v", "40", "--v", "40", "--mu", "0.5", "--actuator-hz", "5",
-                 "--focus", "40,0.5,5", "--no-margins", "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "report",
+                "lqg",
+                "--out",
+                str(rep),
+                "--frontier",
+                str(out),
+                "--episodes",
+                "1",
+                "--eval-v",
+                "40",
+                "--v",
+                "40",
+                "--mu",
+                "0.5",
+                "--actuator-hz",
+                "5",
+                "--focus",
+                "40,0.5,5",
+                "--no-margins",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     got = json.loads((rep / "report.json").read_text())["frontier"]
     assert got["fronts"] == data["fronts"]
     assert got["placed"]["lqg"] == place(["lqg"], "paper", "H_bound", "rest")["lqg"]  # JSON: exact
     md = (rep / "report.md").read_text()
     assert "## Design frontier" in md and "| lqg |" in md and "frontier.png" in md
-    assert main(["report", "lqg", "--out", str(tmp_path / "r2"), "--frontier",
-                 str(tmp_path)]) == 2  # not a frontier directory: refused, nothing written
+    assert (
+        main(["report", "lqg", "--out", str(tmp_path / "r2"), "--frontier", str(tmp_path)]) == 2
+    )  # not a frontier directory: refused, nothing written
     assert not (tmp_path / "r2").exists()
     assert "not an output directory of `lanekeep frontier`" in capsys.readouterr().err
     assert main(["frontier", str(out)]) == 2  # exists: refused
@@ -325,5 +398,6 @@ def test_cma_on_two_worker_processes_gives_the_same_law(model):
     from agents.direct_design import design
 
     kw = dict(starts=1, iterations=3, seed=4, model=model, method="cma", popsize=6, fevals=60)
-    np.testing.assert_array_equal(design(ST, "paper", **kw).K,
-                                  design(ST, "paper", workers=2, **kw).K)  # fmt: skip
+    np.testing.assert_array_equal(
+        design(ST, "paper", **kw).K, design(ST, "paper", workers=2, **kw).K
+    )

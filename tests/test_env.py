@@ -51,10 +51,15 @@ def test_open_loop_matches_forced_response() -> None:
     env.reset(
         seed=3,
         options=dict(
-            v0=v, mu0=0.9, bandwidth_hz=bw, dy0=0.05, accel=0.0,
-            rho_events=[(k_rho, rho), (180, -rho)], mu_events=[(k_mu, 0.55)],
+            v0=v,
+            mu0=0.9,
+            bandwidth_hz=bw,
+            dy0=0.05,
+            accel=0.0,
+            rho_events=[(k_rho, rho), (180, -rho)],
+            mu_events=[(k_mu, 0.55)],
         ),
-    )  # fmt: skip
+    )
     actions = 0.4 * np.sin(0.07 * np.arange(n)) + 0.2 * (np.arange(n) > 60)
     got = {name: [] for name in SIGNALS_COMPARED}
     for a in actions:
@@ -63,11 +68,14 @@ def test_open_loop_matches_forced_response() -> None:
             got[name].append(info[name])
     delta_seq = env.delta_max * actions.astype(np.float32).astype(float)
     ref = _reference(
-        v, bw,
+        v,
+        bw,
         lambda k: 0.9 if k < k_mu else 0.55,
         lambda k: 0.0 if k < k_rho else (rho if k < 180 else -rho),
-        delta_seq, dt, [0, 0, 0, 0.05, 0, 0, 0],
-    )  # fmt: skip
+        delta_seq,
+        dt,
+        [0, 0, 0, 0.05, 0, 0, 0],
+    )
     for name in SIGNALS_COMPARED:
         g = np.array(got[name])
         scale = np.abs(ref[name]).max()
@@ -152,22 +160,60 @@ def test_registration_and_attributes() -> None:
 
 
 BAD_FIELDS = [
-    ("dt", 0.0), ("dt", 0.5), ("episode_steps", 0), ("episode_steps", 2.5),
-    ("v_range", (0.5, 10)), ("v_range", (30, 20)), ("v_range", 5), ("v_grid", -1),
-    ("accel_prob", 1.5), ("accel_range", (-1, 2)), ("accel_duration", 0), ("v_bounds", (0, 50)),
-    ("v_ramp_grid", 0), ("mu_range", (0, 1)), ("mu_range", (0.5, 1.2)), ("mu_grid", 0.7),
-    ("mu_steps", (0, 21)), ("mu_steps", (2, 1)), ("mu_step_with_curve", "yes"),
-    ("bandwidth_hz_range", (0.5, 10)), ("bandwidth_grid_hz", -0.1), ("roads", ("bumpy",)),
-    ("roads", ()), ("curve_steps", (-1, 2)), ("curve_scale", 0), ("curve_scale", 3),
-    ("event_time_range", (1, 100)), ("dy0_max", 0.6), ("d_s", 50), ("d_t", -1),
-    ("delta_max", 0), ("delta_max", 1.0), ("delta_rate_max", 0), ("observe", ("dy_X",)),
-    ("observe", ()), ("observe", ("dy_S", "dy_S")), ("history", -1), ("command_history", 51),
-    ("noise_dy_S", -0.1), ("noise_dy_T", 2), ("noise_r", math.nan), ("noise_v", 11),
-    ("noise_rho_ref", 1), ("lane_margin", 0), ("d_lane", 10.5), ("d_lane", -11),
-    ("reward_w_dy", -1), ("reward_w_acc", 101),
-    ("reward_w_jerk", math.inf), ("reward_w_rate", -0.5), ("name", ""), ("dy_limit_m", 0),
+    ("dt", 0.0),
+    ("dt", 0.5),
+    ("episode_steps", 0),
+    ("episode_steps", 2.5),
+    ("v_range", (0.5, 10)),
+    ("v_range", (30, 20)),
+    ("v_range", 5),
+    ("v_grid", -1),
+    ("accel_prob", 1.5),
+    ("accel_range", (-1, 2)),
+    ("accel_duration", 0),
+    ("v_bounds", (0, 50)),
+    ("v_ramp_grid", 0),
+    ("mu_range", (0, 1)),
+    ("mu_range", (0.5, 1.2)),
+    ("mu_grid", 0.7),
+    ("mu_steps", (0, 21)),
+    ("mu_steps", (2, 1)),
+    ("mu_step_with_curve", "yes"),
+    ("bandwidth_hz_range", (0.5, 10)),
+    ("bandwidth_grid_hz", -0.1),
+    ("roads", ("bumpy",)),
+    ("roads", ()),
+    ("curve_steps", (-1, 2)),
+    ("curve_scale", 0),
+    ("curve_scale", 3),
+    ("event_time_range", (1, 100)),
+    ("dy0_max", 0.6),
+    ("d_s", 50),
+    ("d_t", -1),
+    ("delta_max", 0),
+    ("delta_max", 1.0),
+    ("delta_rate_max", 0),
+    ("observe", ("dy_X",)),
+    ("observe", ()),
+    ("observe", ("dy_S", "dy_S")),
+    ("history", -1),
+    ("command_history", 51),
+    ("noise_dy_S", -0.1),
+    ("noise_dy_T", 2),
+    ("noise_r", math.nan),
+    ("noise_v", 11),
+    ("noise_rho_ref", 1),
+    ("lane_margin", 0),
+    ("d_lane", 10.5),
+    ("d_lane", -11),
+    ("reward_w_dy", -1),
+    ("reward_w_acc", 101),
+    ("reward_w_jerk", math.inf),
+    ("reward_w_rate", -0.5),
+    ("name", ""),
+    ("dy_limit_m", 0),
     ("dy_limit_m", 5.5),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize(("field", "value"), BAD_FIELDS)
@@ -257,8 +303,9 @@ def test_noise_statistics() -> None:
     # the 4096 levels: Gaussian quantiles at the midpoints, each for 16 consecutive indices
     level = scipy.stats.norm.ppf((np.arange(65536) // 16 + 0.5) / 4096)
     np.testing.assert_allclose(NOISE_TABLE, level / np.sqrt(np.mean(level**2)), rtol=1e-12)
-    env = LaneKeepEnv("nominal", noise_dy_S=0.02, noise_r=0.0, episode_steps=4000,
-                      event_time_range=(1, 2))  # fmt: skip
+    env = LaneKeepEnv(
+        "nominal", noise_dy_S=0.02, noise_r=0.0, episode_steps=4000, event_time_range=(1, 2)
+    )
     _, info = env.reset(seed=0)
     err_y, err_r = [], []
     for _ in range(3000):

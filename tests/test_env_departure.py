@@ -15,8 +15,9 @@ from lanekeep_env.road import rho_max
 from lanekeep_env.vector_env import LaneKeepVectorEnv
 
 V = 30.0
-OPTIONS = dict(v0=V, mu0=1.0, bandwidth_hz=8.0, dy0=0.0, accel=0.0,
-               rho_events=[(10, rho_max(V))], mu_events=[])  # fmt: skip
+OPTIONS = dict(
+    v0=V, mu0=1.0, bandwidth_hz=8.0, dy0=0.0, accel=0.0, rho_events=[(10, rho_max(V))], mu_events=[]
+)
 
 
 def _drift(d_s: float, d_lane: float | None, steps: int = 300) -> list[tuple]:
@@ -56,10 +57,15 @@ def test_long_look_ahead_sensor_leaving_the_lane_does_not_terminate() -> None:
     ay_prev, d_prev = 0.0, 0.0
     for info, r, _ in traj:
         expected = step_reward(
-            info["dy_S"], info["ay_S"] - info["v"] ** 2 * info["rho_ref"],
-            (info["ay_S"] - ay_prev) / sc.dt, (info["delta"] - d_prev) / sc.dt,
-            sc.reward_w_dy, sc.reward_w_acc, sc.reward_w_jerk, sc.reward_w_rate,
-        )  # fmt: skip
+            info["dy_S"],
+            info["ay_S"] - info["v"] ** 2 * info["rho_ref"],
+            (info["ay_S"] - ay_prev) / sc.dt,
+            (info["delta"] - d_prev) / sc.dt,
+            sc.reward_w_dy,
+            sc.reward_w_acc,
+            sc.reward_w_jerk,
+            sc.reward_w_rate,
+        )
         assert r == pytest.approx(expected, rel=1e-12)
         ay_prev, d_prev = info["ay_S"], info["delta"]
     assert traj[k_s][1] < traj[0][1]  # dy_S beyond the margin costs reward

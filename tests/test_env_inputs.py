@@ -59,9 +59,18 @@ def test_options_at_the_ends_of_their_ranges_give_finite_observations_in_the_spa
 
 @pytest.mark.parametrize(
     "action",
-    [np.zeros(2), np.zeros((1, 1)), np.zeros(()), np.array([1j]), np.array(["0.1"]),
-     np.array([None], dtype=object), "0.1", [0.1, 0.2], np.array([True])],
-)  # fmt: skip
+    [
+        np.zeros(2),
+        np.zeros((1, 1)),
+        np.zeros(()),
+        np.array([1j]),
+        np.array(["0.1"]),
+        np.array([None], dtype=object),
+        "0.1",
+        [0.1, 0.2],
+        np.array([True]),
+    ],
+)
 def test_single_env_refuses_wrong_shapes_and_non_real_actions(action):
     env = gym.make("lanekeep/LaneKeep-v0").unwrapped  # the env itself, not the checker
     env.reset(seed=0)
@@ -69,8 +78,9 @@ def test_single_env_refuses_wrong_shapes_and_non_real_actions(action):
         env.step(action)
 
 
-@pytest.mark.parametrize("action", [np.zeros(8), np.zeros((4, 2)), np.zeros((2, 2)),
-                                    np.zeros((4, 1, 1)), np.full(4, 1j)])  # fmt: skip
+@pytest.mark.parametrize(
+    "action", [np.zeros(8), np.zeros((4, 2)), np.zeros((2, 2)), np.zeros((4, 1, 1)), np.full(4, 1j)]
+)
 def test_vector_env_refuses_a_batch_of_the_wrong_shape(action):
     venv = LaneKeepVectorEnv(4)
     venv.reset(seed=0)

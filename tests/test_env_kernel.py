@@ -183,8 +183,11 @@ def test_widened_event_columns_keep_every_episode() -> None:
     b.reset(np.arange(3, dtype=np.int64))
     before = [b.episode(i) for i in range(3)]
     wr, wm = int(b.ci[K_WR]), int(b.ci[K_WM])
-    many = dataclasses.replace(before[1], rho_events=tuple((5 + j, 1e-3) for j in range(wr + 2)),
-                               mu_events=tuple((7 + j, 0.6) for j in range(wm + 1)))  # fmt: skip
+    many = dataclasses.replace(
+        before[1],
+        rho_events=tuple((5 + j, 1e-3) for j in range(wr + 2)),
+        mu_events=tuple((7 + j, 0.6) for j in range(wm + 1)),
+    )
     b.set_episode(1, many)
     assert int(b.ci[K_WR]) == wr + 3 and int(b.ci[K_WM]) == wm + 2
     assert [b.episode(i) for i in range(3)] == [before[0], many, before[2]]

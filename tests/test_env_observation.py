@@ -10,8 +10,10 @@ from lanekeep_env.observation import ObservationBuilder
 from lanekeep_env.signals import signal
 
 
-@pytest.mark.parametrize(("signals", "H", "Hu"), [(("dy_S",), 0, 0), (("dy_S", "r", "v"), 3, 2),
-                                                 (("dy_S", "dy_T", "rho_ref"), 1, 5)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("signals", "H", "Hu"),
+    [(("dy_S",), 0, 0), (("dy_S", "r", "v"), 3, 2), (("dy_S", "dy_T", "rho_ref"), 1, 5)],
+)
 def test_linear_map_reproduces_the_builder(signals, H, Hu) -> None:
     rng = np.random.default_rng(4)
     n = 40
@@ -55,9 +57,15 @@ def test_builder_rejects_bad_input() -> None:
 
 
 @pytest.mark.parametrize("n", [5, 41])  # env by env; vectorized (a chunk of 32 and one of 9)
-@pytest.mark.parametrize(("observe", "H", "Hu"), [(("dy_S",), 0, 0), (("dy_S", "r"), 0, 1),
-                                                  (("dy_S", "dy_T", "r", "v", "rho_ref"), 3, 4),
-                                                  (("dy_S", "r", "rho_ref"), 12, 9)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("observe", "H", "Hu"),
+    [
+        (("dy_S",), 0, 0),
+        (("dy_S", "r"), 0, 1),
+        (("dy_S", "dy_T", "r", "v", "rho_ref"), 3, 4),
+        (("dy_S", "r", "rho_ref"), 12, 9),
+    ],
+)
 def test_vector_env_observations_are_the_batched_builder(n, observe, H, Hu) -> None:
     """The kernel's observations (each env's last one shifted by a lag in its ring row) are
     the builder's batched form fed with the env's measurements and commands, through
@@ -66,8 +74,7 @@ def test_vector_env_observations_are_the_batched_builder(n, observe, H, Hu) -> N
 
     venv = LaneKeepVectorEnv(n, "train", observe=observe, history=H, command_history=Hu)
     obs, info = venv.reset(seed=3)
-    b = ObservationBuilder(observe, H, Hu, delta_max=venv.scenario.delta_max, dt=0.02,
-                           n=n)  # fmt: skip
+    b = ObservationBuilder(observe, H, Hu, delta_max=venv.scenario.delta_max, dt=0.02, n=n)
 
     def measured(info):
         return np.stack([info["measured"][s] for s in observe], axis=1)

@@ -20,8 +20,9 @@ from lanekeep_env.sensors import NOISE_TABLE, block_rows
 from lanekeep_env.signals import Signal, add_signal, measured, noise_std, signal
 from lanekeep_env.vector_env import LaneKeepVectorEnv
 
-ACCEL = Signal("ay_S", "m/s^2", "lateral accelerometer at S [m/s^2]", 0.05, 0.0, 2.0,
-               "ay_S", "feedback")  # fmt: skip
+ACCEL = Signal(
+    "ay_S", "m/s^2", "lateral accelerometer at S [m/s^2]", 0.05, 0.0, 2.0, "ay_S", "feedback"
+)
 OBSERVE = ("dy_S", "r", "v", "rho_ref", "ay_S")
 BASE = ("dy_S", "dy_T", "r", "v", "rho_ref")
 
@@ -30,7 +31,12 @@ def test_the_table_is_the_five_signals() -> None:
     assert measured() == BASE
     assert tuple(SIGNALS) == BASE
     assert [signal(s).role for s in BASE] == [
-        "feedback", "feedback", "feedback", "scheduling", "feedforward"]  # fmt: skip
+        "feedback",
+        "feedback",
+        "feedback",
+        "scheduling",
+        "feedforward",
+    ]
     with pytest.raises(ValueError, match="dy_X"):
         signal("dy_X")
     with pytest.raises(ValueError, match="scale of s"):
@@ -104,8 +110,10 @@ def test_ten_signals_are_drawn_as_the_reference_draws_them() -> None:
     noise blocks, and a batch of 70 (a chunk of 64 in vectorized loops, one of 6) measures
     as 70 single envs, through autoresets."""
     sources = ("dy_S", "dy_T", "r", "ay_S", "dy_CG")
-    extra = [Signal(f"x{k}", "m", f"extra sensor {k}", 0.01 * (k + 1), 0.0, 1.0, src,
-                    "feedback") for k, src in enumerate(sources)]  # fmt: skip
+    extra = [
+        Signal(f"x{k}", "m", f"extra sensor {k}", 0.01 * (k + 1), 0.0, 1.0, src, "feedback")
+        for k, src in enumerate(sources)
+    ]
     kw = dict(episode_steps=60, event_time_range=(0.2, 1.0))
     with ExitStack() as stack:
         for sig in extra:
@@ -156,10 +164,20 @@ def test_a_policy_trains_on_an_added_sensor() -> None:
     with add_signal(ACCEL):
         env = LaneKeepEnv("nominal", observe=OBSERVE, history=1, command_history=1)
         assert env.observation_space.shape == (len(OBSERVE) * 2 + 1,)
-        model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0,
-                    device="cpu", policy_kwargs=dict(net_arch=[8]))  # fmt: skip
+        model = PPO(
+            "MlpPolicy",
+            env,
+            n_steps=32,
+            batch_size=32,
+            n_epochs=1,
+            seed=0,
+            device="cpu",
+            policy_kwargs=dict(net_arch=[8]),
+        )
         before = [p.detach().clone() for p in model.policy.parameters()]
         model.learn(total_timesteps=32)
         after = list(model.policy.parameters())
-        assert any(not np.array_equal(a.detach().numpy(), b.numpy())
-                   for a, b in zip(after, before, strict=True))  # fmt: skip
+        assert any(
+            not np.array_equal(a.detach().numpy(), b.numpy())
+            for a, b in zip(after, before, strict=True)
+        )

@@ -22,8 +22,13 @@ def test_vector_equals_single_envs_step_for_step(scenario: str, n: int) -> None:
 
     70 envs: a full chunk of the kernel (64 envs, its vectorized loops) and a part chunk
     (6 envs, the env-by-env copies)."""
-    venv = gym.make_vec("lanekeep/LaneKeep-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                        scenario=scenario, **SHORT)  # fmt: skip
+    venv = gym.make_vec(
+        "lanekeep/LaneKeep-v0",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        scenario=scenario,
+        **SHORT,
+    )
     assert isinstance(venv, LaneKeepVectorEnv)
     assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     singles = [LaneKeepEnv(scenario, **SHORT) for _ in range(n)]
@@ -149,8 +154,15 @@ def test_sb3_adapter_resets_in_the_same_step() -> None:
                 assert "episode" not in infos[i]
             np.testing.assert_array_equal(obs[i], o)
     assert n_done >= n and n_term >= 1  # the peak of a departure is its last step's
-    model = PPO("MlpPolicy", SB3VecEnv(4, "train", seed=0, **SHORT), n_steps=16, batch_size=32,
-                n_epochs=1, seed=0, device="cpu")  # fmt: skip
+    model = PPO(
+        "MlpPolicy",
+        SB3VecEnv(4, "train", seed=0, **SHORT),
+        n_steps=16,
+        batch_size=32,
+        n_epochs=1,
+        seed=0,
+        device="cpu",
+    )
     model.learn(512)
     assert model.ep_info_buffer and all(ep["l"] <= 120 for ep in model.ep_info_buffer)
 
@@ -158,9 +170,13 @@ def test_sb3_adapter_resets_in_the_same_step() -> None:
 def test_batched_reset_with_options_equals_single_envs() -> None:
     """Batched episode tables: options, mu/rho events, a ramp from step 0, table growth."""
     n = 4
-    opts = dict(rho_events=((3, 0.002), (5, -0.001), (9, 0.0), (12, 0.001)),
-                mu_events=((10, 0.6), (10, 0.7), (13, 0.9)), accel=-4.0, accel_start=0,
-                accel_end=6)  # fmt: skip
+    opts = dict(
+        rho_events=((3, 0.002), (5, -0.001), (9, 0.0), (12, 0.001)),
+        mu_events=((10, 0.6), (10, 0.7), (13, 0.9)),
+        accel=-4.0,
+        accel_start=0,
+        accel_end=6,
+    )
     venv = LaneKeepVectorEnv(n, "train", **SHORT)
     singles = [LaneKeepEnv("train", **SHORT) for _ in range(n)]
     obs_v, info_v = venv.reset(seed=11, options=opts)

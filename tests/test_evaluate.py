@@ -115,9 +115,19 @@ def _synthetic(dt: float = 0.02, n: int = 1000) -> tuple[Trajectory, dict[str, f
     slope = 0.01  # delta ramps at 0.01 rad/s for the first half, then holds
     delta = np.minimum(t, t[n // 2]) * slope
     zeros = np.zeros_like(t)
-    sig = dict(t=t, dy_S=dy, dy_T=zeros, dy_CG=-2 * dy, ay_S=ay, delta=delta,
-               delta_cmd=delta.copy(), delta_f=zeros, mu=zeros + 1, rho_ref=zeros,
-               v=zeros + 20)  # fmt: skip
+    sig = dict(
+        t=t,
+        dy_S=dy,
+        dy_T=zeros,
+        dy_CG=-2 * dy,
+        ay_S=ay,
+        delta=delta,
+        delta_cmd=delta.copy(),
+        delta_f=zeros,
+        mu=zeros + 1,
+        rho_ref=zeros,
+        v=zeros + 20,
+    )
     sig["delta_cmd"][10] += 1e-3  # one rate-limited step
     cmd = delta[:-1].copy()
     cmd[[3, 5]] = [0.2, -0.16]  # two saturated commands (delta_max 0.15)
@@ -165,10 +175,22 @@ def test_metrics_against_independent_computation():
 def _trace(ay: np.ndarray, dt: float) -> Trajectory:
     n = len(ay) - 1
     z = np.zeros_like(ay)
-    sig = dict(t=np.arange(n + 1) * dt, dy_S=z, dy_T=z, dy_CG=z, ay_S=ay, delta=z,
-               delta_cmd=z, delta_f=z, mu=z + 1, rho_ref=z, v=z + 20)  # fmt: skip
-    return Trajectory(sig, np.zeros(n), np.zeros((n + 1, 5)), None, False, dt, 0.15,
-                      SensorGeometry())  # fmt: skip
+    sig = dict(
+        t=np.arange(n + 1) * dt,
+        dy_S=z,
+        dy_T=z,
+        dy_CG=z,
+        ay_S=ay,
+        delta=z,
+        delta_cmd=z,
+        delta_f=z,
+        mu=z + 1,
+        rho_ref=z,
+        v=z + 20,
+    )
+    return Trajectory(
+        sig, np.zeros(n), np.zeros((n + 1, 5)), None, False, dt, 0.15, SensorGeometry()
+    )
 
 
 def test_iso_comfort_metrics_of_a_ramp_and_a_sine():
@@ -220,9 +242,13 @@ def _lti_reference(controller, traj: Trajectory, mu: float):
     Kd = controller.discrete(v, dt)
     Kd = ct.ss(Kd.A, Kd.B, Kd.C, Kd.D, dt, inputs=Kd.input_labels, outputs=["delta"], name="K")
     cl = ct.interconnect(
-        [Pd, Kd], inplist=["rho_ref"], inputs=["rho_ref"],
-        outlist=["dy_S", "ay_S", "delta"], outputs=["dy_S", "ay_S", "delta"], check_unused=False,
-    )  # fmt: skip
+        [Pd, Kd],
+        inplist=["rho_ref"],
+        inputs=["rho_ref"],
+        outlist=["dy_S", "ay_S", "delta"],
+        outputs=["dy_S", "ay_S", "delta"],
+        check_unused=False,
+    )
     n = len(traj.signals["t"])
     rho = np.zeros(n)
     for k, value in ep.rho_events:
@@ -240,9 +266,17 @@ def test_env_rollout_equals_lti_closed_loop(which):
         c = get_controller("lqg")
     geom = controller_geometry(c)
     sc = get_scenario(
-        "nominal", v_range=(25.0, 25.0), delta_max=0.6, delta_rate_max=math.inf,
-        lane_margin=5.0, noise_dy_S=0, noise_dy_T=0, noise_r=0, noise_v=0, noise_rho_ref=0,
-    )  # fmt: skip
+        "nominal",
+        v_range=(25.0, 25.0),
+        delta_max=0.6,
+        delta_rate_max=math.inf,
+        lane_margin=5.0,
+        noise_dy_S=0,
+        noise_dy_T=0,
+        noise_r=0,
+        noise_v=0,
+        noise_rho_ref=0,
+    )
     traj = rollout(c, make_env(sc, geom), seed=11)
     assert not traj.terminated and np.all(traj.noise == 0.0)
     assert np.max(np.abs(traj.command)) < 0.5 * sc.delta_max  # limits inactive

@@ -18,8 +18,19 @@ FAST = ["case1", "lqg"]  # registered designs without gain-schedule tuning at st
 
 def test_cli_end_to_end_table_report_and_json(tmp_path: Path):
     out = tmp_path / "ev"
-    cmd = [sys.executable, "-m", "studies.cli", "evaluate", *FAST, "--episodes", "3",
-           "--seed", "4", "--out", str(out)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "studies.cli",
+        "evaluate",
+        *FAST,
+        "--episodes",
+        "3",
+        "--seed",
+        "4",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=Path.cwd())
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
@@ -90,8 +101,9 @@ def test_report_failure_leaves_nothing(tmp_path, monkeypatch):
     from studies.resolve import resolve_controller
 
     ctrls = [resolve_controller("lqg")]
-    result = evaluate(ctrls, "nominal", 1, 0, progress=False, episode_steps=250,
-                      event_time_range=(0.5, 4.0))  # fmt: skip
+    result = evaluate(
+        ctrls, "nominal", 1, 0, progress=False, episode_steps=250, event_time_range=(0.5, 4.0)
+    )
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
@@ -108,8 +120,16 @@ def test_report_failure_leaves_nothing(tmp_path, monkeypatch):
 def test_registered_classical_designs_run():
     from classical.designs import DESIGN_NAMES
 
-    r = evaluate(list(DESIGN_NAMES), "nominal", 1, 0, progress=False, episode_steps=300,
-                 event_time_range=(0.5, 4.0), lane_margin=5.0)  # fmt: skip
+    r = evaluate(
+        list(DESIGN_NAMES),
+        "nominal",
+        1,
+        0,
+        progress=False,
+        episode_steps=300,
+        event_time_range=(0.5, 4.0),
+        lane_margin=5.0,
+    )
     assert r.controllers == list(DESIGN_NAMES)
     for name in DESIGN_NAMES:
         m = r.per_episode[name][0]
@@ -120,21 +140,57 @@ def test_registered_classical_designs_run():
 @pytest.mark.slow
 def test_learned_run_directory_evaluates(tmp_path: Path):
     run = tmp_path / "run"
-    train = ["train", "--algo", "ppo", "--scenario", "nominal", "--preset", "small",
-             "--steps", "1024", "--seed", "1", "--n-envs", "1", "--eval-freq", "512",
-             "--eval-episodes", "1", "--no-progress", "--env-kwargs", "episode_steps:200",
-             "event_time_range:[0.5, 3.0]", "--out", str(run)]  # fmt: skip
+    train = [
+        "train",
+        "--algo",
+        "ppo",
+        "--scenario",
+        "nominal",
+        "--preset",
+        "small",
+        "--steps",
+        "1024",
+        "--seed",
+        "1",
+        "--n-envs",
+        "1",
+        "--eval-freq",
+        "512",
+        "--eval-episodes",
+        "1",
+        "--no-progress",
+        "--env-kwargs",
+        "episode_steps:200",
+        "event_time_range:[0.5, 3.0]",
+        "--out",
+        str(run),
+    ]
     assert main(train) == 0
-    r = evaluate([str(run), "lqg"], "nominal", 2, 0, progress=False, episode_steps=200,
-                 event_time_range=(0.5, 3.0))  # fmt: skip
+    r = evaluate(
+        [str(run), "lqg"],
+        "nominal",
+        2,
+        0,
+        progress=False,
+        episode_steps=200,
+        event_time_range=(0.5, 3.0),
+    )
     assert r.controllers == [str(run), "lqg"]
     assert r.per_episode[str(run)][0].steps > 0
 
 
 def test_cli_env_kwargs_fix_the_speed(capsys):
     """--env-kwargs as for `lanekeep train`: v_range:[40,40] evaluates at one speed."""
-    argv = ["evaluate", "lqg", "--episodes", "2", "--json", "--no-progress",
-            "--env-kwargs", "v_range:[40,40]"]  # fmt: skip
+    argv = [
+        "evaluate",
+        "lqg",
+        "--episodes",
+        "2",
+        "--json",
+        "--no-progress",
+        "--env-kwargs",
+        "v_range:[40,40]",
+    ]
     assert main(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["scenario"]["v_range"] == [40.0, 40.0]

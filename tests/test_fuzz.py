@@ -25,9 +25,11 @@ FLOATS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.sampled_from([0.0, -0.0, 1e-300, -1e-300, 1e-155, 1e300, -1e300, 0.5, 40.0, 1e4]),
 )
-FUZZ = settings(max_examples=60, deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])  # fmt: skip
+FUZZ = settings(
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @pytest.fixture(scope="module")
@@ -59,13 +61,17 @@ def test_reset_options_any_float(env, name: str, value: float) -> None:
 
 
 @FUZZ
-@given(key=st.sampled_from(["rho_events", "mu_events"]), step=st.one_of(st.integers(-3, 10**9),
-       FLOATS), value=FLOATS)  # fmt: skip
+@given(
+    key=st.sampled_from(["rho_events", "mu_events"]),
+    step=st.one_of(st.integers(-3, 10**9), FLOATS),
+    value=FLOATS,
+)
 def test_reset_option_events(env, key: str, step, value: float) -> None:
     lo, hi = OPTION_RANGES["rho"] if key == "rho_events" else MU_RANGE
     ok_value = math.isfinite(value) and lo <= value <= hi
-    ok_step = (isinstance(step, int) or (math.isfinite(step) and float(step).is_integer())) \
-        and 1 <= step <= MAX_EPISODE_STEPS
+    ok_step = (
+        isinstance(step, int) or (math.isfinite(step) and float(step).is_integer())
+    ) and 1 <= step <= MAX_EPISODE_STEPS
     try:
         obs, _ = env.reset(seed=2, options={key: [(step, value)]})
     except ValueError as exc:
@@ -89,10 +95,13 @@ def test_reset_option_mu0(env, mu: float) -> None:
 
 
 ACTIONS = st.one_of(
-    hnp.arrays(dtype=st.sampled_from([np.float16, np.float32, np.float64, np.int32, np.uint8,
-                                      np.bool_, np.complex128]),
-               shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=3),
-               elements=None),
+    hnp.arrays(
+        dtype=st.sampled_from(
+            [np.float16, np.float32, np.float64, np.int32, np.uint8, np.bool_, np.complex128]
+        ),
+        shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=3),
+        elements=None,
+    ),
     FLOATS,
     st.lists(FLOATS, max_size=3),
     st.text(max_size=3),
@@ -102,8 +111,12 @@ ACTIONS = st.one_of(
 
 def _valid_single(action) -> bool:
     arr = np.asarray(action) if not isinstance(action, str | type(None)) else None
-    return (arr is not None and arr.dtype.kind in "fiu" and arr.shape == (1,)
-            and bool(np.isfinite(arr.astype(np.float64)).all()))  # fmt: skip
+    return (
+        arr is not None
+        and arr.dtype.kind in "fiu"
+        and arr.shape == (1,)
+        and bool(np.isfinite(arr.astype(np.float64)).all())
+    )
 
 
 @FUZZ
@@ -127,15 +140,20 @@ def venv():
 
 
 @FUZZ
-@given(action=hnp.arrays(dtype=st.sampled_from([np.float32, np.float64, np.int64,
-                                                np.complex64, np.bool_]),
-                         shape=st.sampled_from([(4, 1), (4,), (8,), (4, 2), (1, 4), (2, 2),
-                                                (4, 1, 1), ()]),
-                         elements=None))  # fmt: skip
+@given(
+    action=hnp.arrays(
+        dtype=st.sampled_from([np.float32, np.float64, np.int64, np.complex64, np.bool_]),
+        shape=st.sampled_from([(4, 1), (4,), (8,), (4, 2), (1, 4), (2, 2), (4, 1, 1), ()]),
+        elements=None,
+    )
+)
 def test_vector_env_step_any_action(venv, action) -> None:
     venv.reset(seed=4)
-    ok = (action.dtype.kind in "fiu" and action.shape in ((4, 1), (4,))
-          and bool(np.isfinite(action.astype(np.float64)).all()))  # fmt: skip
+    ok = (
+        action.dtype.kind in "fiu"
+        and action.shape in ((4, 1), (4,))
+        and bool(np.isfinite(action.astype(np.float64)).all())
+    )
     try:
         obs, rewards, *_ = venv.step(action)
     except ValueError as exc:
@@ -157,8 +175,11 @@ def _text(x: float) -> str:
     return repr(x) if not isinstance(x, str) else x
 
 
-NUMBER_TEXT = st.one_of(FLOATS.map(_text), st.text(max_size=6),
-                        st.sampled_from(["", ",", "1,,2", "nan", "-inf", "1e999", "0x10"]))
+NUMBER_TEXT = st.one_of(
+    FLOATS.map(_text),
+    st.text(max_size=6),
+    st.sampled_from(["", ",", "1,,2", "nan", "-inf", "1e999", "0x10"]),
+)
 
 
 @FUZZ
@@ -171,22 +192,34 @@ def test_plant_cli_any_number(capsys, v: str, mu: str, d_s: str) -> None:
         assert any(k in err for k in ("--v", "--mu", "--d-s", "v (speed)", "mu (road", "d_s"))
 
 
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(v=NUMBER_TEXT, mu=NUMBER_TEXT, hz=NUMBER_TEXT)
 def test_audit_cli_any_grid(capsys, v: str, mu: str, hz: str) -> None:
-    code, err = _cli(capsys, ["audit", "lqg", "--v", v, "--mu", mu, "--actuator-hz", hz,
-                              "--json"])  # fmt: skip
+    code, err = _cli(capsys, ["audit", "lqg", "--v", v, "--mu", mu, "--actuator-hz", hz, "--json"])
     assert code in (0, 2), err
     if code == 2:
         assert "error:" in err and "Traceback" not in err
 
 
 @FUZZ
-@given(key=st.sampled_from(["v_range", "mu_range", "dy0_max", "d_s", "history", "episode_steps",
-                            "noise_dy", "colour", "observe"]),
-       value=st.one_of(FLOATS.map(_text), st.text(max_size=8),
-                       st.lists(FLOATS, max_size=3).map(str)))  # fmt: skip
+@given(
+    key=st.sampled_from(
+        [
+            "v_range",
+            "mu_range",
+            "dy0_max",
+            "d_s",
+            "history",
+            "episode_steps",
+            "noise_dy",
+            "colour",
+            "observe",
+        ]
+    ),
+    value=st.one_of(FLOATS.map(_text), st.text(max_size=8), st.lists(FLOATS, max_size=3).map(str)),
+)
 def test_env_kwargs_parser_any_value(key: str, value: str) -> None:
     from agents.config import parse_overrides, resolve_config
     from agents.run_dir import make_env

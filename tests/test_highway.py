@@ -41,8 +41,9 @@ def _jacobian(veh: TableOneVehicle, eps: float = 1e-7) -> tuple[np.ndarray, np.n
         out = veh.derivative_func(None, veh.state)
         return out[4:, 0]
 
-    A = np.column_stack([(f(eps, 0, 0) - f(-eps, 0, 0)) / (2 * eps),
-                         (f(0, eps, 0) - f(0, -eps, 0)) / (2 * eps)])  # fmt: skip
+    A = np.column_stack(
+        [(f(eps, 0, 0) - f(-eps, 0, 0)) / (2 * eps), (f(0, eps, 0) - f(0, -eps, 0)) / (2 * eps)]
+    )
     B = (f(0, 0, eps) - f(0, 0, -eps)) / (2 * eps)
     return A, B
 
@@ -92,16 +93,21 @@ def test_small_steering_step_reproduces_the_linear_model(v: float, mu: float) ->
 
 
 def test_euler_error_is_first_order_and_small_at_the_default() -> None:
-    e = integration_error((DEFAULT_SIM_HZ / 2, DEFAULT_SIM_HZ), reference_hz=16 * DEFAULT_SIM_HZ,
-                          points=((10.0, 1.0),), duration=1.0)  # fmt: skip
+    e = integration_error(
+        (DEFAULT_SIM_HZ / 2, DEFAULT_SIM_HZ),
+        reference_hz=16 * DEFAULT_SIM_HZ,
+        points=((10.0, 1.0),),
+        duration=1.0,
+    )
     # explicit Euler: the global error halves with the step (to within the reference's own)
     assert 1.8 <= e.worst(0) / e.worst(1) <= 2.2
     assert e.worst(1) < 0.005
 
 
 def test_sensors_on_a_straight_road_match_the_linear_definitions() -> None:
-    env = LaneKeepHighwayEnv("nominal", noise_dy_S=0.0, noise_dy_T=0.0, roads=("straight",),
-                             delta_rate_max=math.inf)  # fmt: skip
+    env = LaneKeepHighwayEnv(
+        "nominal", noise_dy_S=0.0, noise_dy_T=0.0, roads=("straight",), delta_rate_max=math.inf
+    )
     sc = env.scenario
     _, info = env.reset(seed=3, options={"dy0": 0.1, "v0": 20.0})
     assert info["dy_S"] == pytest.approx(0.1, abs=1e-12)
@@ -163,8 +169,11 @@ def test_bad_options_and_unsupported_scenarios_are_named() -> None:
     with pytest.raises(ValueError, match="d_s"):
         LaneKeepHighwayEnv("nominal", d_s=30.0)
     for hz in (75.0, 0.0, -50.0, math.inf, math.nan, 1e9, 100_050.0):  # 1e9 Hz: no hang
-        with pytest.raises(ValueError, match=r"sim_hz must be a multiple of 1/dt = 50 Hz in "
-                                             r"\[50, 100000\] Hz"):  # fmt: skip
+        with pytest.raises(
+            ValueError,
+            match=r"sim_hz must be a multiple of 1/dt = 50 Hz in "
+            r"\[50, 100000\] Hz",
+        ):
             LaneKeepHighwayEnv("nominal", sim_hz=hz)
     assert LaneKeepHighwayEnv("nominal", sim_hz=100_000.0).substeps == 2000  # the top end
     with pytest.raises(ValueError, match="action"):
@@ -180,7 +189,9 @@ def test_checkers_pass_without_warnings(name: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = gym.make(HIGHWAY_ENV_ID, scenario=name)
-        assert env.observation_space == gym.make("lanekeep/LaneKeep-v0",
-                                                 scenario=name).observation_space  # fmt: skip
+        assert (
+            env.observation_space
+            == gym.make("lanekeep/LaneKeep-v0", scenario=name).observation_space
+        )
         check_env(env.unwrapped)
         sb3_check_env(LaneKeepHighwayEnv(name))

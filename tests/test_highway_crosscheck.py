@@ -23,9 +23,10 @@ def learned_run(tmp_path_factory) -> Path:
     """A run directory of a PPO policy with known weights (a PD law on dy_S with curvature
     feedforward), as the README's learned runs are loaded."""
     pol = reference_policy(
-        {"dy_S[k]": -0.5078125, "dy_S[k-1]": 0.5, "rho_ref[k]": 0.09375}, saturation=0.05,
+        {"dy_S[k]": -0.5078125, "dy_S[k-1]": 0.5, "rho_ref[k]": 0.09375},
+        saturation=0.05,
         env={"observe": ["dy_S", "v", "rho_ref"], "history": 1, "command_history": 1},
-    )  # fmt: skip
+    )
     return save_run(pol, tmp_path_factory.mktemp("runs") / "pd")
 
 
@@ -51,16 +52,31 @@ def test_lqg_and_a_learned_run_complete_20_nominal_episodes(learned_run: Path) -
 
 def test_cli_writes_the_report(tmp_path: Path, capsys) -> None:
     out = tmp_path / "cc"
-    rc = main(["crosscheck", "lqg", "--episodes", "2", "--env-kwargs", "episode_steps:150",
-               "event_time_range:[1,2]",
-               "--no-progress", "--out", str(out)])  # fmt: skip
+    rc = main(
+        [
+            "crosscheck",
+            "lqg",
+            "--episodes",
+            "2",
+            "--env-kwargs",
+            "episode_steps:150",
+            "event_time_range:[1,2]",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        "crosscheck.json", "crosscheck_worst_0.png", "report.md"]  # fmt: skip
+        "crosscheck.json",
+        "crosscheck_worst_0.png",
+        "report.md",
+    ]
     data = json.loads((out / "crosscheck.json").read_text())
     lin = data["per_episode"]["lqg"]["linear"]
     assert data["summary"]["lqg"]["peak_dy_m"]["linear"] == pytest.approx(
-        sum(m["peak_dy_m"] for m in lin) / 2)  # fmt: skip
+        sum(m["peak_dy_m"] for m in lin) / 2
+    )
     assert "| lqg | lane departures |" in (out / "report.md").read_text()
     assert "highway-env" in capsys.readouterr().out
 
@@ -91,8 +107,9 @@ def test_limit_is_the_log_interpolated_crossing() -> None:
 
 
 def test_sweep_small_amplitudes_hold_and_the_limit_is_consistent() -> None:
-    sw = linearity_sweep("lqg", speeds=(40.0,), curve_scales=(1.0,), steer_deg=(0.1, 30.0),
-                         duration=2.0)  # fmt: skip
+    sw = linearity_sweep(
+        "lqg", speeds=(40.0,), curve_scales=(1.0,), steer_deg=(0.1, 30.0), duration=2.0
+    )
     # the 0.1 deg step is the step-response test's case: within 2 %
     assert sw.steer_dev[40.0][0] < 0.02
     lim = sw.steer_limit[40.0]
@@ -109,13 +126,33 @@ def test_a_trained_run_completes_20_full_nominal_episodes(tmp_path: Path) -> Non
     from agents.config import resolve_config
     from agents.train import train
 
-    cfg = resolve_config(algo="ppo", scenario="nominal", preset="small", steps=4096, seed=0,
-                         env_kwargs={"v_range": [40.0, 40.0]}, eval_episodes=1,
-                         eval_freq=4096)  # fmt: skip
+    cfg = resolve_config(
+        algo="ppo",
+        scenario="nominal",
+        preset="small",
+        steps=4096,
+        seed=0,
+        env_kwargs={"v_range": [40.0, 40.0]},
+        eval_episodes=1,
+        eval_freq=4096,
+    )
     run = train(cfg, tmp_path / "run", progress=False).run_dir
     out = tmp_path / "cc"
-    assert main(["crosscheck", "lqg", str(run), "--env-kwargs", "v_range:[40,40]",
-                 "--no-progress", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "crosscheck",
+                "lqg",
+                str(run),
+                "--env-kwargs",
+                "v_range:[40,40]",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "crosscheck.json").read_text())
     for name in data["controllers"]:
         assert len(data["per_episode"][name]["highway"]) == 20

@@ -12,8 +12,11 @@ from classical.hinf import HinfWeights, hinf_design
 FULL = HinfWeights(measure=("dy_S", "dy_T", "r", "rho_ref"))
 
 
-@pytest.mark.parametrize("v, w", [(20.0, HinfWeights()), (40.0, HinfWeights()), (40.0, FULL)],
-                         ids=["v20", "v40", "v40-four-signals"])  # fmt: skip
+@pytest.mark.parametrize(
+    "v, w",
+    [(20.0, HinfWeights()), (40.0, HinfWeights()), (40.0, FULL)],
+    ids=["v20", "v40", "v40-four-signals"],
+)
 def test_weighted_closed_loop_norm_is_below_the_gamma_of_the_synthesis(v, w):
     """||T_zw||inf of the generalized plant closed by K, from the largest singular value on
     a dense grid (20 000 points, log-spaced 1e-4 to 1e5 rad/s, and DC): below the

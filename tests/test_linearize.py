@@ -57,9 +57,14 @@ def trained(request, tmp_path_factory) -> DeployedPolicy:
     steps = {"ppo": 1024, "sac": 600, "td3": 600}[algo]
     params = {"use_sde": True, "sde_sample_freq": 8} if explore == "gsde" else None
     cfg = resolve_config(
-        algo=algo, scenario="nominal", preset="small", steps=steps, eval_episodes=1,
-        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]}, params=params,
-    )  # fmt: skip
+        algo=algo,
+        scenario="nominal",
+        preset="small",
+        steps=steps,
+        eval_episodes=1,
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        params=params,
+    )
     out = tmp_path_factory.mktemp(algo) / "run"
     train(cfg, out, progress=False)
     return load_deployed(out, "final")
@@ -80,8 +85,11 @@ def test_jacobian_equals_finite_differences(trained):
     # measured as the spread of the action along a 1e-4 line with its linear part removed)
     J, keep = lin.jacobian, np.array([not nm.startswith("v[") for nm in trained.builder.names])
     line = np.where(keep, 1.0, 0.0)
-    spread = [float(np.squeeze(trained.action(lin.obs_point + k * 1e-4 * line)))
-              - k * 1e-4 * float(J @ line) for k in range(-3, 4)]  # fmt: skip
+    spread = [
+        float(np.squeeze(trained.action(lin.obs_point + k * 1e-4 * line)))
+        - k * 1e-4 * float(J @ line)
+        for k in range(-3, 4)
+    ]
     floor = math.sqrt(keep.sum()) * np.ptp(spread) / (c.steps[1] * np.linalg.norm(J[keep]))
     assert c.rel_error[1] < c.rel_error[0] + floor, (c, floor)
     # an independent float64 FD of the delta path in raw units agrees with the gains
@@ -102,16 +110,25 @@ def test_lti_matches_interconnect_of_observation_map(trained):
     b = trained.builder
     M = b.linear_map()
     gain = ct.ss(
-        [], [], [], trained.delta_max * lin.jacobian.reshape(1, -1), DT,
-        inputs=list(b.names), outputs=["delta"], name="gain",
-    )  # fmt: skip
+        [],
+        [],
+        [],
+        trained.delta_max * lin.jacobian.reshape(1, -1),
+        DT,
+        inputs=list(b.names),
+        outputs=["delta"],
+        name="gain",
+    )
     M = ct.ss(M, name="obs")
     sig = [s for s in b.signals if s != "v"]
     ref = ct.interconnect(
-        [M, gain], inplist=[f"obs.{s}" for s in sig], inputs=sig, outlist=["gain.delta"],
-        outputs=["delta"], connections=[["obs.delta", "gain.delta"]]
-        + [[f"gain.{n}", f"obs.{n}"] for n in b.names],
-    )  # fmt: skip
+        [M, gain],
+        inplist=[f"obs.{s}" for s in sig],
+        inputs=sig,
+        outlist=["gain.delta"],
+        outputs=["delta"],
+        connections=[["obs.delta", "gain.delta"]] + [[f"gain.{n}", f"obs.{n}"] for n in b.names],
+    )
     w = np.array([0.01, 1.0, 10.0, 100.0])
     np.testing.assert_allclose(
         lin.controller.frequency_response(w).complex,
@@ -129,8 +146,15 @@ def test_lti_from_json_reproduces_policy_small_inputs(tmp_path):
     path = tmp_path / "lin.json"
     path.write_text(linearize(p, V).dumps())
     d = json.loads(path.read_text())
-    K = ct.ss(np.array(d["A"]), np.array(d["B"]), np.array(d["C"]), np.array(d["D"]), d["dt"],
-              inputs=d["inputs"], outputs=d["outputs"])  # fmt: skip
+    K = ct.ss(
+        np.array(d["A"]),
+        np.array(d["B"]),
+        np.array(d["C"]),
+        np.array(d["D"]),
+        d["dt"],
+        inputs=d["inputs"],
+        outputs=d["outputs"],
+    )
     cl = closed_loop(K, discrete_plant(V, 1.0, 10.0, d["dt"], SensorGeometry()))
     n, k0 = 300, 10
     for frac, tol in ((0.01, 0.01), (1.0, None)):
@@ -157,8 +181,9 @@ def test_trained_policy_equilibrium_matches_linear_offset_for_small_trim(trained
     assert lin.trim_action == pytest.approx(float(np.squeeze(a)), abs=1e-6)
     if math.isfinite(o.offset_policy):
         b = trained.builder
-        unit = np.array([1 / b.scales[i] if nm[:4] in ("dy_S", "dy_T") else 0.0
-                         for i, nm in enumerate(b.names)])  # fmt: skip
+        unit = np.array(
+            [1 / b.scales[i] if nm[:4] in ("dy_S", "dy_T") else 0.0 for i, nm in enumerate(b.names)]
+        )
         assert float(np.squeeze(trained.action(lin.obs_point + o.offset_policy * unit))) == (
             pytest.approx(0.0, abs=1e-6)
         )
@@ -199,9 +224,16 @@ def test_audit_margins_of_linear_policy_equal_the_classical_controller(pd_policy
     b = audit.audit_point(ctrl, V, 1.0, 10.0)
     assert a.stable and b.stable
     for f in (
-        "gain_margin_db", "phase_margin_deg", "delay_margin_s", "disk_margin_alpha",
-        "crossover_hz", "H_inf", "bandwidth_hz", "peak_dy_step_m", "min_damping",
-    ):  # fmt: skip
+        "gain_margin_db",
+        "phase_margin_deg",
+        "delay_margin_s",
+        "disk_margin_alpha",
+        "crossover_hz",
+        "H_inf",
+        "bandwidth_hz",
+        "peak_dy_step_m",
+        "min_damping",
+    ):
         x, y = getattr(a, f), getattr(b, f)
         if math.isfinite(y):
             assert x == pytest.approx(y, rel=1e-6, abs=1e-9), f

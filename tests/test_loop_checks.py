@@ -30,8 +30,15 @@ V, MU, HZ, DT = 40.0, 0.7, 10.0, 0.02
 CASE2 = SensorGeometry(d_s=5.8)
 #: the verdicts the audit had before these checks: a law built for a gap passes or fails
 #: them exactly as the law it was built from
-OLD_VERDICTS = ("stable", "H_bound", "peak_dy", "bandwidth", "damping", "noise_rolloff",
-                "gain_margin")  # fmt: skip
+OLD_VERDICTS = (
+    "stable",
+    "H_bound",
+    "peak_dy",
+    "bandwidth",
+    "damping",
+    "noise_rolloff",
+    "gain_margin",
+)
 
 
 def _named(K, inputs: list[str]) -> ct.StateSpace:
@@ -78,11 +85,20 @@ def test_noise_steering_equals_a_long_noise_only_env_run(name):
     cl = closed_loop_at(c, V, MU, HZ, geometry=geom, settings=AuditSettings())
     rms_delta, rms_rate = noise_steering(cl, lim.noise)
     env = make_env(
-        {"name": "noise_only", "curve_steps": (0, 0), "mu_range": (MU, MU), "v_range": (V, V),
-         "bandwidth_hz_range": (HZ, HZ), "delta_rate_max": math.inf, "delta_max": 0.6,
-         "episode_steps": 20_000, "lane_margin": 5.0, "dy_limit_m": 0.15},
+        {
+            "name": "noise_only",
+            "curve_steps": (0, 0),
+            "mu_range": (MU, MU),
+            "v_range": (V, V),
+            "bandwidth_hz_range": (HZ, HZ),
+            "delta_rate_max": math.inf,
+            "delta_max": 0.6,
+            "episode_steps": 20_000,
+            "lane_margin": 5.0,
+            "dy_limit_m": 0.15,
+        },
         geom,
-    )  # fmt: skip
+    )
     tr = rollout(c, env, seed=3)
     assert not tr.terminated
     d = tr.signals["delta"][250:]  # after the start-up transient (5 s)
@@ -103,13 +119,26 @@ def test_step_steering_equals_the_env_on_a_noise_free_curvature_step(name):
     rho = REQUIREMENTS.rho_ref_max(V)
     peak_delta, peak_rate = step_steering(cl, rho)
     env = make_env(
-        {"name": "one_step", "curve_steps": (1, 1), "mu_range": (MU, MU), "v_range": (V, V),
-         "bandwidth_hz_range": (HZ, HZ), "delta_rate_max": math.inf, "delta_max": 0.6,
-         "episode_steps": 1500, "lane_margin": 5.0, "dy_limit_m": 0.15,
-         "event_time_range": (1.0, 1.0), "noise_dy_S": 0.0, "noise_dy_T": 0.0, "noise_r": 0.0,
-         "noise_v": 0.0, "noise_rho_ref": 0.0},
+        {
+            "name": "one_step",
+            "curve_steps": (1, 1),
+            "mu_range": (MU, MU),
+            "v_range": (V, V),
+            "bandwidth_hz_range": (HZ, HZ),
+            "delta_rate_max": math.inf,
+            "delta_max": 0.6,
+            "episode_steps": 1500,
+            "lane_margin": 5.0,
+            "dy_limit_m": 0.15,
+            "event_time_range": (1.0, 1.0),
+            "noise_dy_S": 0.0,
+            "noise_dy_T": 0.0,
+            "noise_r": 0.0,
+            "noise_v": 0.0,
+            "noise_rho_ref": 0.0,
+        },
         geom,
-    )  # fmt: skip
+    )
     tr = rollout(c, env, seed=0)
     assert np.max(np.abs(tr.signals["rho_ref"])) == pytest.approx(rho, rel=1e-12)
     d = tr.signals["delta"]
@@ -162,7 +191,8 @@ def test_phase_margin_is_the_worst_over_all_crossovers():
         Ljw = (1 / s) * (w2**2 / (s**2 + 2 * zeta * w2 * s + w2**2)) ** 2
         assert abs(Ljw) == pytest.approx(1.0, abs=1e-6)
         assert (pm - (180 + np.degrees(np.angle(Ljw))) + 180) % 360 - 180 == pytest.approx(
-            0.0, abs=1e-4)  # fmt: skip
+            0.0, abs=1e-4
+        )
     first = m.phase_margins_deg[int(np.argmin(m.gain_crossovers))]
     assert first > 85  # the benign one, at omega = 1
     assert m.phase_margin_deg == min(m.phase_margins_deg) < 0
@@ -174,8 +204,10 @@ def test_phase_margin_is_the_worst_over_all_crossovers():
 def test_a_cancelled_pole_near_z_minus_1_fails_damping_all():
     """K (z + 1 - 2e-3) / (z + 1 - 1e-3): a controller mode ringing at 25 Hz, almost
     cancelled, so the margins and the in-band damping do not see it."""
-    base, bad = _named(_base(), ["dy_S"]), _named(_base() * _z([1, 1 - 2e-3], [1, 1 - 1e-3]),
-                                                    ["dy_S"])  # fmt: skip
+    base, bad = (
+        _named(_base(), ["dy_S"]),
+        _named(_base() * _z([1, 1 - 2e-3], [1, 1 - 1e-3]), ["dy_S"]),
+    )
     pb, pa = _audit(base), _audit(bad)
     assert pb.verdicts["damping_all"] and not pa.verdicts["damping_all"]
     assert pa.min_damping_all < 1e-3
@@ -230,11 +262,25 @@ def test_noise_amplification_fails_steering_noise_and_rate_limits_the_env():
     assert pb.verdicts["steering_noise"] and not pa.verdicts["steering_noise"]
     assert pa.noise_rate_rms_rad_s > REQUIREMENTS.noise_rate_rms_max(pa.delta_rate_max)
     law = _law("derivative", bad)
-    fixed = {"mu_range": (MU, MU), "v_range": (V, V), "bandwidth_hz_range": (HZ, HZ),
-             "episode_steps": 300}  # fmt: skip
+    fixed = {
+        "mu_range": (MU, MU),
+        "v_range": (V, V),
+        "bandwidth_hz_range": (HZ, HZ),
+        "episode_steps": 300,
+    }
     noisy = evaluate([law], "nominal", episodes=3, seed=0, progress=False, **fixed)
-    quiet = evaluate([law], "nominal", episodes=3, seed=0, progress=False, noise_dy_S=0.0,
-                     noise_dy_T=0.0, noise_r=0.0, noise_rho_ref=0.0, **fixed)  # fmt: skip
+    quiet = evaluate(
+        [law],
+        "nominal",
+        episodes=3,
+        seed=0,
+        progress=False,
+        noise_dy_S=0.0,
+        noise_dy_T=0.0,
+        noise_r=0.0,
+        noise_rho_ref=0.0,
+        **fixed,
+    )
     assert noisy.summary["derivative"].rate_limited_fraction > 0.3
     assert quiet.summary["derivative"].rate_limited_fraction < 0.05
 

@@ -114,10 +114,16 @@ def _assert_margins_match(mine: dict[str, float], audit: dict) -> None:
 
 
 def _point_dict(p) -> dict:
-    return {k: getattr(p, k) for k in (
-        "gain_margin_db", "gain_margin_lower_db", "phase_margin_deg", "crossover_hz",
-        "disk_margin_alpha",
-    )}  # fmt: skip
+    return {
+        k: getattr(p, k)
+        for k in (
+            "gain_margin_db",
+            "gain_margin_lower_db",
+            "phase_margin_deg",
+            "crossover_hz",
+            "disk_margin_alpha",
+        )
+    }
 
 
 # ---------------------------------------------------------------------------------------
@@ -279,8 +285,11 @@ def test_grid_loops_follow_audit_grid_order():
     c = get_controller("case1")
     g = grid_loops_json(c, [20.0, 40.0], [0.5, 1.0], [5.0])
     assert [(p["v"], p["mu"], p["actuator_hz"]) for p in g["points"]] == [
-        (20.0, 0.5, 5.0), (20.0, 1.0, 5.0), (40.0, 0.5, 5.0), (40.0, 1.0, 5.0),
-    ]  # fmt: skip
+        (20.0, 0.5, 5.0),
+        (20.0, 1.0, 5.0),
+        (40.0, 0.5, 5.0),
+        (40.0, 1.0, 5.0),
+    ]
     assert g["points"][3]["A"] == loop_json(c, 40.0, 1.0, 5.0)["A"]
     with pytest.raises(ValueError, match="mu"):
         grid_loops_json(c, [20.0], [0.0], [5.0])

@@ -36,8 +36,16 @@ SPEC = LoopSpec(v=(V,), mu=(0.5, 0.75, 1.0), actuator_hz=(5.0, 10.0), n_omega=30
 def _gain(policy) -> np.ndarray:
     fn, kind = actor_forward(policy.model, "ppo")
     o = operating_observation(policy, V)
-    K, _ = policy_gain(fn, kind, o, policy.obs_mean, policy.obs_var, policy.clip_obs,
-                       policy.epsilon, policy.delta_max)  # fmt: skip
+    K, _ = policy_gain(
+        fn,
+        kind,
+        o,
+        policy.obs_mean,
+        policy.obs_var,
+        policy.clip_obs,
+        policy.epsilon,
+        policy.delta_max,
+    )
     return K
 
 
@@ -51,19 +59,23 @@ def _as_audit(m) -> dict[str, float]:
         "disk_margin_alpha": f(m["disk_alpha"]),
         "phase_margin_deg": f(m["phase_margin_deg"]),
         "gain_margin_db": 20 * math.log10(f(m["gain_margin_up"])),
-        "gain_margin_lower_db": (20 * math.log10(f(m["gain_margin_down"]))
-                                 if f(m["gain_margin_down"]) > 0 else -math.inf),
+        "gain_margin_lower_db": (
+            20 * math.log10(f(m["gain_margin_down"])) if f(m["gain_margin_down"]) > 0 else -math.inf
+        ),
         "min_damping": f(m["min_damping"]),
         "H_ratio": f(m["H_ratio"]),
-    }  # fmt: skip
+    }
 
 
 def _audit_values(p) -> dict[str, float]:
     return {
-        "disk_margin_alpha": p.disk_margin_alpha, "phase_margin_deg": p.phase_margin_deg,
-        "gain_margin_db": p.gain_margin_db, "gain_margin_lower_db": p.gain_margin_lower_db,
-        "min_damping": p.min_damping, "H_ratio": p.H_inf / p.H_bound,
-    }  # fmt: skip
+        "disk_margin_alpha": p.disk_margin_alpha,
+        "phase_margin_deg": p.phase_margin_deg,
+        "gain_margin_db": p.gain_margin_db,
+        "gain_margin_lower_db": p.gain_margin_lower_db,
+        "min_damping": p.min_damping,
+        "H_ratio": p.H_inf / p.H_bound,
+    }
 
 
 def _central_difference(loss, param, idx, h: float = 1e-6) -> float:
@@ -125,16 +137,19 @@ def test_exactly_linear_policy_loss_equals_the_classical_controllers_audit():
         for key, x in want.items():
             if math.isfinite(x):
                 assert got[key] == pytest.approx(x, rel=0.01), (m["point"], key)
-        rebuilt.append({
-            "point": m["point"], "stable": p.stable,
-            "spectral_radius": m["spectral_radius"].detach(),
-            "disk_alpha": torch.tensor(p.disk_margin_alpha),
-            "phase_margin_deg": torch.tensor(p.phase_margin_deg),
-            "gain_margin_up": torch.tensor(10 ** (p.gain_margin_db / 20)),
-            "gain_margin_down": torch.tensor(10 ** (p.gain_margin_lower_db / 20)),
-            "min_damping": torch.tensor(p.min_damping),
-            "H_ratio": torch.tensor(p.H_inf / p.H_bound),
-        })  # fmt: skip
+        rebuilt.append(
+            {
+                "point": m["point"],
+                "stable": p.stable,
+                "spectral_radius": m["spectral_radius"].detach(),
+                "disk_alpha": torch.tensor(p.disk_margin_alpha),
+                "phase_margin_deg": torch.tensor(p.phase_margin_deg),
+                "gain_margin_up": torch.tensor(10 ** (p.gain_margin_db / 20)),
+                "gain_margin_down": torch.tensor(10 ** (p.gain_margin_lower_db / 20)),
+                "min_damping": torch.tensor(p.min_damping),
+                "H_ratio": torch.tensor(p.H_inf / p.H_bound),
+            }
+        )
     from_audit, _ = loop_penalty(rebuilt, SPEC)
     assert float(from_audit) > 0  # the targets are above this law: the penalty is active
     assert float(loss.detach()) == pytest.approx(float(from_audit), rel=0.01)
@@ -182,8 +197,17 @@ def test_loss_gradient_equals_finite_differences(tanh_pd):
     fn, kind = actor_forward(model, "ppo")
 
     def loss() -> torch.Tensor:
-        K, _ = policy_gain(fn, kind, o, pol.obs_mean, pol.obs_var, pol.clip_obs, pol.epsilon,
-                           pol.delta_max, dtype=torch.float64)  # fmt: skip
+        K, _ = policy_gain(
+            fn,
+            kind,
+            o,
+            pol.obs_mean,
+            pol.obs_var,
+            pol.clip_obs,
+            pol.epsilon,
+            pol.delta_max,
+            dtype=torch.float64,
+        )
         return loop_penalty(loop_metrics(lm, K), SPEC)[0]
 
     W = model.policy.mlp_extractor.policy_net[0].weight
@@ -212,17 +236,29 @@ def test_step_action_equals_the_forced_response_of_the_linear_loop(bias):
 
     pol = reference_policy(W_PD, bias=bias, env=ENV_PD)
     fn, kind = actor_forward(pol.model, "ppo")
-    K, a_star = policy_gain(fn, kind, operating_observation(pol, V), pol.obs_mean,
-                            pol.obs_var, pol.clip_obs, pol.epsilon, pol.delta_max)  # fmt: skip
+    K, a_star = policy_gain(
+        fn,
+        kind,
+        operating_observation(pol, V),
+        pol.obs_mean,
+        pol.obs_var,
+        pol.clip_obs,
+        pol.epsilon,
+        pol.delta_max,
+    )
     assert a_star == pytest.approx(bias, abs=1e-7)
     ms = loop_metrics(_model(pol), K, a_star)
     lin = linearize(pol, V)
     for m in ms:
         _, mu, hz = m["point"]
         r = linear_step_response(
-            lin, REQUIREMENTS.rho_ref_max(V), mu=mu, bandwidth_hz=hz, step_time=lin.dt,
+            lin,
+            REQUIREMENTS.rho_ref_max(V),
+            mu=mu,
+            bandwidth_hz=hz,
+            step_time=lin.dt,
             duration=SPEC.step_horizon_s + lin.dt,
-        )  # fmt: skip
+        )
         want = np.max(np.abs(a_star + r["delta"][1:] / pol.delta_max))
         assert want > abs(a_star) + 1e-3  # the step moves the action
         assert float(m["step_action"].detach()) == pytest.approx(want, rel=1e-6), m["point"]
@@ -240,13 +276,27 @@ def test_step_action_penalty_and_its_gradient():
     zero = {k: 0.0 for k in ("stability", "disk", "damping", "H", "phase", "gain")}
     peaks = [float(m["step_action"].detach()) for m in loop_metrics(lm, _gain(pol))]
     amax = 0.5 * min(peaks)  # every point above the target
-    spec = LoopSpec(v=(V,), mu=SPEC.mu, actuator_hz=SPEC.actuator_hz, n_omega=SPEC.n_omega,
-                    weights={**zero, "step_action": 1.0},
-                    targets={"step_action_max": amax})  # fmt: skip
+    spec = LoopSpec(
+        v=(V,),
+        mu=SPEC.mu,
+        actuator_hz=SPEC.actuator_hz,
+        n_omega=SPEC.n_omega,
+        weights={**zero, "step_action": 1.0},
+        targets={"step_action_max": amax},
+    )
 
     def loss() -> torch.Tensor:
-        K, a = policy_gain(fn, kind, o, pol.obs_mean, pol.obs_var, pol.clip_obs, pol.epsilon,
-                           pol.delta_max, dtype=torch.float64)  # fmt: skip
+        K, a = policy_gain(
+            fn,
+            kind,
+            o,
+            pol.obs_mean,
+            pol.obs_var,
+            pol.clip_obs,
+            pol.epsilon,
+            pol.delta_max,
+            dtype=torch.float64,
+        )
         return loop_penalty(loop_metrics(lm, K, a), spec)[0]
 
     got = loss()
@@ -263,7 +313,8 @@ def test_step_action_penalty_and_its_gradient():
     skipped = loop_metrics(lm, _gain(pol), step_action=False)  # as the loss with weight 0
     assert all("step_action" not in m for m in skipped)
     assert float(loop_penalty(skipped, SPEC)[0].detach()) == pytest.approx(
-        float(loop_penalty(loop_metrics(lm, _gain(pol)), SPEC)[0].detach()), rel=1e-12)
+        float(loop_penalty(loop_metrics(lm, _gain(pol)), SPEC)[0].detach()), rel=1e-12
+    )
     with pytest.raises(ValueError, match="step_action_max"):
         LoopSpec(targets={"step_action_max": 0.0})
 

@@ -55,9 +55,10 @@ def measured():
     return _Lazy()
 
 
-@pytest.mark.parametrize("name", [
-    n if n in DEFAULT_DESIGNS else pytest.param(n, marks=pytest.mark.slow) for n in LTI_DESIGNS
-])
+@pytest.mark.parametrize(
+    "name",
+    [n if n in DEFAULT_DESIGNS else pytest.param(n, marks=pytest.mark.slow) for n in LTI_DESIGNS],
+)
 def test_measured_margins_equal_the_audit_for_lti_designs(measured, name):
     """Gain margins within 2 %, the delay margin within the measurement's resolution."""
     _, p = measured[name]
@@ -148,13 +149,15 @@ def test_delay_in_fine_steps_shifts_the_command():
 
 def test_decay_criterion():
     t = np.arange(0, 60, 0.02)
-    dy = np.stack([
-        np.exp(-0.05 * t) * np.sin(3 * t),  # decays
-        np.exp(+0.01 * t) * np.sin(3 * t),  # grows slowly
-        np.sin(3 * t),  # limit cycle
-        1e-3 + np.exp(-0.2 * t) * np.sin(3 * t),  # decays to an offset
-        np.exp(-0.5 * t) * np.sin(3 * t) + 1e-9 * np.sin(40 * t),  # down to a rounding floor
-    ])  # fmt: skip
+    dy = np.stack(
+        [
+            np.exp(-0.05 * t) * np.sin(3 * t),  # decays
+            np.exp(+0.01 * t) * np.sin(3 * t),  # grows slowly
+            np.sin(3 * t),  # limit cycle
+            1e-3 + np.exp(-0.2 * t) * np.sin(3 * t),  # decays to an offset
+            np.exp(-0.5 * t) * np.sin(3 * t) + 1e-9 * np.sin(40 * t),  # down to a rounding floor
+        ]
+    )
     ok = decays(dy, np.ones(5, dtype=bool), 0.02, 6.0, 2.0, 0.99)
     assert ok.tolist() == [True, False, False, True, True]
     assert not decays(dy, np.zeros(5, dtype=bool), 0.02, 6.0, 2.0, 0.99).any()
@@ -170,8 +173,12 @@ def test_a_limit_cycle_on_the_policy_clip_shrinking_from_above_does_not_decay():
     decay = np.exp(-0.05 * t) * np.sin(3 * t)
     dy = np.stack([cycle, decay])
     limit = 0.1
-    u = np.stack([np.clip(10 * cycle, -limit, limit),  # on the clip to the end
-                  np.clip(0.5 * decay, -limit, limit)])  # on the clip only early  # fmt: skip
+    u = np.stack(
+        [
+            np.clip(10 * cycle, -limit, limit),  # on the clip to the end
+            np.clip(0.5 * decay, -limit, limit),
+        ]
+    )  # on the clip only early
     u[:, -1] = 0.0  # simulate() has no command at the final instant
     alive = np.ones(2, dtype=bool)
     assert decays(dy, alive, 0.02, 4.0, 2.0, 0.99).tolist() == [True, True]  # the ratio alone
@@ -187,10 +194,12 @@ def test_decay_floor_is_relative_to_the_offset_a_trim_settles_at():
     t = np.arange(0, 60, 0.02)
     off = 0.017 * (1 - np.exp(-2 * t))  # settles at 17 mm
     noise = 3e-9 * np.sin(37 * t)  # float32 rounding of the offset: ~1e-7 of it
-    dy = np.stack([
-        off + 1e-4 * np.exp(-0.5 * t) * np.sin(3 * t) + noise,
-        off + 1e-4 * np.exp(+0.01 * t) * np.sin(3 * t) + noise,
-    ])  # fmt: skip
+    dy = np.stack(
+        [
+            off + 1e-4 * np.exp(-0.5 * t) * np.sin(3 * t) + noise,
+            off + 1e-4 * np.exp(+0.01 * t) * np.sin(3 * t) + noise,
+        ]
+    )
     ok = decays(dy, np.ones(2, dtype=bool), 0.02, 6.0, 2.0, 0.99)
     assert ok.tolist() == [True, False]
 
@@ -210,8 +219,16 @@ def test_tanh_policy_measured_at_two_excitations(tmp_path):
     p = measure_point(c, *POINT, 0.01, audit=lin)
     assert p.measured.gain_margin_up == pytest.approx(p.linear.gain_margin_up, rel=0.02)
     d = p.to_json()
-    assert {"controller", "v", "mu", "actuator_hz", "excitation", "measured", "linear",
-            "verdict"} <= set(d)  # fmt: skip
+    assert {
+        "controller",
+        "v",
+        "mu",
+        "actuator_hz",
+        "excitation",
+        "measured",
+        "linear",
+        "verdict",
+    } <= set(d)
     assert set(d["measured"]) == {"gain_margin_up", "gain_margin_down", "delay_margin_s"}
 
 
@@ -227,8 +244,24 @@ def test_bad_input():
 
 def test_cli_json_and_report(tmp_path, capsys):
     out = tmp_path / "m"  # lqg: the design whose measurement is quickest (2 s, case2's 7 s)
-    rc = main(["margins", "lqg", "--v", "40", "--mu", "1", "--actuator-hz", "10",
-               "--excitation", "0.01", "--json", "--no-progress", "--out", str(out)])  # fmt: skip
+    rc = main(
+        [
+            "margins",
+            "lqg",
+            "--v",
+            "40",
+            "--mu",
+            "1",
+            "--actuator-hz",
+            "10",
+            "--excitation",
+            "0.01",
+            "--json",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     (p,) = d["points"]
@@ -251,8 +284,19 @@ def test_cli_bad_input_writes_nothing(tmp_path, capsys):
     # an excitation beyond the env's curvature range (2 v^2 = 3200 at 40 m/s): named, with
     # its range at that speed, before any point is measured
     capsys.readouterr()
-    rc = main(["margins", "case2", "--v", "40", "--excitation", "0.01,3201", "--out", str(out),
-               "--no-progress"])  # fmt: skip
+    rc = main(
+        [
+            "margins",
+            "case2",
+            "--v",
+            "40",
+            "--excitation",
+            "0.01,3201",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "excitation" in err and "(0, 3200] at v = 40 m/s" in err, err
     assert not out.exists()

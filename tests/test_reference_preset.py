@@ -31,8 +31,11 @@ def test_reference_ppo_meets_the_nominal_requirement(tmp_path):
     limit = REQUIREMENTS.dy_nominal_m
     with (out / "eval.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    met = [int(r["steps"]) for r in rows
-           if float(r["failures"]) == 0 and float(r["max_peak_dy_S_m"]) <= limit]  # fmt: skip
+    met = [
+        int(r["steps"])
+        for r in rows
+        if float(r["failures"]) == 0 and float(r["max_peak_dy_S_m"]) <= limit
+    ]
     assert met, [r["max_peak_dy_S_m"] for r in rows]
     pol = load_deployed(out, "best")
     for mu_steps in ([0, 0], [0, 2]):  # constant mu per episode; 0-2 abrupt mu steps

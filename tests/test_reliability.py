@@ -47,10 +47,12 @@ def test_range_ends_are_accepted() -> None:
     for hz in ACTUATOR_HZ_RANGE:
         assert check_actuator_hz(hz) == hz
         ActuatorParams(bandwidth_hz=hz)
-    env = LaneKeepEnv("nominal", v_range=V_RANGE, mu_range=MU_RANGE,
-                      bandwidth_hz_range=ACTUATOR_HZ_RANGE)  # fmt: skip
-    obs, _ = env.reset(seed=0, options={"v0": V_RANGE[1], "mu0": MU_RANGE[0],
-                                        "bandwidth_hz": ACTUATOR_HZ_RANGE[1]})  # fmt: skip
+    env = LaneKeepEnv(
+        "nominal", v_range=V_RANGE, mu_range=MU_RANGE, bandwidth_hz_range=ACTUATOR_HZ_RANGE
+    )
+    obs, _ = env.reset(
+        seed=0, options={"v0": V_RANGE[1], "mu0": MU_RANGE[0], "bandwidth_hz": ACTUATOR_HZ_RANGE[1]}
+    )
     for _ in range(20):
         obs, *_ = env.step(np.zeros(1))
     assert np.isfinite(obs).all()
@@ -86,26 +88,37 @@ def _paths(tmp_path: Path) -> dict[str, str]:
     d = tmp_path / "adir"
     d.mkdir()
     (d / "x").write_text("x")
-    return {"inside a file": str(f / "sub"), "unwritable": "/proc/lanekeep-out",
-            "empty": ""}  # fmt: skip
+    return {"inside a file": str(f / "sub"), "unwritable": "/proc/lanekeep-out", "empty": ""}
 
 
 COMMANDS = {
     "evaluate": ["evaluate", "lqg", "--episodes", "1", "--no-progress", "--out"],
     "audit": ["audit", "lqg", "--v", "40", "--mu", "1", "--actuator-hz", "5", "--out"],
-    "report": ["report", "lqg", "--episodes", "1", "--v", "40", "--mu", "1", "--actuator-hz",
-               "5", "--no-margins", "--quiet", "--out"],
+    "report": [
+        "report",
+        "lqg",
+        "--episodes",
+        "1",
+        "--v",
+        "40",
+        "--mu",
+        "1",
+        "--actuator-hz",
+        "5",
+        "--no-margins",
+        "--quiet",
+        "--out",
+    ],
     "margins": ["margins", "lqg", "--v", "40", "--mu", "1", "--actuator-hz", "5", "--out"],
     "paper": ["paper", "--quiet", "--out"],
     "train": ["train", "--steps", "64", "--no-progress", "--out"],
     "crosscheck": ["crosscheck", "lqg", "--episodes", "1", "--out"],
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("case", ["inside a file", "unwritable", "empty"])
 @pytest.mark.parametrize("command", sorted(COMMANDS))
-def test_bad_output_paths_give_one_line(command: str, case: str, tmp_path: Path,
-                                        capsys) -> None:  # fmt: skip
+def test_bad_output_paths_give_one_line(command: str, case: str, tmp_path: Path, capsys) -> None:
     path = _paths(tmp_path)[case]
     assert main([*COMMANDS[command], path]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -127,8 +140,9 @@ def test_existing_directory_given_as_a_file(tiny_run: Path, tmp_path: Path, caps
 
 def test_closed_pipe_is_one_line_not_a_traceback() -> None:
     cmd = f"{sys.executable} -m studies.cli controllers --json | head -c 10"
-    res = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True,
-                         text=True, timeout=120)  # fmt: skip
+    res = subprocess.run(
+        ["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=120
+    )
     assert len(res.stdout) == 10
     assert "Traceback" not in res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
@@ -139,9 +153,26 @@ def test_closed_pipe_is_one_line_not_a_traceback() -> None:
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("blame") / "run"
-    assert main(["train", "--steps", "64", "--no-progress", "--scenario", "nominal",
-                 "--eval-episodes", "1", "--env-kwargs", "episode_steps:100",
-                 "event_time_range:[0.2, 1.5]", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--steps",
+                "64",
+                "--no-progress",
+                "--scenario",
+                "nominal",
+                "--eval-episodes",
+                "1",
+                "--env-kwargs",
+                "episode_steps:100",
+                "event_time_range:[0.2, 1.5]",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -193,8 +224,7 @@ def test_a_model_with_non_finite_weights_is_named(tiny_run, tmp_path, capsys) ->
         model.policy.action_net.bias.fill_(float("nan"))
     model.save(run / "best" / "model.zip")
     out = tmp_path / "ev"
-    assert main(["evaluate", str(run), "--episodes", "1", "--no-progress", "--out",
-                 str(out)]) == 2  # fmt: skip
+    assert main(["evaluate", str(run), "--episodes", "1", "--no-progress", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "best/model.zip: the policy's weights are not finite" in err and "action_net.bias" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
@@ -202,9 +232,23 @@ def test_a_model_with_non_finite_weights_is_named(tiny_run, tmp_path, capsys) ->
 
 def test_a_corrupt_replay_buffer_is_named(tmp_path: Path, capsys) -> None:
     out = tmp_path / "sac"
-    args = ["train", "--algo", "sac", "--steps", "600", "--eval-freq", "300",
-            "--eval-episodes", "1", "--no-progress", "--env-kwargs", "episode_steps:100",
-            "event_time_range:[0.2, 1.5]", "--out", str(out)]  # fmt: skip
+    args = [
+        "train",
+        "--algo",
+        "sac",
+        "--steps",
+        "600",
+        "--eval-freq",
+        "300",
+        "--eval-episodes",
+        "1",
+        "--no-progress",
+        "--env-kwargs",
+        "episode_steps:100",
+        "event_time_range:[0.2, 1.5]",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     buf = next((out / "checkpoints").glob("replay_buffer_*_steps.pkl"))
     buf.write_bytes(b"not a pickle")

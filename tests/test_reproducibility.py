@@ -54,9 +54,13 @@ def _digest(extra_env: dict[str, str]) -> tuple[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     env.update(OPENBLAS_NUM_THREADS="1", **extra_env)
     res = subprocess.run(
-        [sys.executable, "-c", TRAJECTORY], cwd=ROOT, env=env, capture_output=True, text=True,
+        [sys.executable, "-c", TRAJECTORY],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
         timeout=600,
-    )  # fmt: skip
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     target, digest = res.stdout.splitlines()
     assert len(digest) == 64 and int(digest, 16) >= 0, digest

@@ -48,9 +48,14 @@ def test_requirements_values_and_bound17_closed_form(v: float) -> None:
 
 @pytest.mark.parametrize(
     "field, value",
-    [("phase_margin_min_deg", 95.0), ("phase_margin_min_deg", 0.0), ("g", -1.0),
-     ("gain_margin_min_db", math.nan), ("dy_extreme_m", 0.1)],
-)  # fmt: skip
+    [
+        ("phase_margin_min_deg", 95.0),
+        ("phase_margin_min_deg", 0.0),
+        ("g", -1.0),
+        ("gain_margin_min_db", math.nan),
+        ("dy_extreme_m", 0.1),
+    ],
+)
 def test_requirements_reject_bad_values_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         Requirements(**{field: value})
@@ -76,8 +81,9 @@ def _controller(dt: float, trim: bool) -> ct.StateSpace:
     return K
 
 
-@pytest.mark.parametrize("dt, trim, ideal", [(0.0, False, True), (0.0, True, False),
-                                             (0.02, True, False)])  # fmt: skip
+@pytest.mark.parametrize(
+    "dt, trim, ideal", [(0.0, False, True), (0.0, True, False), (0.02, True, False)]
+)
 def test_closed_loop_matches_interconnect(dt: float, trim: bool, ideal: bool) -> None:
     """Y (every plant output and delta) and T of the matrix closing equal python-control's
     interconnect by signal name, with an ideal actuator's feedthrough delta -> ay_S."""
@@ -91,10 +97,13 @@ def test_closed_loop_matches_interconnect(dt: float, trim: bool, ideal: bool) ->
     cl = build_closed_loop(K, P)
     exo = ["rho_ref"] + (["trim"] if trim else [])
     ref = ct.interconnect(
-        [ct.ss(P, name="P"), ct.ss(K, name="K")], inplist=exo, inputs=exo,
+        [ct.ss(P, name="P"), ct.ss(K, name="K")],
+        inplist=exo,
+        inputs=exo,
         outlist=[*(f"P.{o}" for o in PLANT_OUTPUTS), "K.delta"],
-        outputs=[*PLANT_OUTPUTS, "delta"], check_unused=False,
-    )  # fmt: skip
+        outputs=[*PLANT_OUTPUTS, "delta"],
+        check_unused=False,
+    )
     w = np.geomspace(0.01, 100.0 if not dt else 150.0, 60)
     # one evaluator (a direct solve) for both realizations, so only the matrices differ
     got = freqresp(cl.Y, w)
@@ -158,8 +167,12 @@ HZ = (5.0, 10.0)
 
 def _scaled_controller(name: str, k: float) -> LTIController:
     unit = _UNITS[name]
-    return LTIController(f"{name}_scaled", ("dy_S", "dy_T"), lambda v: _scaled(unit(v), k),
-                         required_geometry=LOOKDOWN)  # fmt: skip
+    return LTIController(
+        f"{name}_scaled",
+        ("dy_S", "dy_T"),
+        lambda v: _scaled(unit(v), k),
+        required_geometry=LOOKDOWN,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -195,10 +208,20 @@ def test_changing_the_requirements_changes_gains_and_verdicts_alike(gains) -> No
     strict = dataclasses.replace(REQUIREMENTS, phase_margin_min_deg=40.0)
     k_req, k_strict = gains[REQUIREMENTS.phase_margin_min_deg], gains[40.0]
     assert k_strict < k_req
-    old = [audit_point(_scaled_controller("vla2", k_req), V, mu, hz, geometry=LOOKDOWN,
-                       thresholds=strict) for mu in MUS for hz in HZ]  # fmt: skip
-    new = [audit_point(_scaled_controller("vla2", k_strict), V, mu, hz, geometry=LOOKDOWN,
-                       thresholds=strict) for mu in MUS for hz in HZ]  # fmt: skip
+    old = [
+        audit_point(
+            _scaled_controller("vla2", k_req), V, mu, hz, geometry=LOOKDOWN, thresholds=strict
+        )
+        for mu in MUS
+        for hz in HZ
+    ]
+    new = [
+        audit_point(
+            _scaled_controller("vla2", k_strict), V, mu, hz, geometry=LOOKDOWN, thresholds=strict
+        )
+        for mu in MUS
+        for hz in HZ
+    ]
     assert not all(p.verdicts["phase_margin"] for p in old)
     assert all(p.verdicts["phase_margin"] and p.verdicts["gain_margin"] for p in new)
     # the verdict is the core's test on the same object, nothing else

@@ -16,10 +16,18 @@ from agents.scheduled import SpeedScheduledFeatures, resolve_extractor
 from agents.train import train
 
 OBSERVE = ["dy_S", "dy_T", "r", "v", "rho_ref"]
-ENV = {"episode_steps": 200, "event_time_range": [0.5, 3.0], "v_range": [20.0, 40.0],
-       "observe": OBSERVE, "delta_max": 0.1}  # fmt: skip
-POLICY = {"net_arch": {"pi": [], "vf": [16]}, "features_extractor_class": "speed_scheduled",
-          "features_extractor_kwargs": {"degree": 2}}  # fmt: skip
+ENV = {
+    "episode_steps": 200,
+    "event_time_range": [0.5, 3.0],
+    "v_range": [20.0, 40.0],
+    "observe": OBSERVE,
+    "delta_max": 0.1,
+}
+POLICY = {
+    "net_arch": {"pi": [], "vf": [16]},
+    "features_extractor_class": "speed_scheduled",
+    "features_extractor_kwargs": {"degree": 2},
+}
 
 
 def test_features_are_the_polynomial_products():
@@ -54,9 +62,16 @@ def test_resolve_extractor_finds_v_and_refuses_bad_configs():
 def scheduled_run(tmp_path_factory):
     torch.set_num_threads(1)
     cfg = resolve_config(
-        algo="ppo", scenario="nominal", preset="small", steps=2048, seed=3,
-        params={"policy_kwargs": POLICY}, env_kwargs=ENV, eval_episodes=1, eval_freq=2048,
-    )  # fmt: skip
+        algo="ppo",
+        scenario="nominal",
+        preset="small",
+        steps=2048,
+        seed=3,
+        params={"policy_kwargs": POLICY},
+        env_kwargs=ENV,
+        eval_episodes=1,
+        eval_freq=2048,
+    )
     cfg = dataclasses.replace(cfg, loop={})
     return train(cfg, tmp_path_factory.mktemp("sched") / "run", progress=False).run_dir
 

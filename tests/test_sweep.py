@@ -25,11 +25,15 @@ from studies.sweep import run_sweep
 
 SHORT = {"episode_steps": 200, "event_time_range": [0.5, 3.0]}
 SMALL = {
-    "algos": ["ppo"], "presets": ["small"], "seeds": [0, 1], "steps": 1024, "env": SHORT,
+    "algos": ["ppo"],
+    "presets": ["small"],
+    "seeds": [0, 1],
+    "steps": 1024,
+    "env": SHORT,
     "classical": ["lqg"],
     "evaluation": {"scenario": "nominal", "episodes": 3, "seed": 5, "env": SHORT},
     "audit": {"v": [40], "mu": [0.5, 1.0], "actuator_hz": [5]},
-}  # fmt: skip
+}
 
 
 def _write_spec(path: Path, data: dict) -> Path:
@@ -38,8 +42,11 @@ def _write_spec(path: Path, data: dict) -> Path:
 
 
 def _snapshot(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +55,11 @@ def small_sweep(tmp_path_factory) -> tuple[Path, Path]:
     spec = _write_spec(root / "spec.yml", SMALL)
     res = run_sweep(spec, root / "out", workers=2, progress=False, reps=200)
     assert not res.outcome.failed and res.report is not None
-    assert sorted(res.outcome.done) == ["classical-lqg", "ppo-small-train-seed0",
-                                        "ppo-small-train-seed1"]  # fmt: skip
+    assert sorted(res.outcome.done) == [
+        "classical-lqg",
+        "ppo-small-train-seed0",
+        "ppo-small-train-seed1",
+    ]
     return spec, root / "out"
 
 
@@ -62,8 +72,14 @@ def test_cells_hold_what_the_single_commands_write(small_sweep) -> None:
         assert summary["steps"] >= 1024 and summary["seed"] == int(cid[-1])
         for f in ("config.yml", "model.zip", "vecnormalize.pkl", "eval.csv"):
             assert (d / "run" / f).is_file()
-        for f in ("evaluation/report.md", "evaluation/evaluation.json", "audit/report.md",
-                  "audit/audit.json", "audit/loops.json", "cell.json"):  # fmt: skip
+        for f in (
+            "evaluation/report.md",
+            "evaluation/evaluation.json",
+            "audit/report.md",
+            "audit/audit.json",
+            "audit/loops.json",
+            "cell.json",
+        ):
             assert (d / f).is_file(), f
         assert not (d / "progress.json").exists()
     assert not (out / "cells" / "classical-lqg" / "run").exists()
@@ -82,16 +98,18 @@ def test_statistics_match_the_cells_files(small_sweep) -> None:
         assert ev["seed"] == 5 and ev["episodes"] == 3
         peaks += [e["peak_dy_m"] for e in ev["per_episode"][ev["controllers"][0]]]
         au = json.loads((d / "audit" / "audit.json").read_text())
-        pms.append(min(0.0 if not p["stable"] else (p["phase_margin_deg"] or np.inf)
-                       for p in au["points"]))  # fmt: skip
+        pms.append(
+            min(0.0 if not p["stable"] else (p["phase_margin_deg"] or np.inf) for p in au["points"])
+        )
     e = stats["learned"]["ppo/small/train"]
     assert e["peak_dy_m"]["iqm"] == pytest.approx(sps.trim_mean(peaks, 0.25))
     assert e["peak_dy_m"]["n_runs"] == 2 and e["peak_dy_m"]["n_tasks"] == 3
     assert e["worst_pm_deg"]["iqm"] == pytest.approx(np.mean(pms))  # IQM of two values
     lqg = json.loads((out / "cells" / "classical-lqg" / "audit" / "audit.json").read_text())
     c = stats["classical"]["lqg"]["worst_pm_deg"]
-    assert c["exact"] and c["iqm"] == pytest.approx(min(p["phase_margin_deg"]
-                                                        for p in lqg["points"]))  # fmt: skip
+    assert c["exact"] and c["iqm"] == pytest.approx(
+        min(p["phase_margin_deg"] for p in lqg["points"])
+    )
     assert "ppo/small/train vs lqg" in stats["improvement"]
     md = (out / "report" / "report.md").read_text()
     assert "ppo-small-train-seed1" in md and "../cells/classical-lqg/audit/report.md" in md
@@ -129,20 +147,33 @@ def _wait_for_training(cell: Path, proc: subprocess.Popen, timeout: float = 120.
     raise AssertionError("training did not start")
 
 
-@pytest.mark.parametrize("how", [
-    # every process gets the signal at once (the train-side SIGINT path is in the default
-    # suite through tests/test_train_interrupts.py): with the slow tests
-    pytest.param("SIGINT to the process group", marks=pytest.mark.slow),
-    "SIGTERM to the sweep",  # the sweep forwards it to its worker
-])
+@pytest.mark.parametrize(
+    "how",
+    [
+        # every process gets the signal at once (the train-side SIGINT path is in the default
+        # suite through tests/test_train_interrupts.py): with the slow tests
+        pytest.param("SIGINT to the process group", marks=pytest.mark.slow),
+        "SIGTERM to the sweep",  # the sweep forwards it to its worker
+    ],
+)
 def test_real_signal_then_resume(tmp_path: Path, how: str) -> None:
     data = {**SMALL, "seeds": [3], "steps": 8192, "classical": []}
     spec = _write_spec(tmp_path / "spec.yml", data)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "studies.cli", "sweep", str(spec), "--out", str(out),
-           "--bootstrap-reps", "200"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "studies.cli",
+        "sweep",
+        str(spec),
+        "--out",
+        str(out),
+        "--bootstrap-reps",
+        "200",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     cell = out / "cells" / "ppo-small-train-seed3"
     _wait_for_training(cell, proc)
     if how.startswith("SIGINT"):  # what Ctrl-C in a terminal does: every process gets it
@@ -174,16 +205,26 @@ def _chromium():
     path = shutil.which("chromium")
     driver = shutil.which("chromedriver")
     if path is None or driver is None:  # the browser tests are selected with -m browser
-        pytest.fail("chromium and chromedriver are required by the tests marked browser "
-                    "(apt-get install chromium chromium-driver)")  # fmt: skip
+        pytest.fail(
+            "chromium and chromedriver are required by the tests marked browser "
+            "(apt-get install chromium chromium-driver)"
+        )
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = path
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
-              "--no-first-run", "--disable-background-networking", "--disable-component-update",
-              "--disable-sync", "--window-size=1280,1600"):  # fmt: skip
+    for a in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1280,1600",
+    ):
         opts.add_argument(a)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     return webdriver.Chrome(service=Service(driver), options=opts)
@@ -215,17 +256,37 @@ def test_html_reports_render_in_headless_chromium(small_sweep, tmp_path: Path) -
 
     _spec, out = small_sweep
     report = tmp_path / "report"
-    assert main(["report", "lqg", "case1", "--out", str(report), "--episodes", "2",
-                 "--v", "40", "--mu", "0.5", "--actuator-hz", "5", "--no-margins",
-                 "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "report",
+                "lqg",
+                "case1",
+                "--out",
+                str(report),
+                "--episodes",
+                "2",
+                "--v",
+                "40",
+                "--mu",
+                "0.5",
+                "--actuator-hz",
+                "5",
+                "--no-margins",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     html = (report / "report.html").read_text()
     assert html.count("data:image/png;base64") >= 4  # self-contained
     driver = _chromium()
     try:
         _check_page(driver, report / "report.html", tmp_path / "report.png")
         _check_page(driver, out / "report" / "report.html", tmp_path / "sweep.png")
-        _check_page(driver, out / "cells" / "classical-lqg" / "audit" / "report.html",
-                    tmp_path / "cell.png")  # fmt: skip
+        _check_page(
+            driver, out / "cells" / "classical-lqg" / "audit" / "report.html", tmp_path / "cell.png"
+        )
     finally:
         driver.quit()
 
@@ -234,11 +295,14 @@ def test_html_reports_render_in_headless_chromium(small_sweep, tmp_path: Path) -
 # Seven cells (two algorithms x three seeds, and a classical law) at the small preset's own
 # 3000 steps: what is compared is the two backends' cells, not what the agents learn.
 SEVEN_CELLS = {
-    "algos": ["ppo", "sac"], "presets": ["small"], "seeds": [0, 1, 2], "steps": 3000,
+    "algos": ["ppo", "sac"],
+    "presets": ["small"],
+    "seeds": [0, 1, 2],
+    "steps": 3000,
     "classical": ["lqg"],
     "evaluation": {"scenario": "nominal", "episodes": 5, "seed": 0},
     "audit": {"v": [40], "mu": [0.5, 1.0], "actuator_hz": [5, 10]},
-}  # fmt: skip
+}
 
 
 def _results(out: Path) -> dict[str, tuple]:

@@ -139,9 +139,14 @@ def test_files(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "extra",
-    [[], ["--workers", "0"], ["--workers", "64"], ["--address", "auto"],
-     ["--bootstrap-reps", "10"]],
-)  # fmt: skip
+    [
+        [],
+        ["--workers", "0"],
+        ["--workers", "64"],
+        ["--address", "auto"],
+        ["--bootstrap-reps", "10"],
+    ],
+)
 def test_cli_refuses_before_anything_is_written(tmp_path: Path, capsys, extra) -> None:
     spec = tmp_path / "spec.yml"
     spec.write_text(yaml.safe_dump(_with("seeds", [0, 0]) if not extra else GOOD))

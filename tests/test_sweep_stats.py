@@ -79,17 +79,33 @@ def test_performance_profile_is_the_fraction_better_than_tau() -> None:
 
 
 def _point(stable=True, pm=40.0, alpha=0.6, damp=0.4, h=0.5, bound=1.0) -> dict:
-    return {"stable": stable, "phase_margin_deg": pm, "disk_margin_alpha": alpha,
-            "min_damping": damp, "H_inf": h, "H_bound": bound}  # fmt: skip
+    return {
+        "stable": stable,
+        "phase_margin_deg": pm,
+        "disk_margin_alpha": alpha,
+        "min_damping": damp,
+        "H_inf": h,
+        "H_bound": bound,
+    }
 
 
 def test_audit_scores_worst_over_points_and_unstable_as_zero_margin() -> None:
-    audit = {"points": [_point(), _point(pm=30.0, alpha=0.7, h=2.0, bound=4.0),
-                        _point(pm=None, alpha=None, damp=0.2)],
-             "summary": {"all": {"fraction": 1 / 3}}}  # fmt: skip
+    audit = {
+        "points": [
+            _point(),
+            _point(pm=30.0, alpha=0.7, h=2.0, bound=4.0),
+            _point(pm=None, alpha=None, damp=0.2),
+        ],
+        "summary": {"all": {"fraction": 1 / 3}},
+    }
     s = audit_scores(audit)
-    assert s == {"worst_pm_deg": 30.0, "worst_disk_alpha": 0.6, "least_damping": 0.2,
-                 "H_ratio": 0.5, "all_pass": pytest.approx(1 / 3)}  # fmt: skip
+    assert s == {
+        "worst_pm_deg": 30.0,
+        "worst_disk_alpha": 0.6,
+        "least_damping": 0.2,
+        "H_ratio": 0.5,
+        "all_pass": pytest.approx(1 / 3),
+    }
     audit["points"].append(_point(stable=False, pm=50.0, alpha=0.9, damp=-0.1, h=1.0))
     s = audit_scores(audit)
     assert s["worst_pm_deg"] == 0.0 and s["worst_disk_alpha"] == 0.0
@@ -97,8 +113,10 @@ def test_audit_scores_worst_over_points_and_unstable_as_zero_margin() -> None:
 
 
 def test_env_scores_per_episode() -> None:
-    eps = [{"peak_dy_m": 0.1, "passed": True, "failed": False, "rms_ay": 1.0},
-           {"peak_dy_m": 0.4, "passed": False, "failed": True, "rms_ay": 2.0}]  # fmt: skip
+    eps = [
+        {"peak_dy_m": 0.1, "passed": True, "failed": False, "rms_ay": 1.0},
+        {"peak_dy_m": 0.4, "passed": False, "failed": True, "rms_ay": 2.0},
+    ]
     s = env_scores({"controllers": ["c"], "per_episode": {"c": eps}})
     assert s["peak_dy_m"].tolist() == [0.1, 0.4] and s["pass"].tolist() == [1.0, 0.0]
     assert s["departure"].tolist() == [0.0, 1.0] and s["rms_ay"].tolist() == [1.0, 2.0]

@@ -28,10 +28,19 @@ _snapshot = snapshot
 
 def test_cli_writes_complete_run_directory(ppo_run: Path) -> None:
     for name in [
-        "config.yml", "args.yml", "command.txt", "versions.json", "model.zip",
-        "vecnormalize.pkl", "best/model.zip", "best/vecnormalize.pkl", "episodes.csv",
-        "eval.csv", "training_curve.png", "summary.json",
-    ]:  # fmt: skip
+        "config.yml",
+        "args.yml",
+        "command.txt",
+        "versions.json",
+        "model.zip",
+        "vecnormalize.pkl",
+        "best/model.zip",
+        "best/vecnormalize.pkl",
+        "episodes.csv",
+        "eval.csv",
+        "training_curve.png",
+        "summary.json",
+    ]:
         assert (ppo_run / name).is_file(), name
     assert list((ppo_run / "tb").rglob("events.out.tfevents.*"))
     steps, _ = latest_checkpoint(ppo_run)
@@ -39,10 +48,16 @@ def test_cli_writes_complete_run_directory(ppo_run: Path) -> None:
     # the saved config is the resolved one, seed included
     cfg = yaml.safe_load((ppo_run / "config.yml").read_text())
     expected = resolve_config(
-        algo="ppo", scenario="nominal", preset="small", steps=2048, seed=3, n_envs=2,
+        algo="ppo",
+        scenario="nominal",
+        preset="small",
+        steps=2048,
+        seed=3,
+        n_envs=2,
         env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
-        eval_episodes=2, eval_freq=1024,
-    )  # fmt: skip
+        eval_episodes=2,
+        eval_freq=1024,
+    )
     assert cfg == expected.to_dict()
     versions = json.loads((ppo_run / "versions.json").read_text())
     assert versions["stable_baselines3"] and versions["torch"] and "git_commit" in versions
@@ -158,10 +173,16 @@ def test_robust_preset_loop_trains_on_the_batched_env(tmp_path: Path) -> None:
     import csv
 
     cfg = resolve_config(
-        algo="ppo", scenario="train", preset="robust", steps=2048, seed=0,
-        params={"n_steps": 256}, env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
-        eval_episodes=1, eval_freq=2048,
-    )  # fmt: skip
+        algo="ppo",
+        scenario="train",
+        preset="robust",
+        steps=2048,
+        seed=0,
+        params={"n_steps": 256},
+        env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
+        eval_episodes=1,
+        eval_freq=2048,
+    )
     assert cfg.vec_env == "batched" and cfg.loop
     run = train(cfg, tmp_path / "run", progress=False).run_dir
     with (run / "eval.csv").open() as fh:
@@ -201,11 +222,16 @@ class _RecordStart(BaseCallback):
 
 def _sac_config(steps: int):
     return resolve_config(
-        algo="sac", scenario="nominal", preset="small", steps=steps, seed=1,
+        algo="sac",
+        scenario="nominal",
+        preset="small",
+        steps=steps,
+        seed=1,
         params={"learning_starts": 200, "policy_kwargs": {"net_arch": [16, 16]}},
         env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
-        eval_episodes=1, eval_freq=500,
-    )  # fmt: skip
+        eval_episodes=1,
+        eval_freq=500,
+    )
 
 
 def test_resume_after_interrupt_keeps_steps_and_replay_buffer(tmp_path: Path) -> None:
@@ -332,8 +358,12 @@ def test_sigterm_writes_a_checkpoint_and_names_the_signal(tmp_path: Path, capsys
 
     out = tmp_path / "sac"
     with pytest.raises(TrainingInterrupted) as exc:
-        train(_sac_config(1200), out, progress=False,
-              extra_callbacks=[_InterruptAt(400, signal.SIGTERM)])  # fmt: skip
+        train(
+            _sac_config(1200),
+            out,
+            progress=False,
+            extra_callbacks=[_InterruptAt(400, signal.SIGTERM)],
+        )
     assert exc.value.signum == signal.SIGTERM
     assert "SIGTERM received" in capsys.readouterr().err
     assert latest_checkpoint(out)[0] == 400
@@ -381,11 +411,17 @@ class _PoisonAt(BaseCallback):
 
 def _ppo_config(steps: int, eval_freq: int):
     return resolve_config(
-        algo="ppo", scenario="nominal", preset="small", steps=steps, seed=2, n_envs=2,
+        algo="ppo",
+        scenario="nominal",
+        preset="small",
+        steps=steps,
+        seed=2,
+        n_envs=2,
         params={"n_steps": 128, "batch_size": 128},
         env_kwargs={"episode_steps": 200, "event_time_range": [0.5, 3.0]},
-        eval_episodes=1, eval_freq=eval_freq,
-    )  # fmt: skip
+        eval_episodes=1,
+        eval_freq=eval_freq,
+    )
 
 
 def test_diverged_training_is_named_and_a_new_run_without_checkpoint_removed(
@@ -401,8 +437,12 @@ def test_diverged_training_is_named_and_a_new_run_without_checkpoint_removed(
 def test_failed_training_keeps_a_run_that_has_checkpoints(tmp_path: Path) -> None:
     out = tmp_path / "run"
     with pytest.raises(RuntimeError, match="disk full"):
-        train(_ppo_config(1024, 256), out, progress=False,
-              extra_callbacks=[_PoisonAt(700, RuntimeError("disk full"))])  # fmt: skip
+        train(
+            _ppo_config(1024, 256),
+            out,
+            progress=False,
+            extra_callbacks=[_PoisonAt(700, RuntimeError("disk full"))],
+        )
     assert latest_checkpoint(out)[0] == 512  # resumable
     res = train(_ppo_config(1024, 256), out, resume=True, progress=False)
     assert res.summary["steps"] == 1024
@@ -453,11 +493,17 @@ def test_a_scenario_without_pass_limit_trains_and_plots_no_limit(tmp_path: Path)
 def test_off_policy_rounding_note_counts_train_freq(tmp_path: Path, capsys) -> None:
     """SAC collects train_freq steps of every env at a time: 5 x 3 envs = 15."""
     cfg = resolve_config(
-        algo="sac", scenario="nominal", preset="small", steps=100, seed=1, n_envs=3,
+        algo="sac",
+        scenario="nominal",
+        preset="small",
+        steps=100,
+        seed=1,
+        n_envs=3,
         params={"learning_starts": 50, "train_freq": 5, "policy_kwargs": {"net_arch": [8]}},
         env_kwargs={"episode_steps": 100, "event_time_range": [0.5, 1.5]},
-        eval_episodes=1, eval_freq=5000,
-    )  # fmt: skip
+        eval_episodes=1,
+        eval_freq=5000,
+    )
     res = train(cfg, tmp_path / "sac", progress=False)
     err = capsys.readouterr().err
     assert "collects 15 env steps at a time (train_freq 5 x 3 envs)" in err, err

@@ -21,9 +21,14 @@ def test_overrides_are_parsed_as_yaml() -> None:
 
 def test_resolve_merges_preset_and_overrides() -> None:
     cfg = resolve_config(
-        algo="ppo", scenario="train", preset="small", steps=2048, seed=3,
-        params={"learning_rate": 1e-3}, env_kwargs={"v": 30.0},
-    )  # fmt: skip
+        algo="ppo",
+        scenario="train",
+        preset="small",
+        steps=2048,
+        seed=3,
+        params={"learning_rate": 1e-3},
+        env_kwargs={"v": 30.0},
+    )
     assert cfg.hyperparams["learning_rate"] == 1e-3
     assert (
         cfg.hyperparams["n_steps"] == load_preset("ppo", "train", "small")["hyperparams"]["n_steps"]
@@ -102,18 +107,22 @@ def test_activation_by_name_becomes_the_torch_class() -> None:
     from agents.config import sb3_hyperparams
 
     cfg = resolve_config(
-        algo="sac", scenario="train", preset="small",
+        algo="sac",
+        scenario="train",
+        preset="small",
         params={"policy_kwargs": {"net_arch": [8], "activation_fn": "tanh"}},
-    )  # fmt: skip
+    )
     assert cfg.hyperparams["policy_kwargs"]["activation_fn"] == "tanh"  # YAML keeps the name
     kw = sb3_hyperparams(cfg.hyperparams)
     assert kw["policy_kwargs"]["activation_fn"] is nn.Tanh
     assert kw["policy_kwargs"]["net_arch"] == [8]
     with pytest.raises(ValueError, match="activation_fn"):
         resolve_config(
-            algo="sac", scenario="train", preset="small",
+            algo="sac",
+            scenario="train",
+            preset="small",
             params={"policy_kwargs": {"activation_fn": "sigmoid"}},
-        )  # fmt: skip
+        )
 
 
 def test_every_shipped_preset_passes_the_value_checks() -> None:
@@ -134,9 +143,24 @@ def test_steps_rounded_up_to_whole_rollouts_is_said(tmp_path, capsys) -> None:
     from studies.cli import main
 
     out = tmp_path / "run"
-    args = ["train", "--steps", "100", "--n-envs", "2", "--params", "n_steps:64",
-            "batch_size:64", "--eval-episodes", "1", "--no-progress", "--out", str(out),
-            "--env-kwargs", "episode_steps:100", "event_time_range:[0.5, 1.5]"]  # fmt: skip
+    args = [
+        "train",
+        "--steps",
+        "100",
+        "--n-envs",
+        "2",
+        "--params",
+        "n_steps:64",
+        "batch_size:64",
+        "--eval-episodes",
+        "1",
+        "--no-progress",
+        "--out",
+        str(out),
+        "--env-kwargs",
+        "episode_steps:100",
+        "event_time_range:[0.5, 1.5]",
+    ]
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "collects 128 env steps at a time" in err and "trains to 128 steps" in err, err

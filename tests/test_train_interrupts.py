@@ -19,10 +19,28 @@ from agents.run_dir import checkpoint_steps
 from studies.cli import main
 
 ARGS = [
-    "train", "--algo", "ppo", "--scenario", "nominal", "--preset", "small", "--steps", "8192",
-    "--seed", "5", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "1",
-    "--no-progress", "--env-kwargs", "episode_steps:200", "event_time_range:[0.5, 3.0]",
-]  # fmt: skip
+    "train",
+    "--algo",
+    "ppo",
+    "--scenario",
+    "nominal",
+    "--preset",
+    "small",
+    "--steps",
+    "8192",
+    "--seed",
+    "5",
+    "--n-envs",
+    "2",
+    "--eval-freq",
+    "1024",
+    "--eval-episodes",
+    "1",
+    "--no-progress",
+    "--env-kwargs",
+    "episode_steps:200",
+    "event_time_range:[0.5, 3.0]",
+]
 
 
 def _tb_steps(run: Path) -> dict[int, list[int]]:
@@ -37,16 +55,23 @@ def _tb_steps(run: Path) -> dict[int, list[int]]:
     return out
 
 
-@pytest.mark.parametrize("sig", [
-    pytest.param(signal.SIGINT, id="SIGINT"),
-    # the same handler as SIGINT (agents.train): with the slow tests
-    pytest.param(signal.SIGTERM, id="SIGTERM", marks=pytest.mark.slow),
-    pytest.param(signal.SIGKILL, id="SIGKILL"),
-])
+@pytest.mark.parametrize(
+    "sig",
+    [
+        pytest.param(signal.SIGINT, id="SIGINT"),
+        # the same handler as SIGINT (agents.train): with the slow tests
+        pytest.param(signal.SIGTERM, id="SIGTERM", marks=pytest.mark.slow),
+        pytest.param(signal.SIGKILL, id="SIGKILL"),
+    ],
+)
 def test_signal_then_resume_leaves_consistent_files(tmp_path: Path, sig: int) -> None:
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "studies.cli", *ARGS, "--out", str(run)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "studies.cli", *ARGS, "--out", str(run)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     t0 = time.monotonic()
     while not any(s >= 2048 for s in checkpoint_steps(run)):
         assert proc.poll() is None, proc.communicate()
@@ -55,8 +80,10 @@ def test_signal_then_resume_leaves_consistent_files(tmp_path: Path, sig: int) ->
     time.sleep(0.3)  # mid-way between checkpoints: the log rows after the last are lost
     proc.send_signal(sig)
     _out, err = proc.communicate(timeout=120)
-    assert proc.returncode == {signal.SIGINT: 130, signal.SIGTERM: 143,
-                               signal.SIGKILL: -signal.SIGKILL}[sig], err  # fmt: skip
+    assert (
+        proc.returncode
+        == {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}[sig]
+    ), err
     assert not (run / "summary.json").exists()
     assert main(["train", "--resume", "--out", str(run), "--no-progress"]) == 0
     assert json.loads((run / "summary.json").read_text())["steps"] >= 8192

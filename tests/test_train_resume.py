@@ -52,9 +52,8 @@ CONFLICTS = [
     (["--vec-env", "dummy"], "--vec-env dummy", "--vec-env batched"),
     (["--eval-episodes", "3"], "--eval-episodes 3", "--eval-episodes 2"),
     (["--params", "learning_rate:0.1"], "--params learning_rate:0.1", "learning_rate: 0.0003"),
-    (["--env-kwargs", "episode_steps:300"], "--env-kwargs episode_steps:300",
-     "episode_steps: 200"),
-]  # fmt: skip
+    (["--env-kwargs", "episode_steps:300"], "--env-kwargs episode_steps:300", "episode_steps: 200"),
+]
 
 
 @pytest.mark.parametrize(("flags", "given", "saved"), CONFLICTS, ids=[c[1] for c in CONFLICTS])
@@ -68,8 +67,19 @@ def test_resume_refuses_a_conflicting_flag(run: Path, flags, given, saved, capsy
 
 
 def test_resume_accepts_flags_equal_to_the_run(run: Path, capsys) -> None:
-    args = ["train", "--resume", "--out", str(run), "--no-progress", "--algo", "ppo",
-            "--seed", "3", "--env-kwargs", "episode_steps:200"]  # fmt: skip
+    args = [
+        "train",
+        "--resume",
+        "--out",
+        str(run),
+        "--no-progress",
+        "--algo",
+        "ppo",
+        "--seed",
+        "3",
+        "--env-kwargs",
+        "episode_steps:200",
+    ]
     assert main(args) == 0
     assert "nothing to do" in capsys.readouterr().err
 
@@ -101,8 +111,12 @@ def test_a_resume_on_other_hardware_is_recorded_and_warned(run: Path, capsys) ->
 
 
 def _start(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "studies.cli", *args], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "studies.cli", *args],
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _wait_for(cond, proc: subprocess.Popen, timeout: float = 120.0) -> None:

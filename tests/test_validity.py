@@ -78,8 +78,13 @@ def test_tanh_policy_parts_at_bisected_amplitude():
     assert all(devs[a] <= devs[b] for a, b in itertools.pairwise(fr))
     # the policy response of the study equals an independent simulation
     c = compare_step(p, lin, 0.5, duration=2.0)
-    ref = _tanh_loop_numpy(np.array([W_PD["dy_S[k]"], W_PD["rho_ref[k]"], W_PD["dy_S[k-1]"]]),
-                           s, 0.5 * 0.2 * 9.81 / V**2, 100, 10)  # fmt: skip
+    ref = _tanh_loop_numpy(
+        np.array([W_PD["dy_S[k]"], W_PD["rho_ref[k]"], W_PD["dy_S[k-1]"]]),
+        s,
+        0.5 * 0.2 * 9.81 / V**2,
+        100,
+        10,
+    )
     assert c.peak_dy_S_policy == pytest.approx(np.max(np.abs(ref)), rel=1e-5)
 
 

@@ -210,10 +210,13 @@ def test_relative_change_of_H_is_minus_T_only_for_a_dy_S_loop_without_feedforwar
     history): H = S P_Srho, so X_H <= max|T|. With curvature feedforward it is not -T."""
     om = np.logspace(-2, math.log10(math.pi / 0.02 * 0.999), 400)
     for w, env, is_T in (
-        ({"dy_S[k]": -0.5078125, "dy_S[k-1]": 0.5},
-         {"observe": ["dy_S", "v"], "history": 1, "command_history": 0}, True),
+        (
+            {"dy_S[k]": -0.5078125, "dy_S[k-1]": 0.5},
+            {"observe": ["dy_S", "v"], "history": 1, "command_history": 0},
+            True,
+        ),
         (W_PD, ENV_PD, False),
-    ):  # fmt: skip
+    ):
         lin, lp, lm = (_scaled(w, env, f) for f in (1.0, 1.01, 0.99))
         cl = linear_loop(lin, 1.0, 10.0)
         L = cl.L.frequency_response(om).complex.reshape(-1)
@@ -244,8 +247,15 @@ def test_amplification_of_a_classical_loop_continuous_and_sampled(control_dt):
     K = ct.ss(c.lti(V))
 
     def step(f):
-        Kf = ct.ss(K.A, K.B, f * K.C, f * K.D, K.dt, inputs=list(K.input_labels),
-                   outputs=list(K.output_labels))  # fmt: skip
+        Kf = ct.ss(
+            K.A,
+            K.B,
+            f * K.C,
+            f * K.D,
+            K.dt,
+            inputs=list(K.input_labels),
+            outputs=list(K.output_labels),
+        )
         T = closed_loop_at(c, V, 1.0, 10.0, K=Kf, settings=st).T
         t = np.arange(300) * 0.02 if control_dt else np.linspace(0.0, 6.0, 3001)
         return ct.forced_response(T, T=t, U=(t >= 0.2 - 1e-9).astype(float)).outputs[0]

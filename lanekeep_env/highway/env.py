@@ -98,8 +98,22 @@ MAX_SIM_HZ = 100_000.0
 #: Lowest supported speed [m/s] (highway-env switches to a damping model below 1 m/s).
 MIN_SPEED = 2.0
 #: The true signals of the info this env computes (LaneKeep-v0's, in its order).
-INFO_KEYS = ("dy_S", "dy_T", "dy_CG", "dpsi", "r", "beta", "ay_S", "delta_f", "delta",
-             "delta_cmd", "mu", "rho_ref", "v", "t")  # fmt: skip
+INFO_KEYS = (
+    "dy_S",
+    "dy_T",
+    "dy_CG",
+    "dpsi",
+    "r",
+    "beta",
+    "ay_S",
+    "delta_f",
+    "delta",
+    "delta_cmd",
+    "mu",
+    "rho_ref",
+    "v",
+    "t",
+)
 #: Lane margin of the internal linear env [m] (its largest allowed value).
 _SHADOW_MARGIN = 5.0
 
@@ -141,10 +155,12 @@ def check_supported(sc: Scenario) -> Scenario:
 def _reward(sc: Scenario, dy_s, ay_s, ay_prev, v, rho, delta, prev) -> float:
     """:mod:`lanekeep_env.reward`'s ``1 / (1 + c)``."""
     dt = sc.dt
-    c = (sc.reward_w_dy * (dy_s / DY_REF) ** 2
-         + sc.reward_w_acc * ((ay_s - v * v * rho) / ACC_REF) ** 2
-         + sc.reward_w_jerk * ((ay_s - ay_prev) / dt / JERK_REF) ** 2
-         + sc.reward_w_rate * ((delta - prev) / dt / RATE_REF) ** 2)  # fmt: skip
+    c = (
+        sc.reward_w_dy * (dy_s / DY_REF) ** 2
+        + sc.reward_w_acc * ((ay_s - v * v * rho) / ACC_REF) ** 2
+        + sc.reward_w_jerk * ((ay_s - ay_prev) / dt / JERK_REF) ** 2
+        + sc.reward_w_rate * ((delta - prev) / dt / RATE_REF) ** 2
+    )
     return 1.0 / (1.0 + c)
 
 
@@ -226,11 +242,21 @@ class LaneKeepHighwayEnv(gym.Env):
         dpsi = (psi - cg.heading + math.pi) % (2.0 * math.pi) - math.pi
         self._bumper = pt_l.lateral
         return {
-            "dy_S": pt_s.lateral, "dy_T": pt_t.lateral, "dy_CG": cg.lateral, "dpsi": dpsi,
-            "r": r, "beta": veh.beta, "ay_S": ay_s, "delta_f": self._plant.delta_f,
-            "delta": self._delta, "delta_cmd": self._cmd,
-            "mu": veh.mu, "rho_ref": cg.curvature, "v": float(veh.speed), "t": self._k * sc.dt,
-        }  # fmt: skip
+            "dy_S": pt_s.lateral,
+            "dy_T": pt_t.lateral,
+            "dy_CG": cg.lateral,
+            "dpsi": dpsi,
+            "r": r,
+            "beta": veh.beta,
+            "ay_S": ay_s,
+            "delta_f": self._plant.delta_f,
+            "delta": self._delta,
+            "delta_cmd": self._cmd,
+            "mu": veh.mu,
+            "rho_ref": cg.curvature,
+            "v": float(veh.speed),
+            "t": self._k * sc.dt,
+        }
 
     def _info(self, lin: Mapping[str, Any] | None) -> dict[str, Any]:
         info: dict[str, Any] = self._signals()
@@ -256,9 +282,12 @@ class LaneKeepHighwayEnv(gym.Env):
         sc = self.scenario
         self.road = self._build_road(ep)
         self.vehicle = TableOneVehicle(
-            None, self.road.position(0.0, ep.dy0), self.road.heading(0.0), ep.speed(0, sc),
+            None,
+            self.road.position(0.0, ep.dy0),
+            self.road.heading(0.0),
+            ep.speed(0, sc),
             mu=ep.mu0,
-        )  # fmt: skip
+        )
         self._plant = SteeredVehicle(self.vehicle, ep.bandwidth_hz, sc.dt, self.substeps)
         self._delta = self._cmd = self._ay = 0.0
         self._k, self._hint, self._imu = 0, 0, 0
@@ -295,8 +324,9 @@ class LaneKeepHighwayEnv(gym.Env):
             self._shadow_live = not lin_term
         self._delta, self._cmd = delta, cmd
         info = self._info(lin)
-        reward = _reward(sc, info["dy_S"], info["ay_S"], self._ay, info["v"], info["rho_ref"],
-                         delta, prev)  # fmt: skip
+        reward = _reward(
+            sc, info["dy_S"], info["ay_S"], self._ay, info["v"], info["rho_ref"], delta, prev
+        )
         self._ay = info["ay_S"]
         obs = self._observation(info["measured"], cmd)
         terminated = abs(self._bumper) > sc.lane_margin

@@ -69,11 +69,24 @@ def steering_step_response(
     steps = round(duration / dt)
     kw = {} if sim_hz is None else {"sim_hz": sim_hz}
     env = LaneKeepHighwayEnv(
-        "nominal", v_range=(v, v), mu_range=(mu, mu), bandwidth_hz_range=(bandwidth_hz,) * 2,
-        roads=("straight",), dt=dt, episode_steps=steps, event_time_range=(0.0, 0.0),
-        delta_rate_max=math.inf, noise_dy_S=0.0, noise_dy_T=0.0, noise_r=0.0, noise_v=0.0,
-        noise_rho_ref=0.0, d_s=d_s, lane_margin=5.0, **kw,
-    )  # fmt: skip
+        "nominal",
+        v_range=(v, v),
+        mu_range=(mu, mu),
+        bandwidth_hz_range=(bandwidth_hz,) * 2,
+        roads=("straight",),
+        dt=dt,
+        episode_steps=steps,
+        event_time_range=(0.0, 0.0),
+        delta_rate_max=math.inf,
+        noise_dy_S=0.0,
+        noise_dy_T=0.0,
+        noise_r=0.0,
+        noise_v=0.0,
+        noise_rho_ref=0.0,
+        d_s=d_s,
+        lane_margin=5.0,
+        **kw,
+    )
     _, info = env.reset(seed=0)
     a = np.array([delta / env.delta_max])
     if abs(a[0]) > 1.0:
@@ -86,8 +99,9 @@ def steering_step_response(
             break
     env.close()
     t, r, ay = (np.array(c) for c in zip(*rows, strict=True))
-    return StepResponse(t, r, ay, float(delta), float(v), float(mu), float(bandwidth_hz),
-                        float(env.sim_hz))  # fmt: skip
+    return StepResponse(
+        t, r, ay, float(delta), float(v), float(mu), float(bandwidth_hz), float(env.sim_hz)
+    )
 
 
 @dataclass(frozen=True)
@@ -132,5 +146,6 @@ def integration_error(
                 err_a[i], float(np.max(np.abs(x.ay_S - ref.ay_S)) / np.max(np.abs(ref.ay_S)))
             )
     pts = tuple((float(v), float(m)) for v, m in points)
-    return IntegrationError(tuple(map(float, sim_hz)), float(reference_hz), tuple(err_r),
-                            tuple(err_a), pts)  # fmt: skip
+    return IntegrationError(
+        tuple(map(float, sim_hz)), float(reference_hz), tuple(err_r), tuple(err_a), pts
+    )

@@ -104,8 +104,15 @@ class CurvatureRoad:
         phase = heading - math.pi / 2 if left else heading + math.pi / 2
         center = pos - R * np.array([math.cos(phase), math.sin(phase)])
         sweep = length / R
-        return CircularLane(center, R, phase, phase + sweep if left else phase - sweep,
-                            clockwise=left, width=width, line_types=_LINES)  # fmt: skip
+        return CircularLane(
+            center,
+            R,
+            phase,
+            phase + sweep if left else phase - sweep,
+            clockwise=left,
+            width=width,
+            line_types=_LINES,
+        )
 
     def position(self, s: float, lateral: float = 0.0) -> np.ndarray:
         """World position of the lane point (``s`` [m], ``lateral`` [m])."""

@@ -218,14 +218,21 @@ class SteeredVehicle:
 
 
 def command_response(
-    commands, v: float, mu: float, *, bandwidth_hz: float = 10.0, dt: float = 0.02,
-    substeps: int = 20, d_s: float = 1.96,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    commands,
+    v: float,
+    mu: float,
+    *,
+    bandwidth_hz: float = 10.0,
+    dt: float = 0.02,
+    substeps: int = 20,
+    d_s: float = 1.96,
+) -> tuple[np.ndarray, np.ndarray]:
     """Yaw rate ``r`` [rad/s] and lateral acceleration at S ``ay_S`` [m/s^2] of the vehicle
     at samples ``0 .. len(commands)`` for commands ``delta_k`` [rad] held over ``dt`` each,
     from straight running at speed ``v`` [m/s] (no road: these do not depend on it)."""
-    sv = SteeredVehicle(TableOneVehicle(None, [0.0, 0.0], 0.0, v, mu=mu), bandwidth_hz, dt,
-                        substeps)  # fmt: skip
+    sv = SteeredVehicle(
+        TableOneVehicle(None, [0.0, 0.0], 0.0, v, mu=mu), bandwidth_hz, dt, substeps
+    )
     ay, r = [0.0], [0.0]
     for delta in np.asarray(commands, dtype=float):
         sv.advance(float(delta))

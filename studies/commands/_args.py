@@ -13,8 +13,9 @@ def float_list(text: str) -> list[float]:
         return []  # an empty list: the command's own check names the flag
     items = text.split(",")
     if any(not x.strip() for x in items):  # "10,,40" or a trailing comma: not silently dropped
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got an empty item "
-                                         f"in {text!r}")  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got an empty item in {text!r}"
+        )
     try:
         return [float(x) for x in items]
     except ValueError:

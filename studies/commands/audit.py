@@ -26,36 +26,52 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "controller", metavar="CONTROLLER",
+        "controller",
+        metavar="CONTROLLER",
         help="registered controller name (see `lanekeep controllers`) or a run directory",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--v", type=float_list, default=None,
+        "--v",
+        type=float_list,
+        default=None,
         help="speeds [m/s], comma-separated, each in 1-150 (default 10,15,...,40)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--mu", type=float_list, default=None,
+        "--mu",
+        type=float_list,
+        default=None,
         help="road adhesion values in [0.05, 1], comma-separated (default 0.5,0.6,...,1.0)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--actuator-hz", dest="actuator_hz", type=float_list, default=None,
+        "--actuator-hz",
+        dest="actuator_hz",
+        type=float_list,
+        default=None,
         help="actuator -3 dB bandwidths [Hz], comma-separated, each in 1-50 (default 5,10)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--d-s", dest="d_s", type=float, default=None,
+        "--d-s",
+        dest="d_s",
+        type=float,
+        default=None,
         help="override the sensor look-ahead d_S [m] (default: what the controller declares, "
         "else 1.96)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--d-t", dest="d_t", type=float, default=None,
+        "--d-t",
+        dest="d_t",
+        type=float,
+        default=None,
         help="override the tail sensor distance d_T [m] (default: controller's, else 2.84)",
-    )  # fmt: skip
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
-        "--out", metavar="DIR", default=None,
+        "--out",
+        metavar="DIR",
+        default=None,
         help="write report.md, figures, audit.json and loops.json (the loop L of every grid "
         "point as state-space matrices, for python-control) into this new directory",
-    )  # fmt: skip
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -19,25 +19,35 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "controllers", metavar="CONTROLLER", nargs="+",
+        "controllers",
+        metavar="CONTROLLER",
+        nargs="+",
         help="registered controller name (see `lanekeep controllers`) or a run directory",
-    )  # fmt: skip
+    )
     p.add_argument("--scenario", default="nominal", help="scenario preset (default nominal)")
     p.add_argument("--episodes", type=int, default=20, help="number of episodes, >= 1 (default 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of episode 0, >= 0 (default 0)")
     p.add_argument(
-        "--sim-hz", dest="sim_hz", type=float, default=None,
+        "--sim-hz",
+        dest="sim_hz",
+        type=float,
+        default=None,
         help="simulation frequency of highway-env's vehicle [Hz]: a multiple of 1/dt, at most "
         "100000 (default the env's, 1000)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        "--env-kwargs",
+        dest="env_kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="scenario fields over the preset, as for `lanekeep evaluate` (e.g. v_range:[40,40])",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--sweep", action="store_true",
+        "--sweep",
+        action="store_true",
         help="add the linearity sweep (driven by the first CONTROLLER's steering)",
-    )  # fmt: skip
+    )
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--out", metavar="DIR", default=None, help="write the report into DIR (new)")
 
@@ -61,8 +71,15 @@ def run(args: argparse.Namespace) -> int:
     sim_hz = DEFAULT_SIM_HZ if args.sim_hz is None else args.sim_hz
     overrides = parse_overrides(args.env_kwargs, "--env-kwargs")
     controllers = [resolve_controller(spec) for spec in args.controllers]
-    res = crosscheck(controllers, args.scenario, args.episodes, args.seed, sim_hz=sim_hz,
-                     progress=args.progress, **overrides)  # fmt: skip
+    res = crosscheck(
+        controllers,
+        args.scenario,
+        args.episodes,
+        args.seed,
+        sim_hz=sim_hz,
+        progress=args.progress,
+        **overrides,
+    )
     if args.sweep:
         res.sweep = linearity_sweep(controllers[0], sim_hz=sim_hz, progress=args.progress)
     print("\n".join(crosscheck_markdown(res)))

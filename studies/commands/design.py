@@ -26,31 +26,60 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from agents.direct_design import STRUCTURES
 
     p.add_argument("out", metavar="OUT", help="the LTI file to write (a new path ending .json)")
-    p.add_argument("--structure", default="linear_actor", choices=sorted(STRUCTURES),
-                   help="controller structure (default linear_actor: the robust presets')")
-    p.add_argument("--set", dest="set_name", default="paper", choices=("paper", "project"),
-                   help="the verdict set scored (default paper)")
+    p.add_argument(
+        "--structure",
+        default="linear_actor",
+        choices=sorted(STRUCTURES),
+        help="controller structure (default linear_actor: the robust presets')",
+    )
+    p.add_argument(
+        "--set",
+        dest="set_name",
+        default="paper",
+        choices=("paper", "project"),
+        help="the verdict set scored (default paper)",
+    )
     p.add_argument("--starts", type=int, default=6, help="random starts, >= 1 (default 6)")
-    p.add_argument("--iterations", type=int, default=150,
-                   help="most optimizer steps per start, >= 1 (default 150)")
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=150,
+        help="most optimizer steps per start, >= 1 (default 150)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, >= 0 (default 0)")
-    p.add_argument("--screen", type=int, default=None,
-                   help="run every start this many steps first, then only the --keep best "
-                        "to --iterations (default: every start to --iterations)")
-    p.add_argument("--keep", type=int, default=4,
-                   help="starts continued after --screen, >= 1 (default 4)")
-    p.add_argument("--method", default="slp", choices=("slp", "cma"),
-                   help="slp: sequential linear programming from each start; cma: CMA-ES "
-                        "from each start first (--popsize, --fevals), then slp")
+    p.add_argument(
+        "--screen",
+        type=int,
+        default=None,
+        help="run every start this many steps first, then only the --keep best "
+        "to --iterations (default: every start to --iterations)",
+    )
+    p.add_argument(
+        "--keep", type=int, default=4, help="starts continued after --screen, >= 1 (default 4)"
+    )
+    p.add_argument(
+        "--method",
+        default="slp",
+        choices=("slp", "cma"),
+        help="slp: sequential linear programming from each start; cma: CMA-ES "
+        "from each start first (--popsize, --fevals), then slp",
+    )
     p.add_argument("--popsize", type=int, default=16, help="CMA-ES laws per generation")
-    p.add_argument("--fevals", type=int, default=8000,
-                   help="CMA-ES evaluations per start (default 8000)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes scoring each CMA-ES generation (default 1; the result "
-                        "does not depend on it)")
-    p.add_argument("--without", default="",
-                   help="verdicts of the set to leave out, comma-separated (to find the "
-                        "binding ones)")
+    p.add_argument(
+        "--fevals", type=int, default=8000, help="CMA-ES evaluations per start (default 8000)"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes scoring each CMA-ES generation (default 1; the result "
+        "does not depend on it)",
+    )
+    p.add_argument(
+        "--without",
+        default="",
+        help="verdicts of the set to leave out, comma-separated (to find the binding ones)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
 
@@ -73,42 +102,74 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(i: int, n: int, best: float) -> None:
         if not args.no_progress:
-            print(f"design: run {i}/{n}, best worst ratio {best:.4f} "
-                  f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"design: run {i}/{n}, best worst ratio {best:.4f} "
+                f"({time.perf_counter() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
 
-    res = design(st, args.set_name, starts=args.starts, iterations=args.iterations,
-                 seed=args.seed, without=without, screen=args.screen, keep=args.keep,
-                 method=args.method, popsize=args.popsize, fevals=args.fevals,
-                 workers=args.workers,
-                 progress=progress)  # fmt: skip
+    res = design(
+        st,
+        args.set_name,
+        starts=args.starts,
+        iterations=args.iterations,
+        seed=args.seed,
+        without=without,
+        screen=args.screen,
+        keep=args.keep,
+        method=args.method,
+        popsize=args.popsize,
+        fevals=args.fevals,
+        workers=args.workers,
+        progress=progress,
+    )
     K = controller_lti(st, res.K)
     provenance = {
-        "method": "lanekeep design: " + ("CMA-ES, then " if args.method == "cma" else "")
-                  + "sequential linear programming on the worst verdict ratio",
+        "method": "lanekeep design: "
+        + ("CMA-ES, then " if args.method == "cma" else "")
+        + "sequential linear programming on the worst verdict ratio",
         "command": "lanekeep " + " ".join(sys.argv[1:]) if sys.argv else "",
-        "design": res.to_json(), "without": list(without), "versions": versions(),
-    }  # fmt: skip
-    data = lti_json(f"design-{st.name}-{args.set_name}", K, geometry=st.geometry,
-                    description=f"direct design of {st.name} for the {args.set_name} set "
-                                f"(worst ratio {res.worst_ratio:.3f})",
-                    provenance=provenance)  # fmt: skip
+        "design": res.to_json(),
+        "without": list(without),
+        "versions": versions(),
+    }
+    data = lti_json(
+        f"design-{st.name}-{args.set_name}",
+        K,
+        geometry=st.geometry,
+        description=f"direct design of {st.name} for the {args.set_name} set "
+        f"(worst ratio {res.worst_ratio:.3f})",
+        provenance=provenance,
+    )
     write_lti_controller(out, data)
-    grid = audit_grid(load_lti_controller(out), sorted({p[0] for p in res.points}),
-                      sorted({p[1] for p in res.points}), sorted({p[2] for p in res.points}))
+    grid = audit_grid(
+        load_lti_controller(out),
+        sorted({p[0] for p in res.points}),
+        sorted({p[1] for p in res.points}),
+        sorted({p[2] for p in res.points}),
+    )
     summary = grid.summary()
     if args.json:
-        print(json.dumps({"file": str(out), "design": res.to_json(),
-                          "audit": summary}, allow_nan=False))  # fmt: skip
+        print(
+            json.dumps(
+                {"file": str(out), "design": res.to_json(), "audit": summary}, allow_nan=False
+            )
+        )
         return 0
-    print(f"direct design of {st.name} for the {args.set_name} set: {res.n_starts} starts, "
-          f"{res.runtime_s:.0f} s; worst ratio {res.worst_ratio:.4f} (>= 1: every verdict "
-          f"passes at every point)")
+    print(
+        f"direct design of {st.name} for the {args.set_name} set: {res.n_starts} starts, "
+        f"{res.runtime_s:.0f} s; worst ratio {res.worst_ratio:.4f} (>= 1: every verdict "
+        f"passes at every point)"
+    )
     scored = set(VERDICT_SETS[args.set_name]) - set(without)
     for name, r in res.per_verdict().items():
         mark = "" if name in scored else "  (not scored)"
         print(f"  {name:20s} {r:8.4f}{mark}")
     n = len(grid.points)
-    print("audit of the written law: " + ", ".join(
-        f"set {k} {summary[k]['passed']}/{n}" for k in VERDICT_SETS))  # fmt: skip
+    print(
+        "audit of the written law: "
+        + ", ".join(f"set {k} {summary[k]['passed']}/{n}" for k in VERDICT_SETS)
+    )
     print(f"written: {out}")
     return 0

@@ -22,25 +22,35 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "controllers", metavar="CONTROLLER", nargs="+",
+        "controllers",
+        metavar="CONTROLLER",
+        nargs="+",
         help="registered controller name (see `lanekeep controllers`) or a run directory",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--scenario", default="nominal",
+        "--scenario",
+        default="nominal",
         help="env scenario preset: nominal, extreme or train (default nominal)",
-    )  # fmt: skip
+    )
     p.add_argument("--episodes", type=int, default=20, help="number of episodes, >= 1 (default 20)")
     p.add_argument(
         "--seed", type=int, default=0, help="seed of episode 0, >= 0; episode i uses SEED + i"
     )
     p.add_argument(
-        "--cvar-alpha", dest="cvar_alpha", type=float, default=0.1,
+        "--cvar-alpha",
+        dest="cvar_alpha",
+        type=float,
+        default=0.1,
         help="tail fraction of the CVaR, in (0, 1] (default 0.1: mean of the worst 10 %%)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        "--env-kwargs",
+        dest="env_kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="scenario fields over the preset, as for `lanekeep train` (e.g. v_range:[40,40])",
-    )  # fmt: skip
+    )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--out", metavar="DIR", default=None, help="write the report into DIR (new)")
@@ -64,9 +74,14 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.env_kwargs, "--env-kwargs")
     controllers = [resolve_controller(spec) for spec in args.controllers]
     result = evaluate(
-        controllers, args.scenario, args.episodes, args.seed,
-        cvar_alpha=args.cvar_alpha, progress=args.progress, **overrides,
-    )  # fmt: skip
+        controllers,
+        args.scenario,
+        args.episodes,
+        args.seed,
+        cvar_alpha=args.cvar_alpha,
+        progress=args.progress,
+        **overrides,
+    )
     if args.out:
         from studies.evaluate_report import write_report
 

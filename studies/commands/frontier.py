@@ -25,27 +25,47 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", metavar="OUT", help="new output directory")
-    p.add_argument("--structures", default="linear_actor",
-                   help="comma-separated structures (see `lanekeep design --help`)")
+    p.add_argument(
+        "--structures",
+        default="linear_actor",
+        help="comma-separated structures (see `lanekeep design --help`)",
+    )
     p.add_argument("--set", dest="set_name", default="paper", choices=("paper", "project"))
     p.add_argument("--x", default="H_bound", help="the verdict fixed at each level")
     p.add_argument("--y", default="rest", help="the verdict maximized, or 'rest'")
-    p.add_argument("--levels", type=float_list, default=[0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
-                   help="levels of the worst X ratio, comma-separated, each > 0")
+    p.add_argument(
+        "--levels",
+        type=float_list,
+        default=[0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
+        help="levels of the worst X ratio, comma-separated, each > 0",
+    )
     p.add_argument("--starts", type=int, default=2, help="random starts at the first level")
-    p.add_argument("--every-level", action="store_true",
-                   help="--starts new random starts at every level, not only the first")
-    p.add_argument("--screen", type=int, default=None,
-                   help="run every start of a level this many steps first, then only the "
-                        "--keep best to --iterations")
+    p.add_argument(
+        "--every-level",
+        action="store_true",
+        help="--starts new random starts at every level, not only the first",
+    )
+    p.add_argument(
+        "--screen",
+        type=int,
+        default=None,
+        help="run every start of a level this many steps first, then only the "
+        "--keep best to --iterations",
+    )
     p.add_argument("--keep", type=int, default=4, help="starts continued after --screen")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, >= 0")
     p.add_argument("--iterations", type=int, default=80, help="most steps per level")
-    p.add_argument("--place", default="case1,case2,vla1,vla2,vla3,zeromod,lqg",
-                   help="controllers to place, comma-separated ('' for none)")
-    p.add_argument("--init", default="",
-                   help="LTI files written by `lanekeep design` whose laws the first level "
-                        "also starts from, comma-separated")
+    p.add_argument(
+        "--place",
+        default="case1,case2,vla1,vla2,vla3,zeromod,lqg",
+        help="controllers to place, comma-separated ('' for none)",
+    )
+    p.add_argument(
+        "--init",
+        default="",
+        help="LTI files written by `lanekeep design` whose laws the first level "
+        "also starts from, comma-separated",
+    )
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -73,25 +93,47 @@ def run(args: argparse.Namespace) -> int:
         try:
             d = json.loads(open(path).read())["provenance"]["design"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"--init {path}: not an LTI file of `lanekeep design` "
-                             f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+            raise ValueError(
+                f"--init {path}: not an LTI file of `lanekeep design` ({type(exc).__name__}: {exc})"
+            ) from None
         inits.setdefault(d["structure"]["name"], []).append(d["K"])
-    fronts = [trace_front(s, args.set_name, args.x, args.y, levels=args.levels,
-                          starts=args.starts, seed=args.seed, iterations=args.iterations,
-                          init=inits.get(s, ()), every_level=args.every_level,
-                          screen=args.screen, keep=args.keep, progress=say)
-              for s in structures]  # fmt: skip
+    fronts = [
+        trace_front(
+            s,
+            args.set_name,
+            args.x,
+            args.y,
+            levels=args.levels,
+            starts=args.starts,
+            seed=args.seed,
+            iterations=args.iterations,
+            init=inits.get(s, ()),
+            every_level=args.every_level,
+            screen=args.screen,
+            keep=args.keep,
+            progress=say,
+        )
+        for s in structures
+    ]
     controllers = [c.strip() for c in args.place.split(",") if c.strip()]
     say(f"placing {len(controllers)} controllers")
     placed = place(controllers, args.set_name, args.x, args.y)
-    prov = {"command": "lanekeep " + " ".join(sys.argv[1:]), "seed": args.seed,
-            "starts": args.starts, "every_level": args.every_level, "screen": args.screen,
-            "keep": args.keep, "runtime_s": time.perf_counter() - t0,
-            "versions": versions()}  # fmt: skip
+    prov = {
+        "command": "lanekeep " + " ".join(sys.argv[1:]),
+        "seed": args.seed,
+        "starts": args.starts,
+        "every_level": args.every_level,
+        "screen": args.screen,
+        "keep": args.keep,
+        "runtime_s": time.perf_counter() - t0,
+        "versions": versions(),
+    }
     out = write_frontier(args.out, fronts, placed, prov)
     for f in fronts:
         pts = ", ".join(f"{p.x:.2f}->{p.y:.2f}" for p in f.points)
-        print(f"{f.structure}: worst {f.x} -> worst {f.y}: {pts}"
-              + (f"; not reached: {f.unreachable[0]:g}" if f.unreachable else ""))  # fmt: skip
+        print(
+            f"{f.structure}: worst {f.x} -> worst {f.y}: {pts}"
+            + (f"; not reached: {f.unreachable[0]:g}" if f.unreachable else "")
+        )
     print(f"report: {out}/report.md")
     return 0

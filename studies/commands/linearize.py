@@ -119,16 +119,22 @@ def run(args: argparse.Namespace) -> int:
         from studies.output import check_writable
 
         check_writable(args.out)
-    if args.out is not None and Path(args.out).exists() and not (
-        args.force and Path(args.out).is_file()
+    if (
+        args.out is not None
+        and Path(args.out).exists()
+        and not (args.force and Path(args.out).is_file())
     ):
         what = "is a directory" if Path(args.out).is_dir() else "exists (--force overwrites it)"
         raise ValueError(f"--out: {args.out} {what}")
     policy = load_deployed(Path(args.run), args.which)
     lin = linearize(
-        policy, args.v, at=args.at, mu=args.mu, bandwidth_hz=args.bandwidth_hz,
+        policy,
+        args.v,
+        at=args.at,
+        mu=args.mu,
+        bandwidth_hz=args.bandwidth_hz,
         source=str(args.run),
-    )  # fmt: skip
+    )
     study = None
     if args.validity:
         from agents.validity import validity_study
@@ -193,9 +199,15 @@ def run(args: argparse.Namespace) -> int:
     if study is not None:
         print("  validity (policy vs linear closed loop, curvature steps x 0.2 g/v^2):")
         for s in study.comparisons:
-            flags = [n for n, f in (("angle limit", s.angle_limit_active),
-                                    ("rate limit", s.rate_limit_active),
-                                    ("left 5 m", s.terminated)) if f]  # fmt: skip
+            flags = [
+                n
+                for n, f in (
+                    ("angle limit", s.angle_limit_active),
+                    ("rate limit", s.rate_limit_active),
+                    ("left 5 m", s.terminated),
+                )
+                if f
+            ]
             print(
                 f"    {s.fraction:8.4g} x: dev dy_S {_g(s.deviation_dy_S, '.3%')}, "
                 f"delta {_g(s.deviation_delta, '.3%')}; "

@@ -21,33 +21,59 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "controllers", metavar="CONTROLLER", nargs="+",
+        "controllers",
+        metavar="CONTROLLER",
+        nargs="+",
         help="registered controller name (see `lanekeep controllers`) or a run directory",
-    )  # fmt: skip
-    p.add_argument("--v", type=float_list, default=[40.0],
-                   help="speeds [m/s], comma-separated, each in 1-150 (default 40)")  # fmt: skip
-    p.add_argument("--mu", type=float_list, default=[0.5, 1.0],
-                   help="adhesion values in [0.05, 1], comma-sep. (default 0.5,1)")  # fmt: skip
+    )
     p.add_argument(
-        "--actuator-hz", dest="actuator_hz", type=float_list, default=[5.0, 10.0],
+        "--v",
+        type=float_list,
+        default=[40.0],
+        help="speeds [m/s], comma-separated, each in 1-150 (default 40)",
+    )
+    p.add_argument(
+        "--mu",
+        type=float_list,
+        default=[0.5, 1.0],
+        help="adhesion values in [0.05, 1], comma-sep. (default 0.5,1)",
+    )
+    p.add_argument(
+        "--actuator-hz",
+        dest="actuator_hz",
+        type=float_list,
+        default=[5.0, 10.0],
         help="actuator -3 dB bandwidths [Hz], comma-separated, each in 1-50 (default 5,10)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--excitation", type=float_list, default=[0.01, 1.0],
+        "--excitation",
+        type=float_list,
+        default=[0.01, 1.0],
         help="curvature pulse amplitudes as fractions of the nominal step 0.2 g / v^2, "
         "each in (0, 2 v^2] (the env's curvature range; default 0.01,1)",
-    )  # fmt: skip
-    p.add_argument("--limits", action="store_true",
-                   help="keep the env's steering-angle and steering-rate limits")  # fmt: skip
+    )
     p.add_argument(
-        "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        "--limits",
+        action="store_true",
+        help="keep the env's steering-angle and steering-rate limits",
+    )
+    p.add_argument(
+        "--env-kwargs",
+        dest="env_kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="scenario fields of the test env, as for `lanekeep train` (e.g. d_lane:1.5); "
         "speed, adhesion, actuator, noise and the road are set by the measurement",
-    )  # fmt: skip
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object {points: [...]}")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="write margins.json, margins.md and a figure into DIR (new)")  # fmt: skip
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="write margins.json, margins.md and a figure into DIR (new)",
+    )
 
 
 def _fmt(x, unit: str = "") -> str:
@@ -71,8 +97,9 @@ def table(points) -> str:
     rows = []
     for p in points:
         m, lin, r = p.measured, p.linear, p.ratio
-        ratios = ", ".join(_fmt(r[k]) for k in ("gain_margin_up", "gain_margin_down",
-                                                 "delay_margin_s"))  # fmt: skip
+        ratios = ", ".join(
+            _fmt(r[k]) for k in ("gain_margin_up", "gain_margin_down", "delay_margin_s")
+        )
         stab = "" if p.stable_measured else " (unstable at k = 1)"
         rows.append(
             f"| {p.controller} | {p.v:g} | {p.mu:g} | {p.actuator_hz:g} | {p.excitation:g} "
@@ -101,9 +128,15 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(1)  # small MLPs, batch of ~100: one thread is fastest
     points = measure_margins(
-        controllers, args.v, args.mu, args.actuator_hz, args.excitation,
-        settings=MarginSettings(limits=args.limits), base=base, progress=args.progress,
-    )  # fmt: skip
+        controllers,
+        args.v,
+        args.mu,
+        args.actuator_hz,
+        args.excitation,
+        settings=MarginSettings(limits=args.limits),
+        base=base,
+        progress=args.progress,
+    )
     if out is not None:
         from studies.margins_report import write_margins
 

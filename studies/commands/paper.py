@@ -19,9 +19,11 @@ DESCRIPTION = (
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory (created if missing)")
     p.add_argument(
-        "--dpi", type=int, default=110,
+        "--dpi",
+        type=int,
+        default=110,
         help="PNG resolution, 20-600 (studies.paper_report.DPI_RANGE; default 110)",
-    )  # fmt: skip
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 

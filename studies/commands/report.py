@@ -51,19 +51,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="v,mu,actuator_hz of the overlaid figures and validity (default 40,0.5,5)",
     )
     p.add_argument(
-        "--no-margins", dest="margins", action="store_false",
+        "--no-margins",
+        dest="margins",
+        action="store_false",
         help="skip the margins measured in the env (section 'linear audit vs measured')",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--crosscheck", action="store_true",
+        "--crosscheck",
+        action="store_true",
         help="add the cross-check on highway-env's nonlinear vehicle (lanekeep crosscheck)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--frontier", default=None, metavar="DIR",
+        "--frontier",
+        default=None,
+        metavar="DIR",
         help="an output directory of `lanekeep frontier`: add its fronts, with these "
-             "controllers placed on them (section 'Design frontier')",
-    )  # fmt: skip
-    p.add_argument("--quiet", action="store_true", help="no progress output")  # fmt: skip
+        "controllers placed on them (section 'Design frontier')",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,12 +88,20 @@ def run(args: argparse.Namespace) -> int:
         check_v(args.eval_v, "--eval-v (evaluation speed)")
     overrides = {} if args.eval_v is None else {"v_range": (args.eval_v, args.eval_v)}
     cmp = compare(
-        args.controllers, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
-        v=args.v or DEFAULT_V, mu=args.mu or DEFAULT_MU,
-        actuator_hz=args.actuator_hz or DEFAULT_ACTUATOR_HZ, focus=tuple(args.focus),
-        eval_overrides=overrides, progress=not args.quiet, margins=args.margins,
-        crosscheck=args.crosscheck, frontier=args.frontier,
-    )  # fmt: skip
+        args.controllers,
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        v=args.v or DEFAULT_V,
+        mu=args.mu or DEFAULT_MU,
+        actuator_hz=args.actuator_hz or DEFAULT_ACTUATOR_HZ,
+        focus=tuple(args.focus),
+        eval_overrides=overrides,
+        progress=not args.quiet,
+        margins=args.margins,
+        crosscheck=args.crosscheck,
+        frontier=args.frontier,
+    )
     out = write_comparison(cmp, args.out)
     for line in summary_lines(cmp):
         print("-", line.replace("**", ""))

@@ -25,42 +25,62 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--preset", default=None, help="hyperparameter preset (default small)")
     p.add_argument(
-        "--steps", type=int, default=None,
+        "--steps",
+        type=int,
+        default=None,
         help="total env steps (default: preset's); SB3 collects whole rollouts (PPO: n_steps "
         "x n_envs), so training may go on to the end of the last one (a note says so)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--seed", type=int, default=None,
-        help="seed of every random draw (default 0); -1 draws one and prints it"
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of every random draw (default 0); -1 draws one and prints it",
     )
     p.add_argument("--n-envs", dest="n_envs", type=int, default=None, help="parallel envs")
     p.add_argument(
-        "--vec-env", dest="vec_env", default=None, choices=["batched", "dummy"],
+        "--vec-env",
+        dest="vec_env",
+        default=None,
+        choices=["batched", "dummy"],
         help="training env backend: the compiled batch, or a DummyVecEnv of single envs "
         "(default: the preset's, else batched)",
-    )  # fmt: skip
+    )
     p.add_argument("--out", type=Path, required=True, help="run directory (must not exist)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
-        "--params", nargs="*", default=[], metavar="KEY:VALUE",
+        "--params",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="override hyperparameters, e.g. learning_rate:1e-3 'policy_kwargs:{net_arch: [64]}'",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--env-kwargs", dest="env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        "--env-kwargs",
+        dest="env_kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="override env kwargs (scenario fields), e.g. v_range:[40,40] history:4",
-    )  # fmt: skip
+    )
     p.add_argument(
         "--eval-episodes", type=int, default=None, help="episodes per evaluation (default 5)"
     )
     p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations")
     p.add_argument(
-        "--eval-scenario", dest="eval_scenario", default=None,
+        "--eval-scenario",
+        dest="eval_scenario",
+        default=None,
         help="scenario of the periodic evaluation (default: the preset's, else --scenario)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--eval-env-kwargs", dest="eval_env_kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+        "--eval-env-kwargs",
+        dest="eval_env_kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
         help="env kwargs of the evaluation, applied over the training env kwargs",
-    )  # fmt: skip
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -68,19 +88,26 @@ def command_line(args: argparse.Namespace) -> str:
     """The ``lanekeep train`` command line equivalent to the parsed ``args`` (all flags)."""
     parts = ["lanekeep", "train"]
     for action_dest, flag in [
-        ("algo", "--algo"), ("scenario", "--scenario"), ("preset", "--preset"),
-        ("steps", "--steps"), ("seed", "--seed"), ("n_envs", "--n-envs"),
-        ("vec_env", "--vec-env"), ("out", "--out"),
-        ("eval_episodes", "--eval-episodes"), ("eval_freq", "--eval-freq"),
+        ("algo", "--algo"),
+        ("scenario", "--scenario"),
+        ("preset", "--preset"),
+        ("steps", "--steps"),
+        ("seed", "--seed"),
+        ("n_envs", "--n-envs"),
+        ("vec_env", "--vec-env"),
+        ("out", "--out"),
+        ("eval_episodes", "--eval-episodes"),
+        ("eval_freq", "--eval-freq"),
         ("eval_scenario", "--eval-scenario"),
-    ]:  # fmt: skip
+    ]:
         value = getattr(args, action_dest)
         if value is not None:
             parts += [flag, str(value)]
     for action_dest, flag in [
-        ("params", "--params"), ("env_kwargs", "--env-kwargs"),
+        ("params", "--params"),
+        ("env_kwargs", "--env-kwargs"),
         ("eval_env_kwargs", "--eval-env-kwargs"),
-    ]:  # fmt: skip
+    ]:
         if getattr(args, action_dest):
             parts += [flag, *getattr(args, action_dest)]
     if args.resume:
@@ -92,15 +119,21 @@ def command_line(args: argparse.Namespace) -> str:
 
 #: flag -> (argparse dest, TrainConfig field) of the settings a run fixes once
 _FIXED = {
-    "--algo": ("algo", "algo"), "--scenario": ("scenario", "scenario"),
-    "--preset": ("preset", "preset"), "--seed": ("seed", "seed"),
-    "--n-envs": ("n_envs", "n_envs"), "--vec-env": ("vec_env", "vec_env"),
+    "--algo": ("algo", "algo"),
+    "--scenario": ("scenario", "scenario"),
+    "--preset": ("preset", "preset"),
+    "--seed": ("seed", "seed"),
+    "--n-envs": ("n_envs", "n_envs"),
+    "--vec-env": ("vec_env", "vec_env"),
     "--eval-episodes": ("eval_episodes", "eval_episodes"),
     "--eval-freq": ("eval_freq", "eval_freq"),
     "--eval-scenario": ("eval_scenario", "eval_scenario"),
-}  # fmt: skip
-_MERGED = {"--params": ("params", "hyperparams"), "--env-kwargs": ("env_kwargs", "env"),
-           "--eval-env-kwargs": ("eval_env_kwargs", "eval_env")}  # fmt: skip
+}
+_MERGED = {
+    "--params": ("params", "hyperparams"),
+    "--env-kwargs": ("env_kwargs", "env"),
+    "--eval-env-kwargs": ("eval_env_kwargs", "eval_env"),
+}
 
 
 def _check_resume_flags(args: argparse.Namespace, cfg) -> None:
@@ -152,8 +185,12 @@ def run(args: argparse.Namespace) -> int:
             seed = random.SystemRandom().randrange(2**31)
             print(f"seed: {seed}", file=sys.stderr)
         cfg = resolve_config(
-            algo=args.algo or "ppo", scenario=args.scenario or "train",
-            preset=args.preset or "small", steps=args.steps, seed=seed, n_envs=args.n_envs,
+            algo=args.algo or "ppo",
+            scenario=args.scenario or "train",
+            preset=args.preset or "small",
+            steps=args.steps,
+            seed=seed,
+            n_envs=args.n_envs,
             vec_env=args.vec_env,
             params=parse_overrides(args.params, "--params"),
             env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
@@ -161,14 +198,18 @@ def run(args: argparse.Namespace) -> int:
             eval_freq=args.eval_freq,
             eval_scenario=args.eval_scenario,
             eval_env_kwargs=parse_overrides(args.eval_env_kwargs, "--eval-env-kwargs"),
-        )  # fmt: skip
+        )
     arg_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     arg_dict.pop("_module", None)
     try:
         res = train(
-            cfg, args.out, resume=args.resume, progress=not args.no_progress, args=arg_dict,
+            cfg,
+            args.out,
+            resume=args.resume,
+            progress=not args.no_progress,
+            args=arg_dict,
             command=command_line(args),
-        )  # fmt: skip
+        )
     except KeyboardInterrupt as exc:  # 128 + the signal: 130 for SIGINT, 143 for SIGTERM
         return 128 + int(getattr(exc, "signum", 2))
     if not res.trained:
