@@ -79,6 +79,7 @@ __all__ = [
     "design",
     "minimax_slp",
     "multistart",
+    "read_design_laws",
     "scores",
     "spectral_radii",
     "verdict_ratios",
@@ -852,6 +853,24 @@ def cma_search(
     return K, -float(es.result.fbest), int(es.result.evaluations)
 
 
+def read_design_laws(paths: str) -> dict[str, list[list[float]]]:
+    """The laws of the LTI files that ``lanekeep design`` wrote (``paths``: comma-separated),
+    by structure name: ``{structure: [K, ...]}``."""
+    import json
+
+    out: dict[str, list[list[float]]] = {}
+    for path in (x.strip() for x in paths.split(",") if x.strip()):
+        try:
+            with open(path) as f:
+                d = json.load(f)["provenance"]["design"]
+            out.setdefault(d["structure"]["name"], []).append([float(k) for k in d["K"]])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(
+                f"--init {path}: not an LTI file of `lanekeep design` ({type(exc).__name__}: {exc})"
+            ) from None
+    return out
+
+
 def design(
     structure: Structure | str = "linear_actor",
     set_name: str = "paper",
@@ -868,6 +887,7 @@ def design(
     popsize: int = 16,
     fevals: int = 8000,
     workers: int = 1,
+    init: Sequence[np.ndarray] = (),
     progress: Callable[[int, int, float], None] | None = None,
 ) -> DesignResult:
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
@@ -880,7 +900,8 @@ def design(
     left out (to find which ones bind). ``method="cma"``: each start is first searched by
     :func:`cma_search` (``popsize``, ``fevals``, its seed drawn from the same generator;
     each generation's laws scored on ``workers`` processes), then refined by
-    :func:`minimax_slp`."""
+    :func:`minimax_slp`. ``init``: laws (gains) that are starts too, before the random
+    ones (``starts`` may then be 0)."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
@@ -889,7 +910,7 @@ def design(
     if method not in ("slp", "cma"):
         raise ValueError(f"method must be 'slp' or 'cma', got {method!r}")
     checks = [
-        ("starts", starts, 1),
+        ("starts", starts, 0 if len(init) else 1),
         ("iterations", iterations, 1),
         ("seed", seed, 0),
         ("keep", keep, 1),
@@ -911,10 +932,12 @@ def design(
     t0 = time.perf_counter()
     best = None
     log = []
-    inits, initial, searched = [], [], []
-    for _ in range(starts):
-        inits.append(_stable_start(model, rng))
-        initial.append(_worst(model, inits[-1], cols))
+    inits = [np.asarray(k, dtype=float).copy() for k in init]
+    if any(k.shape != (model.n_params,) for k in inits):
+        raise ValueError(f"init: laws of {model.n_params} gains (structure {st.name}) required")
+    inits += [_stable_start(model, rng) for _ in range(starts)]
+    initial, searched = [_worst(model, k, cols) for k in inits], []
+    starts = len(inits)
     if method == "cma":  # the global search first; the SLP runs below refine its results
         seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
         with LeastScores(model, cols, rho_max, workers) as least:

@@ -258,6 +258,40 @@ def test_design_command_writes_a_law_that_audit_and_evaluate_accept(tmp_path, ca
         )
         == 0
     )
+    # a design from the written law (no random start) starts where that one ended
+    again = tmp_path / "again.json"
+    assert (
+        main(
+            [
+                "design",
+                str(again),
+                "--starts",
+                "0",
+                "--init",
+                str(out),
+                "--iterations",
+                "2",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    (start,) = json.loads(again.read_text())["provenance"]["design"]["starts"]
+    assert start["initial_worst_ratio"] == pytest.approx(prov["design"]["worst_ratio"], rel=1e-12)
+    assert (
+        main(
+            [
+                "design",
+                str(tmp_path / "z.json"),
+                "--structure",
+                "linear_actor_long",
+                "--init",
+                str(out),
+            ]
+        )
+        == 2
+    )
+    assert "--init: laws of the structure(s) ['linear_actor']" in capsys.readouterr().err
     # refused: an existing file, a bad name, a bad count; nothing written
     assert main(["design", str(out), "--starts", "1"]) == 2
     assert main(["design", str(tmp_path / "x.txt")]) == 2

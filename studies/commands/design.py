@@ -69,6 +69,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--fevals", type=int, default=8000, help="CMA-ES evaluations per start (default 8000)"
     )
     p.add_argument(
+        "--init",
+        default="",
+        help="LTI files written by `lanekeep design` (comma-separated) whose laws are starts "
+        "too, before the random ones (--starts may then be 0)",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -85,7 +91,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.direct_design import STRUCTURES, controller_lti, design
+    from agents.direct_design import STRUCTURES, controller_lti, design, read_design_laws
     from agents.provenance import versions
     from classical.lti_file import load_lti_controller, lti_json, write_lti_controller
     from studies.audit import VERDICT_SETS, audit_grid
@@ -98,6 +104,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"OUT {out}: exists; choose a new file name")
     without = tuple(x.strip() for x in args.without.split(",") if x.strip())
     st = STRUCTURES[args.structure]
+    laws = read_design_laws(args.init)
+    other = sorted(set(laws) - {st.name})
+    if other:
+        raise ValueError(f"--init: laws of the structure(s) {other}, not {st.name}")
+    init = laws.get(st.name, [])
     t0 = time.perf_counter()
 
     def progress(i: int, n: int, best: float) -> None:
@@ -122,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
         popsize=args.popsize,
         fevals=args.fevals,
         workers=args.workers,
+        init=init,
         progress=progress,
     )
     K = controller_lti(st, res.K)

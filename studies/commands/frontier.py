@@ -4,7 +4,6 @@ given controller placed on it."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -70,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.direct_design import STRUCTURES
+    from agents.direct_design import STRUCTURES, read_design_laws
     from agents.provenance import versions
     from studies.frontier import place, trace_front, write_frontier
     from studies.output import check_new_output_dir
@@ -88,15 +87,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_progress:
             print(f"frontier: {msg}", file=sys.stderr, flush=True)
 
-    inits: dict[str, list] = {}
-    for path in (x.strip() for x in args.init.split(",") if x.strip()):
-        try:
-            d = json.loads(open(path).read())["provenance"]["design"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ValueError(
-                f"--init {path}: not an LTI file of `lanekeep design` ({type(exc).__name__}: {exc})"
-            ) from None
-        inits.setdefault(d["structure"]["name"], []).append(d["K"])
+    inits = read_design_laws(args.init)
     fronts = [
         trace_front(
             s,
