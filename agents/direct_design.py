@@ -823,34 +823,42 @@ def cma_search(
     popsize: int = 16,
     fevals: int = 8000,
     sigma: float = 1.0,
+    restarts: int = 0,
+    restart_sigma: float = 0.3,
 ) -> tuple[np.ndarray, float, int]:
     """Maximize the least score of a law (``least``: a batch of laws -> their least
     scores, e.g. :class:`LeastScores`) by CMA-ES (``cma``, pycma) from ``K0``, each gain's
     initial spread ``sigma * max(|K0_j|, 0.01) / 2``, ``popsize`` laws per generation, at
-    most ``fevals`` evaluations; the least score is a nonsmooth function of ``K`` (a
-    minimum over points, verdicts, crossovers and grid frequencies), where a search that
-    needs no gradient goes on after the trust region of :func:`minimax_slp` has collapsed
-    at a kink. Returns ``(K, least score, evaluations)``."""
+    most ``fevals`` evaluations per run; then ``restarts`` more runs, each from the best law
+    so far with the spread ``restart_sigma`` (a fresh covariance: the search widens again
+    around the best law). The least score is a nonsmooth function of ``K`` (a minimum over
+    points, verdicts, crossovers and grid frequencies), where a search that needs no
+    gradient goes on after the trust region of :func:`minimax_slp` has collapsed at a
+    kink. Returns ``(K, least score, evaluations)``."""
     import cma
 
-    K0 = np.asarray(K0, dtype=float)
-    es = cma.CMAEvolutionStrategy(
-        K0,
-        sigma,
-        {
-            "CMA_stds": np.maximum(np.abs(K0), 0.01) * 0.5,
-            "popsize": popsize,
-            "seed": seed,
-            "maxfevals": fevals,
-            "verbose": -9,
-            "tolfun": 1e-7,
-        },
-    )
-    while not es.stop():
-        X = es.ask()
-        es.tell(X, [-v for v in least(X)])
-    K = np.asarray(es.result.xbest, dtype=float)
-    return K, -float(es.result.fbest), int(es.result.evaluations)
+    best_K, best_v, used = np.asarray(K0, dtype=float), -math.inf, 0
+    for run in range(restarts + 1):
+        x0 = best_K
+        es = cma.CMAEvolutionStrategy(
+            x0,
+            sigma if run == 0 else restart_sigma,
+            {
+                "CMA_stds": np.maximum(np.abs(x0), 0.01) * 0.5,
+                "popsize": popsize,
+                "seed": seed + run,
+                "maxfevals": fevals,
+                "verbose": -9,
+                "tolfun": 1e-7,
+            },
+        )
+        while not es.stop():
+            X = es.ask()
+            es.tell(X, [-v for v in least(X)])
+        used += int(es.result.evaluations)
+        if -float(es.result.fbest) > best_v:
+            best_K, best_v = np.asarray(es.result.xbest, dtype=float), -float(es.result.fbest)
+    return best_K, best_v, used
 
 
 def read_design_laws(paths: str) -> dict[str, list[list[float]]]:
@@ -886,6 +894,7 @@ def design(
     method: str = "slp",
     popsize: int = 16,
     fevals: int = 8000,
+    restarts: int = 0,
     workers: int = 1,
     init: Sequence[np.ndarray] = (),
     progress: Callable[[int, int, float], None] | None = None,
@@ -898,8 +907,8 @@ def design(
     many steps first and the ``keep`` best go on (:func:`multistart`);
     ``progress(run, runs, best)`` after each run of a start. ``without``: verdicts of the set
     left out (to find which ones bind). ``method="cma"``: each start is first searched by
-    :func:`cma_search` (``popsize``, ``fevals``, its seed drawn from the same generator;
-    each generation's laws scored on ``workers`` processes), then refined by
+    :func:`cma_search` (``popsize``, ``fevals``, ``restarts``, its seed drawn from the same
+    generator; each generation's laws scored on ``workers`` processes), then refined by
     :func:`minimax_slp`. ``init``: laws (gains) that are starts too, before the random
     ones (``starts`` may then be 0)."""
     from studies.audit import VERDICT_SETS
@@ -917,6 +926,7 @@ def design(
         ("popsize", popsize, 2),
         ("fevals", fevals, 1),
         ("workers", workers, 1),
+        ("restarts", restarts, 0),
     ]
     checks += [("screen", screen, 1)] if screen is not None else []
     for name, x, lo in checks:
@@ -942,7 +952,9 @@ def design(
         seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
         with LeastScores(model, cols, rho_max, workers) as least:
             for i, K0 in enumerate(inits):
-                K, val, n_ev = cma_search(least, K0, seed=seeds[i], popsize=popsize, fevals=fevals)
+                K, val, n_ev = cma_search(
+                    least, K0, seed=seeds[i], popsize=popsize, fevals=fevals, restarts=restarts
+                )
                 inits[i] = K
                 searched.append(
                     {

@@ -421,6 +421,10 @@ def test_cma_method_is_reproducible_and_the_refinement_only_improves(model):
     (log,) = a.starts
     assert log["cma_evaluations"] >= 60 and log["cma_seed"] >= 0
     assert log["final_score"] >= log["cma_score"]
+    # a restart runs again from the best law and keeps it only if it improves on it
+    c = design(ST, "paper", restarts=1, **kw)
+    assert c.starts[0]["cma_evaluations"] >= 2 * 60
+    assert c.starts[0]["cma_score"] >= log["cma_score"]
     with pytest.raises(ValueError, match="method must be"):
         design(ST, "paper", starts=1, model=model, method="ga")
 

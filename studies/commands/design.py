@@ -69,6 +69,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--fevals", type=int, default=8000, help="CMA-ES evaluations per start (default 8000)"
     )
     p.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        help="CMA-ES runs after the first, each from the best law so far (default 0)",
+    )
+    p.add_argument(
         "--init",
         default="",
         help="LTI files written by `lanekeep design` (comma-separated) whose laws are starts "
@@ -132,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         popsize=args.popsize,
         fevals=args.fevals,
+        restarts=args.restarts,
         workers=args.workers,
         init=init,
         progress=progress,
