@@ -825,6 +825,7 @@ def cma_search(
     sigma: float = 1.0,
     restarts: int = 0,
     restart_sigma: float = 0.3,
+    report: Callable[[int, float], None] | None = None,
 ) -> tuple[np.ndarray, float, int]:
     """Maximize the least score of a law (``least``: a batch of laws -> their least
     scores, e.g. :class:`LeastScores`) by CMA-ES (``cma``, pycma) from ``K0``, each gain's
@@ -834,7 +835,8 @@ def cma_search(
     around the best law). The least score is a nonsmooth function of ``K`` (a minimum over
     points, verdicts, crossovers and grid frequencies), where a search that needs no
     gradient goes on after the trust region of :func:`minimax_slp` has collapsed at a
-    kink. Returns ``(K, least score, evaluations)``."""
+    kink. ``report(evaluations, best least score)`` after every generation. Returns
+    ``(K, least score, evaluations)``."""
     import cma
 
     best_K, best_v, used = np.asarray(K0, dtype=float), -math.inf, 0
@@ -855,6 +857,8 @@ def cma_search(
         while not es.stop():
             X = es.ask()
             es.tell(X, [-v for v in least(X)])
+            if report is not None:
+                report(used + int(es.result.evaluations), max(best_v, -float(es.result.fbest)))
         used += int(es.result.evaluations)
         if -float(es.result.fbest) > best_v:
             best_K, best_v = np.asarray(es.result.xbest, dtype=float), -float(es.result.fbest)
@@ -898,6 +902,7 @@ def design(
     workers: int = 1,
     init: Sequence[np.ndarray] = (),
     progress: Callable[[int, int, float], None] | None = None,
+    cma_progress: Callable[[int, int, float], None] | None = None,
 ) -> DesignResult:
     """The best law of ``structure`` for the verdict set ``set_name``: from each of
     ``starts`` random starts (:func:`_start`, drawn from ``numpy.random.default_rng(seed)``,
@@ -910,7 +915,9 @@ def design(
     :func:`cma_search` (``popsize``, ``fevals``, ``restarts``, its seed drawn from the same
     generator; each generation's laws scored on ``workers`` processes), then refined by
     :func:`minimax_slp`. ``init``: laws (gains) that are starts too, before the random
-    ones (``starts`` may then be 0)."""
+    ones (``starts`` may then be 0). ``cma_progress(start, evaluations, best)`` after every
+    CMA-ES generation (``best``: the exponential of the best least score, the worst ratio
+    where a verdict binds)."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
@@ -952,8 +959,19 @@ def design(
         seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=starts)]
         with LeastScores(model, cols, rho_max, workers) as least:
             for i, K0 in enumerate(inits):
+
+                def report(n: int, v: float, i: int = i) -> None:
+                    if cma_progress is not None:
+                        cma_progress(i + 1, n, math.exp(v))
+
                 K, val, n_ev = cma_search(
-                    least, K0, seed=seeds[i], popsize=popsize, fevals=fevals, restarts=restarts
+                    least,
+                    K0,
+                    seed=seeds[i],
+                    popsize=popsize,
+                    fevals=fevals,
+                    restarts=restarts,
+                    report=report,
                 )
                 inits[i] = K
                 searched.append(

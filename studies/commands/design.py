@@ -126,6 +126,18 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
+    last = [0.0]
+
+    def cma_progress(i: int, n: int, best: float) -> None:  # every 30 s at most
+        now = time.perf_counter() - t0
+        if not args.no_progress and now - last[0] >= 30.0:
+            last[0] = now
+            print(
+                f"design: CMA-ES start {i}, {n} evaluations, best {best:.4f} ({now:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+
     res = design(
         st,
         args.set_name,
@@ -142,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         init=init,
         progress=progress,
+        cma_progress=cma_progress,
     )
     K = controller_lti(st, res.K)
     provenance = {
