@@ -836,10 +836,12 @@ def cma_search(
     points, verdicts, crossovers and grid frequencies), where a search that needs no
     gradient goes on after the trust region of :func:`minimax_slp` has collapsed at a
     kink. ``report(evaluations, best least score)`` after every generation. Returns
-    ``(K, least score, evaluations)``."""
+    ``(K, least score, evaluations)``; ``K0`` itself is the result if no law of the search
+    is better."""
     import cma
 
-    best_K, best_v, used = np.asarray(K0, dtype=float), -math.inf, 0
+    best_K = np.asarray(K0, dtype=float)
+    best_v, used = least([best_K])[0], 1  # the start competes: never return a worse law
     for run in range(restarts + 1):
         x0 = best_K
         es = cma.CMAEvolutionStrategy(
@@ -915,9 +917,9 @@ def design(
     :func:`cma_search` (``popsize``, ``fevals``, ``restarts``, its seed drawn from the same
     generator; each generation's laws scored on ``workers`` processes), then refined by
     :func:`minimax_slp`. ``init``: laws (gains) that are starts too, before the random
-    ones (``starts`` may then be 0). ``cma_progress(start, evaluations, best)`` after every
-    CMA-ES generation (``best``: the exponential of the best least score, the worst ratio
-    where a verdict binds)."""
+    ones (``starts`` may then be 0); CMA-ES searches near them (spread 0.3, as a restart).
+    ``cma_progress(start, evaluations, best)`` after every CMA-ES generation (``best``: the
+    exponential of the best least score, the worst ratio where a verdict binds)."""
     from studies.audit import VERDICT_SETS
 
     st = STRUCTURES[structure] if isinstance(structure, str) else structure
@@ -967,6 +969,7 @@ def design(
                 K, val, n_ev = cma_search(
                     least,
                     K0,
+                    sigma=0.3 if i < len(init) else 1.0,  # a given law: search near it
                     seed=seeds[i],
                     popsize=popsize,
                     fevals=fevals,

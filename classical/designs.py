@@ -335,6 +335,22 @@ def _hinf() -> LTIController:
     )
 
 
+#: Laws shipped as LTI files (``classical/laws/<name>.json``, written by ``lanekeep design``):
+#: registered name -> file name.
+LAW_FILES: Mapping[str, str] = MappingProxyType({"direct_paper": "linear_actor_paper.json"})
+
+
+def _law(name: str) -> LTIController:
+    """A shipped law (:data:`LAW_FILES`) under its registered name."""
+    from pathlib import Path
+
+    from .lti_file import load_lti_controller
+
+    c = load_lti_controller(Path(__file__).with_name("laws") / LAW_FILES[name])
+    c.name, c.description = name, _description(name)
+    return c
+
+
 class Design(NamedTuple):
     """One row of :data:`DESIGNS`."""
 
@@ -376,6 +392,11 @@ DESIGNS: Mapping[str, Design] = MappingProxyType(
         ),
         "hinf": Design(
             _hinf, "H-infinity: weighted synthesis on bound 17, command roll-off, gain above 5 Hz"
+        ),
+        "direct_paper": Design(
+            lambda: _law("direct_paper"),
+            "direct design (CMA-ES) of the robust presets' 24-gain linear actor for the "
+            "paper's verdict set at v = 40 m/s",
         ),
     }
 )

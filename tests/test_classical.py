@@ -61,10 +61,17 @@ def test_registry_has_required_names() -> None:
 
 @pytest.mark.parametrize("name", STABLE_DESIGNS)
 def test_closed_loop_stable_on_grid(name: str) -> None:
+    """Continuous laws: every eigenvalue in the left half-plane; discrete laws (a shipped
+    LTI file): closed around the ZOH-sampled plant, every eigenvalue inside the unit circle."""
     c = get_controller(name)
     for v, mu, fa in GRID:
-        eig = np.linalg.eigvals(_closed_loop_A(_plant(c, v, mu, fa), c.lti(v)))
-        assert eig.real.max() < 0.0, (name, v, mu, fa, eig.real.max())
+        K, P = c.lti(v), _plant(c, v, mu, fa)
+        if K.dt:
+            eig = np.linalg.eigvals(_closed_loop_A(ct.sample_system(P, K.dt, "zoh"), K))
+            assert np.abs(eig).max() < 1.0, (name, v, mu, fa, np.abs(eig).max())
+        else:
+            eig = np.linalg.eigvals(_closed_loop_A(P, K))
+            assert eig.real.max() < 0.0, (name, v, mu, fa, eig.real.max())
 
 
 def test_case1_lookdown_unstable_at_speed() -> None:
@@ -154,7 +161,8 @@ def test_zeromod_filter_dc_gain() -> None:
 def test_policy_matches_lti_form(name: str) -> None:
     """act() against the ZOH plant = forced_response of the discrete closed loop, 1e-9."""
     c = get_controller(name)
-    v, mu, dt, n = 25.0, 0.75, 0.01, 300
+    v, mu, n = 25.0, 0.75, 300
+    dt = c.lti(v).dt or 0.01  # a discrete law runs at its own period
     Pd = ct.sample_system(_plant(c, v, mu, 10.0), dt, method="zoh")
     Kd = c.discrete(v, dt)
     rho = np.where(np.arange(n) >= 10, 1e-3, 0.0)

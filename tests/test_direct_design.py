@@ -439,3 +439,32 @@ def test_cma_on_two_worker_processes_gives_the_same_law(model):
     np.testing.assert_array_equal(
         design(ST, "paper", **kw).K, design(ST, "paper", workers=2, **kw).K
     )
+
+
+def test_shipped_direct_law_passes_both_verdict_sets_at_every_design_point():
+    """direct_paper, the shipped law of the robust presets' structure: every verdict of the
+    paper's and the project's sets at v = 40 m/s x mu 0.5-1 x actuator 5 and 10 Hz, in
+    the audit (sampled as the env runs), and its ratios from the design's own evaluation
+    agree (at least 1 at every point)."""
+    from classical.registry import get_controller
+    from studies.audit import audit_grid
+
+    c = get_controller("direct_paper")
+    g = audit_grid(c, [40.0], [0.5, 0.6, 0.7, 0.8, 0.9, 1.0], [5.0, 10.0])
+    summary = g.summary()
+    assert summary["paper"]["passed"] == summary["project"]["passed"] == 12
+    K = json.loads(open(c.parameters["file"]).read())["provenance"]["design"]["K"]
+    r, rho = verdict_ratios(DesignModel(ST), torch.as_tensor(K))
+    cols = [RATIO_NAMES.index(n) for n in VERDICT_SETS["paper"] if n != "stable"]
+    assert float(rho.max()) < 1 and float(r[:, cols].min()) >= 1.0
+
+
+def test_shipped_direct_law_keeps_20_of_20_nominal_episodes_at_40_m_s():
+    """The paper set's claim in the env: 20 nominal episodes at v = 40 m/s (seeds 0-19),
+    every one within 0.15 m and without a lane departure."""
+    from classical.registry import get_controller
+    from studies.evaluate import evaluate
+
+    c = get_controller("direct_paper")
+    res = evaluate([c], "nominal", 20, 0, progress=False, v_range=(40.0, 40.0))
+    assert res.summary[c.name].pass_rate == 1.0
