@@ -30,10 +30,11 @@ from studies.resolve import controller_geometry
 pytestmark = pytest.mark.xdist_group("gain_schedules")
 
 POINT = (40.0, 0.5, 5.0)
-LTI_DESIGNS = ("case1", "case2", "vla1", "vla2", "vla3", "zeromod", "lqg")
+LTI_DESIGNS = ("case1", "case2", "vla1", "vla2", "vla3", "zeromod", "lqg", "direct_paper")
 #: one design of each kind in the default suite (a continuous design sampled by Tustin, a
-#: gain-scheduled one with curvature feedforward, a discrete one); the others with ``slow``
-DEFAULT_DESIGNS = ("case2", "vla3", "lqg")
+#: gain-scheduled one with curvature feedforward, a discrete law from an LTI file); the
+#: others with ``slow``
+DEFAULT_DESIGNS = ("case2", "lqg", "direct_paper")
 
 
 @functools.cache

@@ -243,6 +243,7 @@ def test_schedule_offset_is_relative_to_the_requirements() -> None:
         schedule_requirements("case1")
 
 
+@pytest.mark.xdist_group("gain_schedules")  # the worker that has zeromod's schedule tuned
 def test_a_design_scheduled_below_the_requirement_fails_the_audit_there() -> None:
     """zeromod is tuned 10 deg below the phase-margin requirement: at its binding tuning
     point the audit finds the scheduling margin met and the requirement's verdict failed."""
