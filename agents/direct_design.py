@@ -815,6 +815,11 @@ def _pool_least_score(x) -> float:
     return _least_score(*_POOL_STATE["args"], x)
 
 
+#: CMA-ES's spread around a law that is already good (a restart, a given start), relative
+#: to ``max(|K_j|, 0.01) / 2`` per gain.
+RESTART_SIGMA = 0.3
+
+
 def cma_search(
     least: Callable[[list[np.ndarray]], list[float]],
     K0: np.ndarray,
@@ -824,7 +829,7 @@ def cma_search(
     fevals: int = 8000,
     sigma: float = 1.0,
     restarts: int = 0,
-    restart_sigma: float = 0.3,
+    restart_sigma: float = RESTART_SIGMA,
     report: Callable[[int, float], None] | None = None,
 ) -> tuple[np.ndarray, float, int]:
     """Maximize the least score of a law (``least``: a batch of laws -> their least
@@ -917,7 +922,7 @@ def design(
     :func:`cma_search` (``popsize``, ``fevals``, ``restarts``, its seed drawn from the same
     generator; each generation's laws scored on ``workers`` processes), then refined by
     :func:`minimax_slp`. ``init``: laws (gains) that are starts too, before the random
-    ones (``starts`` may then be 0); CMA-ES searches near them (spread 0.3, as a restart).
+    ones (``starts`` may then be 0); CMA-ES searches near them (:data:`RESTART_SIGMA`).
     ``cma_progress(start, evaluations, best)`` after every CMA-ES generation (``best``: the
     exponential of the best least score, the worst ratio where a verdict binds)."""
     from studies.audit import VERDICT_SETS
@@ -969,7 +974,7 @@ def design(
                 K, val, n_ev = cma_search(
                     least,
                     K0,
-                    sigma=0.3 if i < len(init) else 1.0,  # a given law: search near it
+                    sigma=RESTART_SIGMA if i < len(init) else 1.0,  # near a given law
                     seed=seeds[i],
                     popsize=popsize,
                     fevals=fevals,

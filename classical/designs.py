@@ -316,16 +316,10 @@ def _lqg() -> LTIController:
 
 
 def _hinf() -> LTIController:
-    from .hinf import HinfWeights, hinf_design
+    from .hinf import hinf_controller
 
-    w = HinfWeights()
-    return LTIController(
-        "hinf",
-        ("dy_S", "r", "v"),
-        lambda v: hinf_design(v, w).K,
+    return hinf_controller(
         description=_description("hinf"),
-        required_geometry=LOOKDOWN,
-        parameters={**w.__dict__},
         sources={
             "synthesis": "classical.hinf: gamma_opt by control.hinfsyn, the central "
             "controller at gamma_factor x gamma_opt by slycot sb10fd",

@@ -41,7 +41,14 @@ from lanekeep_env.plant import lateral_plant_ss
 from lanekeep_env.requirements import REQUIREMENTS
 from lanekeep_env.signals import signal
 
-__all__ = ["MEASURABLE", "HinfDesign", "HinfWeights", "generalized_plant", "hinf_design"]
+__all__ = [
+    "MEASURABLE",
+    "HinfDesign",
+    "HinfWeights",
+    "generalized_plant",
+    "hinf_controller",
+    "hinf_design",
+]
 
 #: The signals an H-infinity law can measure.
 MEASURABLE = ("dy_S", "dy_T", "r", "rho_ref")
@@ -171,3 +178,20 @@ def hinf_design(v: float, w: HinfWeights = HinfWeights()) -> HinfDesign:
     if not np.all(np.isfinite(K.A)):
         raise ValueError(f"H-infinity synthesis at v = {v}: non-finite controller")
     return HinfDesign(K, float(gamma_opt), gamma, Pg)
+
+
+def hinf_controller(w: HinfWeights = HinfWeights(), name: str = "hinf", **kwargs):
+    """The law of weights ``w`` as a controller scheduled on ``v`` (one synthesis per
+    speed, :func:`hinf_design`), reading the signals ``w.measure`` at the look-down sensor
+    geometry; ``kwargs`` (description, sources) go to the
+    :class:`~lanekeep_env.controller.LTIController`."""
+    from lanekeep_env.controller import LTIController
+
+    return LTIController(
+        name,
+        (*w.measure, "v"),
+        lambda v: hinf_design(v, w).K,
+        required_geometry=SensorGeometry(),
+        parameters=asdict(w),
+        **kwargs,
+    )

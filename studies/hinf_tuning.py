@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TUNED", "hinf_controller", "tune_weights", "weights_score"]
+__all__ = ["TUNED", "tune_weights", "weights_score"]
 
 #: The weights tuned: name -> (lower, upper) bound of the search (the ranges an engineer
 #: would consider: the bound's weight 0.1-100, the command weight 0.1-1000 above a corner of
@@ -35,26 +35,11 @@ TUNED: dict[str, tuple[float, float]] = {
 }
 
 
-def hinf_controller(w, name: str = "hinf"):
-    """The H-infinity law of weights ``w`` as a controller scheduled on ``v`` (a design per
-    speed), reading the signals ``w.measure``."""
-    from classical.designs import LOOKDOWN
-    from classical.hinf import hinf_design
-    from lanekeep_env.controller import LTIController
-
-    return LTIController(
-        name,
-        (*w.measure, "v"),
-        lambda v: hinf_design(v, w).K,
-        required_geometry=LOOKDOWN,
-        parameters=asdict(w),
-    )
-
-
 def weights_score(w, set_name: str, grid) -> tuple[float, dict[str, float]]:
     """The worst ratio of the set ``set_name`` over ``grid`` ``(v, mu, actuator_hz)`` of the
     law of weights ``w``, and every verdict's worst ratio; ``(0, {})`` if the synthesis
     fails."""
+    from classical.hinf import hinf_controller
     from studies.audit import VERDICT_SETS, audit_grid
     from studies.frontier import audit_ratios
 
